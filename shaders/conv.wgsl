@@ -1,0 +1,210 @@
+// Convolution as an implicit GEMM over NHWC activations, with the folded
+// BatchNorm bias, an optional residual add and an optional ReLU fused into
+// the store.
+//
+// Layouts (every channel count is padded to a multiple of 4 with zeros, so
+// one vec4 holds 4 channels and the padding stays zero through the network):
+//   input    [batch][in_h][in_w][in_c4]          vec4 over channels
+//   weights  [kernel_h][kernel_w][in_c4*4][out_c4] vec4 over output channels
+//   bias     [out_c4]
+//   residual [batch][out_h][out_w][out_c4]  (read only when FLAG_RESIDUAL)
+//   output   [batch][out_h][out_w][out_c4]
+// A GEMM row m is one output pixel (n, oh, ow) flattened; a GEMM column is an
+// output channel; K runs over (kh, kw, input channel).
+
+struct Params {
+    batch: u32,
+    in_h: u32,
+    in_w: u32,
+    in_c4: u32,
+    out_h: u32,
+    out_w: u32,
+    out_c4: u32,
+    kernel_h: u32,
+    kernel_w: u32,
+    stride: u32,
+    pad: u32,
+    flags: u32,
+}
+
+const FLAG_RELU: u32 = 1u;
+const FLAG_RESIDUAL: u32 = 2u;
+
+@group(0) @binding(0) var<storage, read> input: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read> weights: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> bias: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> residual: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> output: array<vec4<f32>>;
+@group(0) @binding(5) var<uniform> p: Params;
+
+// Where output pixel m reads its input for tap (kh, kw): the vec4 index of
+// channel 0, and whether the tap falls inside the image (else it reads zero
+// padding).
+struct Tap {
+    base: u32,
+    inside: bool,
+}
+
+fn tap(m: u32, kh: u32, kw: u32) -> Tap {
+    let ow = m % p.out_w;
+    let rest = m / p.out_w;
+    let oh = rest % p.out_h;
+    let n = rest / p.out_h;
+    let ih = i32(oh * p.stride + kh) - i32(p.pad);
+    let iw = i32(ow * p.stride + kw) - i32(p.pad);
+    let inside = ih >= 0 && iw >= 0 && ih < i32(p.in_h) && iw < i32(p.in_w) && n < p.batch;
+    let base = select(0u, ((n * p.in_h + u32(ih)) * p.in_w + u32(iw)) * p.in_c4, inside);
+    return Tap(base, inside);
+}
+
+fn load_input(t: Tap, c: u32) -> vec4<f32> {
+    return select(vec4<f32>(0.0), input[t.base + c], t.inside);
+}
+
+// out += x[0] * w0 + x[1] * w1 + x[2] * w2 + x[3] * w3: four input channels
+// times four weight rows of four output channels each.
+fn mac(acc: vec4<f32>, x: vec4<f32>, w0: vec4<f32>, w1: vec4<f32>, w2: vec4<f32>, w3: vec4<f32>) -> vec4<f32> {
+    return acc + x.x * w0 + x.y * w1 + x.z * w2 + x.w * w3;
+}
+
+fn store(m: u32, co4: u32, acc: vec4<f32>) {
+    let npix = p.batch * p.out_h * p.out_w;
+    if (m >= npix || co4 >= p.out_c4) {
+        return;
+    }
+    let index = m * p.out_c4 + co4;
+    var v = acc + bias[co4];
+    if ((p.flags & FLAG_RESIDUAL) != 0u) {
+        v = v + residual[index];
+    }
+    if ((p.flags & FLAG_RELU) != 0u) {
+        v = max(v, vec4<f32>(0.0));
+    }
+    output[index] = v;
+}
+
+// Pixel blocks are spread over y and z because one grid dimension holds at
+// most 65535 workgroups.
+fn block_index(wg: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    return wg.z * nwg.y + wg.y;
+}
+
+// ---------------------------------------------------------------------------
+// Variant for CPU adapters (llvmpipe): a workgroup owns 4 output pixels, so
+// every input read is the same for all its lanes (one scalar load and a
+// broadcast); each lane owns 4 output channels, so the per-lane weight reads
+// are reused 4 times from registers.
+const UNIFORM_LANES: u32 = 16u;
+const UNIFORM_PIXELS: u32 = 4u;
+
+@compute @workgroup_size(16, 1, 1)
+fn conv_uniform_input(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+) {
+    let co4 = wg.x * UNIFORM_LANES + lid.x;
+    let co_read = min(co4, p.out_c4 - 1u);
+    let m0 = block_index(wg, nwg) * UNIFORM_PIXELS;
+    let row_stride = p.out_c4;
+    var acc0 = vec4<f32>(0.0);
+    var acc1 = vec4<f32>(0.0);
+    var acc2 = vec4<f32>(0.0);
+    var acc3 = vec4<f32>(0.0);
+    for (var kh = 0u; kh < p.kernel_h; kh++) {
+        for (var kw = 0u; kw < p.kernel_w; kw++) {
+            let t0 = tap(m0, kh, kw);
+            let t1 = tap(m0 + 1u, kh, kw);
+            let t2 = tap(m0 + 2u, kh, kw);
+            let t3 = tap(m0 + 3u, kh, kw);
+            var w_row = (kh * p.kernel_w + kw) * p.in_c4 * 4u * row_stride + co_read;
+            for (var c = 0u; c < p.in_c4; c++) {
+                let w0 = weights[w_row];
+                let w1 = weights[w_row + row_stride];
+                let w2 = weights[w_row + 2u * row_stride];
+                let w3 = weights[w_row + 3u * row_stride];
+                w_row += 4u * row_stride;
+                acc0 = mac(acc0, load_input(t0, c), w0, w1, w2, w3);
+                acc1 = mac(acc1, load_input(t1, c), w0, w1, w2, w3);
+                acc2 = mac(acc2, load_input(t2, c), w0, w1, w2, w3);
+                acc3 = mac(acc3, load_input(t3, c), w0, w1, w2, w3);
+            }
+        }
+    }
+    store(m0, co4, acc0);
+    store(m0 + 1u, co4, acc1);
+    store(m0 + 2u, co4, acc2);
+    store(m0 + 3u, co4, acc3);
+}
+
+// ---------------------------------------------------------------------------
+// Variant for GPUs: a 16x16 workgroup computes a 64-pixel x 64-channel tile.
+// Each step stages 16 K values of the tile's pixels (A) and weights (B) in
+// workgroup memory; each invocation then accumulates 4 pixels x 4 channels.
+const TILE_PIXELS: u32 = 64u;
+const TILE_CO4: u32 = 16u;
+const TILE_KV: u32 = 4u; // K step in vec4s of input channels (16 scalars)
+
+var<workgroup> tile_a: array<array<vec4<f32>, 4>, 64>;  // [pixel][k vec4]
+var<workgroup> tile_b: array<array<vec4<f32>, 16>, 16>; // [k scalar][co4]
+
+@compute @workgroup_size(16, 16, 1)
+fn conv_tiled(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+) {
+    let local = lid.y * 16u + lid.x;
+    let co4_first = wg.x * TILE_CO4;
+    let m_first = block_index(wg, nwg) * TILE_PIXELS;
+    let taps = p.kernel_h * p.kernel_w;
+    let k_vec4s = taps * p.in_c4;
+    let row_stride = p.out_c4;
+    var acc0 = vec4<f32>(0.0);
+    var acc1 = vec4<f32>(0.0);
+    var acc2 = vec4<f32>(0.0);
+    var acc3 = vec4<f32>(0.0);
+    for (var kv0 = 0u; kv0 < k_vec4s; kv0 += TILE_KV) {
+        // Stage A: 64 pixels x 4 vec4s, one vec4 per invocation.
+        {
+            let pixel = local / TILE_KV;
+            let kv = kv0 + local % TILE_KV;
+            var value = vec4<f32>(0.0);
+            if (kv < k_vec4s) {
+                let t = kv / p.in_c4;
+                let c = kv % p.in_c4;
+                value = load_input(tap(m_first + pixel, t / p.kernel_w, t % p.kernel_w), c);
+            }
+            tile_a[pixel][local % TILE_KV] = value;
+        }
+        // Stage B: 16 scalar K rows x 16 vec4s of output channels.
+        {
+            let k_row = local / TILE_CO4;
+            let co4 = co4_first + local % TILE_CO4;
+            let k = kv0 * 4u + k_row;
+            var value = vec4<f32>(0.0);
+            if (k < k_vec4s * 4u && co4 < p.out_c4) {
+                value = weights[k * row_stride + co4];
+            }
+            tile_b[k_row][local % TILE_CO4] = value;
+        }
+        workgroupBarrier();
+        for (var j = 0u; j < TILE_KV; j++) {
+            let w0 = tile_b[j * 4u][lid.x];
+            let w1 = tile_b[j * 4u + 1u][lid.x];
+            let w2 = tile_b[j * 4u + 2u][lid.x];
+            let w3 = tile_b[j * 4u + 3u][lid.x];
+            acc0 = mac(acc0, tile_a[lid.y * 4u][j], w0, w1, w2, w3);
+            acc1 = mac(acc1, tile_a[lid.y * 4u + 1u][j], w0, w1, w2, w3);
+            acc2 = mac(acc2, tile_a[lid.y * 4u + 2u][j], w0, w1, w2, w3);
+            acc3 = mac(acc3, tile_a[lid.y * 4u + 3u][j], w0, w1, w2, w3);
+        }
+        workgroupBarrier();
+    }
+    let co4 = co4_first + lid.x;
+    let m = m_first + lid.y * 4u;
+    store(m, co4, acc0);
+    store(m + 1u, co4, acc1);
+    store(m + 2u, co4, acc2);
+    store(m + 3u, co4, acc3);
+}

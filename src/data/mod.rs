@@ -1,0 +1,3 @@
+//! Data formats, one file each.
+
+pub mod npy;

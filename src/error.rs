@@ -1,0 +1,52 @@
+//! One error type for the library. Every message names what it is about:
+//! the file, the tensor, the adapter or the argument.
+
+use std::path::PathBuf;
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error(
+        "no Vulkan adapter found{filter}. pairloc needs a Vulkan driver; on a machine without a GPU \
+         install Mesa's software driver lavapipe (Debian/Ubuntu: `sudo apt-get install mesa-vulkan-drivers`)"
+    )]
+    NoAdapter { filter: String },
+
+    #[error("no Vulkan adapter matches {filter:?}; available: {available}")]
+    AdapterNotFound { filter: String, available: String },
+
+    #[error("could not open the GPU device on {adapter}: {reason}")]
+    Device { adapter: String, reason: String },
+
+    #[error("GPU error: {0}")]
+    Gpu(String),
+
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+
+    #[error("weights {path}: {reason}")]
+    WeightsFile { path: PathBuf, reason: String },
+
+    #[error("weights: tensor `{name}`: {reason}")]
+    Tensor { name: String, reason: String },
+
+    #[error("image {path}: {reason}")]
+    Image { path: PathBuf, reason: String },
+
+    #[error("{0}")]
+    Invalid(String),
+}
+
+pub type Result<T> = std::result::Result<T, Error>;
+
+impl Error {
+    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io { path: path.into(), source }
+    }
+    pub(crate) fn tensor(name: &str, reason: impl Into<String>) -> Self {
+        Error::Tensor { name: name.to_string(), reason: reason.into() }
+    }
+}

@@ -1,0 +1,181 @@
+//! Convolution with fused bias, residual add and ReLU (`shaders/conv.wgsl`).
+
+use super::{bind_buffers, split_blocks, ActivationShape, ConvVariant, Dispatch, Gpu};
+use crate::error::{Error, Result};
+
+/// Geometry of one convolution; channel counts as the model has them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvGeometry {
+    pub in_channels: usize,
+    pub out_channels: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub pad: usize,
+}
+
+impl ConvGeometry {
+    pub fn output_size(&self, h: usize, w: usize) -> Result<(usize, usize)> {
+        let span = |x: usize| (x + 2 * self.pad).checked_sub(self.kernel).map(|d| d / self.stride + 1);
+        match (span(h), span(w)) {
+            (Some(oh), Some(ow)) => Ok((oh, ow)),
+            _ => Err(Error::Invalid(format!(
+                "input {h}x{w} is smaller than a {k}x{k} kernel with padding {p}",
+                k = self.kernel,
+                p = self.pad
+            ))),
+        }
+    }
+
+    /// Multiply-adds per output pixel.
+    pub fn macs_per_pixel(&self) -> u64 {
+        (self.kernel * self.kernel * self.in_channels * self.out_channels) as u64
+    }
+}
+
+/// Rounds a channel count up to whole vec4s.
+pub fn padded4(c: usize) -> usize {
+    c.div_ceil(4) * 4
+}
+
+/// A convolution's weights on the host, already in the kernel's layout:
+/// `[kh][kw][in_c padded to 4][out_c padded to 4]`, bias `[out_c padded]`.
+#[derive(Clone, Debug)]
+pub struct ConvHost {
+    pub geometry: ConvGeometry,
+    pub weights: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl ConvHost {
+    /// From PyTorch's `[out][in][kh][kw]` weight and a per-output-channel bias.
+    pub fn from_oihw(geometry: ConvGeometry, weight: &[f32], bias: &[f32]) -> Self {
+        let ConvGeometry { in_channels: ci, out_channels: co, kernel: k, .. } = geometry;
+        assert_eq!(weight.len(), co * ci * k * k, "weight length");
+        assert_eq!(bias.len(), co, "bias length");
+        let (ci4, co4) = (padded4(ci), padded4(co));
+        let mut weights = vec![0.0f32; k * k * ci4 * co4];
+        for o in 0..co {
+            for i in 0..ci {
+                for kh in 0..k {
+                    for kw in 0..k {
+                        weights[((kh * k + kw) * ci4 + i) * co4 + o] = weight[((o * ci + i) * k + kh) * k + kw];
+                    }
+                }
+            }
+        }
+        let mut padded_bias = vec![0.0f32; co4];
+        padded_bias[..co].copy_from_slice(bias);
+        ConvHost { geometry, weights, bias: padded_bias }
+    }
+}
+
+/// A convolution's weights on the device.
+pub struct ConvLayer {
+    pub geometry: ConvGeometry,
+    weights: wgpu::Buffer,
+    bias: wgpu::Buffer,
+}
+
+impl ConvLayer {
+    pub fn upload(gpu: &Gpu, name: &str, host: &ConvHost) -> Result<Self> {
+        Ok(ConvLayer {
+            geometry: host.geometry,
+            weights: gpu.storage_init(name, &host.weights)?,
+            bias: gpu.storage_init(name, &host.bias)?,
+        })
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ConvParams {
+    batch: u32,
+    in_h: u32,
+    in_w: u32,
+    in_c4: u32,
+    out_h: u32,
+    out_w: u32,
+    out_c4: u32,
+    kernel_h: u32,
+    kernel_w: u32,
+    stride: u32,
+    pad: u32,
+    flags: u32,
+}
+
+const FLAG_RELU: u32 = 1;
+const FLAG_RESIDUAL: u32 = 2;
+
+/// Epilogue fused into the convolution's store.
+#[derive(Clone, Copy, Debug)]
+pub struct Epilogue<'a> {
+    pub relu: bool,
+    /// Added before the ReLU; same shape as the output.
+    pub residual: Option<&'a wgpu::Buffer>,
+}
+
+/// The convolution pipeline for the adapter's variant, built once.
+pub struct ConvKernel {
+    variant: ConvVariant,
+    pipeline: wgpu::ComputePipeline,
+}
+
+impl ConvKernel {
+    pub fn new(gpu: &Gpu) -> Self {
+        let module = gpu.shader("conv.wgsl", include_str!("../../shaders/conv.wgsl"));
+        let entry = match gpu.conv_variant {
+            ConvVariant::UniformInput => "conv_uniform_input",
+            ConvVariant::Tiled => "conv_tiled",
+        };
+        ConvKernel { variant: gpu.conv_variant, pipeline: gpu.pipeline(&module, entry) }
+    }
+
+    /// Records `output = epilogue(conv(input))`; returns the output's shape.
+    pub fn dispatch(
+        &self,
+        gpu: &Gpu,
+        layer: &ConvLayer,
+        input: (&wgpu::Buffer, ActivationShape),
+        output: &wgpu::Buffer,
+        epilogue: Epilogue<'_>,
+    ) -> Result<(Dispatch, ActivationShape)> {
+        let (input, shape) = input;
+        let g = layer.geometry;
+        if shape.c != g.in_channels {
+            return Err(Error::Invalid(format!("convolution expects {} channels, got {}", g.in_channels, shape.c)));
+        }
+        let (oh, ow) = g.output_size(shape.h, shape.w)?;
+        let out_shape = ActivationShape { n: shape.n, h: oh, w: ow, c: g.out_channels };
+        let params = ConvParams {
+            batch: shape.n as u32,
+            in_h: shape.h as u32,
+            in_w: shape.w as u32,
+            in_c4: shape.c4() as u32,
+            out_h: oh as u32,
+            out_w: ow as u32,
+            out_c4: out_shape.c4() as u32,
+            kernel_h: g.kernel as u32,
+            kernel_w: g.kernel as u32,
+            stride: g.stride as u32,
+            pad: g.pad as u32,
+            flags: if epilogue.relu { FLAG_RELU } else { 0 } | if epilogue.residual.is_some() { FLAG_RESIDUAL } else { 0 },
+        };
+        let uniform = gpu.uniform("conv params", &params);
+        // Without a residual, the bias stands in for the unused binding.
+        let residual = epilogue.residual.unwrap_or(&layer.bias);
+        let bind_group = bind_buffers(gpu, &self.pipeline, &[input, &layer.weights, &layer.bias, residual, output, &uniform]);
+        let pixels = out_shape.pixels() as u32;
+        let co4 = out_shape.c4() as u32;
+        let workgroups = match self.variant {
+            ConvVariant::UniformInput => {
+                let (y, z) = split_blocks(pixels.div_ceil(4));
+                [co4.div_ceil(16), y, z]
+            }
+            ConvVariant::Tiled => {
+                let (y, z) = split_blocks(pixels.div_ceil(64));
+                [co4.div_ceil(16), y, z]
+            }
+        };
+        Ok((Dispatch { pipeline: self.pipeline.clone(), bind_group, workgroups }, out_shape))
+    }
+}

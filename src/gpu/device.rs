@@ -1,0 +1,154 @@
+//! Adapter choice, device creation with the adapter's real limits, and the
+//! kernel variants picked for it.
+
+use crate::error::{Error, Result};
+
+/// Environment variable that selects an adapter by a substring of its name.
+pub const ADAPTER_ENV: &str = "PAIRLOC_ADAPTER";
+
+/// How the convolution kernels are blocked for this adapter.
+///
+/// llvmpipe runs 8 invocations as one AVX2 vector: loads that are the same for
+/// every lane are one scalar load and a broadcast, loads that differ per lane
+/// are 8 scalar loads. So on CPU adapters each workgroup owns a few output
+/// pixels (their input reads are workgroup-uniform) and its lanes span output
+/// channels. Real GPUs prefer tiles staged in workgroup memory.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ConvVariant {
+    /// Lanes over output channels (4 each), 4 output pixels per workgroup held
+    /// in registers; input reads are uniform across the workgroup.
+    UniformInput,
+    /// 64x64 output tile per workgroup, operands staged in workgroup memory.
+    Tiled,
+}
+
+impl ConvVariant {
+    pub fn name(&self) -> String {
+        match self {
+            ConvVariant::UniformInput => "uniform-input (4 px/workgroup, 4 ch/lane)".to_string(),
+            ConvVariant::Tiled => "workgroup-tiled (64x64 tile, 4x4 per lane)".to_string(),
+        }
+    }
+
+    /// The variant that suits an adapter of this type.
+    pub fn for_device_type(device_type: wgpu::DeviceType) -> Self {
+        match device_type {
+            wgpu::DeviceType::Cpu => ConvVariant::UniformInput,
+            _ => ConvVariant::Tiled,
+        }
+    }
+}
+
+/// A wgpu device on the chosen adapter, with what kernels need to know of it.
+pub struct Gpu {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pub limits: wgpu::Limits,
+    pub conv_variant: ConvVariant,
+}
+
+fn type_rank(t: wgpu::DeviceType) -> u8 {
+    match t {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Cpu => 3,
+        wgpu::DeviceType::Other => 4,
+    }
+}
+
+impl Gpu {
+    /// Opens the best Vulkan adapter: discrete GPU, then integrated, then CPU
+    /// (lavapipe). `filter` (or else `$PAIRLOC_ADAPTER`) picks the first adapter
+    /// whose name contains it, case-insensitively.
+    pub fn new(filter: Option<&str>) -> Result<Self> {
+        let env_filter = std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty());
+        let filter = filter.map(str::to_string).or(env_filter);
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        desc.backends = wgpu::Backends::VULKAN;
+        let instance = wgpu::Instance::new(desc);
+        let mut adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::VULKAN));
+        if adapters.is_empty() {
+            return Err(Error::NoAdapter { filter: String::new() });
+        }
+        adapters.sort_by_key(|a| type_rank(a.get_info().device_type));
+        let adapter = match &filter {
+            None => adapters.remove(0),
+            Some(f) => {
+                let needle = f.to_lowercase();
+                match adapters.iter().position(|a| a.get_info().name.to_lowercase().contains(&needle)) {
+                    Some(i) => adapters.remove(i),
+                    None => {
+                        let available =
+                            adapters.iter().map(|a| a.get_info().name).collect::<Vec<_>>().join(", ");
+                        return Err(Error::AdapterNotFound { filter: f.clone(), available });
+                    }
+                }
+            }
+        };
+        Self::from_adapter(adapter)
+    }
+
+    fn from_adapter(adapter: wgpu::Adapter) -> Result<Self> {
+        let info = adapter.get_info();
+        // Ask for what the adapter really has: wgpu's defaults are WebGPU's
+        // (16 KiB workgroup memory, 128 MiB bindings), lavapipe has more.
+        let limits = adapter.limits();
+        let desc = wgpu::DeviceDescriptor {
+            label: Some("pairloc"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
+            .map_err(|e| Error::Device { adapter: info.name.clone(), reason: e.to_string() })?;
+        let conv_variant = ConvVariant::for_device_type(info.device_type);
+        Ok(Gpu { device, queue, info, limits, conv_variant })
+    }
+
+    /// Overrides the convolution variant (tests and benchmarks compare them).
+    pub fn with_conv_variant(mut self, variant: ConvVariant) -> Self {
+        self.conv_variant = variant;
+        self
+    }
+
+    /// Human-readable report: adapter, driver, limits that matter, variants.
+    pub fn describe(&self) -> String {
+        let i = &self.info;
+        let l = &self.limits;
+        format!(
+            "adapter:            {}\n\
+             type:               {:?}\n\
+             backend:            {:?}\n\
+             driver:             {} ({})\n\
+             workgroup memory:   {} KiB\n\
+             invocations/group:  {}\n\
+             storage binding:    {} MiB\n\
+             max buffer:         {} MiB\n\
+             storage buffers:    {} per stage\n\
+             conv kernel:        {}\n",
+            i.name,
+            i.device_type,
+            i.backend,
+            i.driver,
+            i.driver_info,
+            l.max_compute_workgroup_storage_size / 1024,
+            l.max_compute_invocations_per_workgroup,
+            l.max_storage_buffer_binding_size / (1024 * 1024),
+            l.max_buffer_size / (1024 * 1024),
+            l.max_storage_buffers_per_shader_stage,
+            self.conv_variant.name(),
+        )
+    }
+
+    /// Blocks until all submitted work is done.
+    pub fn wait(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| Error::Gpu(e.to_string()))
+    }
+}

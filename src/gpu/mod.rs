@@ -1,0 +1,235 @@
+//! GPU plumbing: the device, buffers, pipelines, and the recorded dispatches
+//! that kernels turn into. One forward is a list of [`Dispatch`]es recorded
+//! into one compute pass and one submission.
+
+pub mod conv;
+pub mod device;
+pub mod pool;
+
+pub use device::{ConvVariant, Gpu, ADAPTER_ENV};
+
+use crate::error::{Error, Result};
+use wgpu::util::DeviceExt;
+
+/// Grid dimensions hold at most this many workgroups each.
+pub const MAX_WORKGROUPS_PER_DIM: u32 = 65_535;
+
+/// One recorded kernel launch: pipeline, its bind group and the grid.
+pub struct Dispatch {
+    pub pipeline: wgpu::ComputePipeline,
+    pub bind_group: wgpu::BindGroup,
+    pub workgroups: [u32; 3],
+}
+
+impl Dispatch {
+    pub fn record(&self, pass: &mut wgpu::ComputePass<'_>) {
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        let [x, y, z] = self.workgroups;
+        pass.dispatch_workgroups(x, y, z);
+    }
+}
+
+/// Spreads `blocks` workgroups over y and z so neither exceeds the limit;
+/// kernels rebuild the block index as `z * num_workgroups.y + y` and skip the
+/// overhang.
+pub fn split_blocks(blocks: u32) -> (u32, u32) {
+    let y = blocks.clamp(1, MAX_WORKGROUPS_PER_DIM);
+    (y, blocks.div_ceil(y).max(1))
+}
+
+/// Records the dispatches into one compute pass and submits them.
+pub fn submit(gpu: &Gpu, dispatches: &[Dispatch], after: impl FnOnce(&mut wgpu::CommandEncoder)) {
+    let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("pairloc") });
+    {
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("forward"), timestamp_writes: None });
+        for d in dispatches {
+            d.record(&mut pass);
+        }
+    }
+    after(&mut encoder);
+    gpu.queue.submit([encoder.finish()]);
+}
+
+impl Gpu {
+    /// Compiles a WGSL module once. Bounds checks are left to the driver's
+    /// robust buffer access: every index the kernels form is clamped or
+    /// guarded in the shader itself, and naga's extra checks cost a branch per
+    /// load on llvmpipe.
+    pub fn shader(&self, label: &str, source: &str) -> wgpu::ShaderModule {
+        let desc = wgpu::ShaderModuleDescriptor { label: Some(label), source: wgpu::ShaderSource::Wgsl(source.into()) };
+        // SAFETY: the kernels guard or clamp every storage index they form
+        // (see the WGSL), so disabling naga's bounds checks cannot read out
+        // of bounds; loops are bounded by uniform parameters.
+        unsafe { self.device.create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked()) }
+    }
+
+    pub fn pipeline(&self, module: &wgpu::ShaderModule, entry: &str) -> wgpu::ComputePipeline {
+        self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(entry),
+            layout: None,
+            module,
+            entry_point: Some(entry),
+            compilation_options: Default::default(),
+            cache: None,
+        })
+    }
+
+    /// A storage buffer of `bytes` bytes (rounded up to 16).
+    pub fn storage(&self, label: &str, bytes: u64) -> Result<wgpu::Buffer> {
+        self.check_binding(label, bytes)?;
+        Ok(self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: bytes.max(16).next_multiple_of(16),
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        }))
+    }
+
+    pub fn storage_init(&self, label: &str, data: &[f32]) -> Result<wgpu::Buffer> {
+        let bytes = (data.len() * 4) as u64;
+        self.check_binding(label, bytes)?;
+        let mut contents = bytemuck::cast_slice::<f32, u8>(data).to_vec();
+        contents.resize(contents.len().max(16).next_multiple_of(16), 0);
+        Ok(self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: &contents,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
+        }))
+    }
+
+    pub fn uniform<T: bytemuck::Pod>(&self, label: &str, value: &T) -> wgpu::Buffer {
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: bytemuck::bytes_of(value),
+            usage: wgpu::BufferUsages::UNIFORM,
+        })
+    }
+
+    pub fn readback_buffer(&self, bytes: u64) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size: bytes.max(16).next_multiple_of(16),
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    }
+
+    fn check_binding(&self, label: &str, bytes: u64) -> Result<()> {
+        let limit = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
+        if bytes > limit {
+            return Err(Error::Gpu(format!(
+                "buffer `{label}` needs {} MiB, more than the {} MiB one binding may hold on {}; use a smaller batch or image size",
+                bytes >> 20,
+                limit >> 20,
+                self.info.name
+            )));
+        }
+        Ok(())
+    }
+
+    /// Maps a readback buffer (already copied into and submitted) and returns
+    /// its first `len` floats.
+    pub fn read_f32(&self, buffer: &wgpu::Buffer, len: usize) -> Result<Vec<f32>> {
+        let slice = buffer.slice(..);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.wait()?;
+        rx.recv()
+            .map_err(|e| Error::Gpu(e.to_string()))?
+            .map_err(|e| Error::Gpu(format!("mapping the readback buffer failed: {e}")))?;
+        let out = {
+            let view = slice.get_mapped_range().map_err(|e| Error::Gpu(format!("reading the readback buffer failed: {e}")))?;
+            bytemuck::cast_slice::<u8, f32>(&view)[..len].to_vec()
+        };
+        buffer.unmap();
+        Ok(out)
+    }
+
+    /// Copies `len` floats out of a storage buffer (tests and tools).
+    pub fn download(&self, buffer: &wgpu::Buffer, len: usize) -> Result<Vec<f32>> {
+        let bytes = ((len * 4) as u64).next_multiple_of(16);
+        let staging = self.readback_buffer(bytes);
+        let mut encoder = self.device.create_command_encoder(&Default::default());
+        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes.min(buffer.size()));
+        self.queue.submit([encoder.finish()]);
+        self.read_f32(&staging, len)
+    }
+}
+
+/// Builds a bind group binding whole buffers at 0, 1, 2, ...
+pub fn bind_buffers(gpu: &Gpu, pipeline: &wgpu::ComputePipeline, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry> = buffers
+        .iter()
+        .enumerate()
+        .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+        .collect();
+    gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: None,
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &entries,
+    })
+}
+
+/// Shape of an NHWC activation; `c` is the real channel count, the buffer
+/// holds `c` rounded up to whole vec4s (zeros in the padding).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct ActivationShape {
+    pub n: usize,
+    pub h: usize,
+    pub w: usize,
+    pub c: usize,
+}
+
+impl ActivationShape {
+    /// Number of vec4s per pixel.
+    pub fn c4(&self) -> usize {
+        self.c.div_ceil(4)
+    }
+    pub fn pixels(&self) -> usize {
+        self.n * self.h * self.w
+    }
+    /// Floats the padded buffer holds.
+    pub fn padded_len(&self) -> usize {
+        self.pixels() * self.c4() * 4
+    }
+    pub fn bytes(&self) -> u64 {
+        (self.padded_len() * 4) as u64
+    }
+}
+
+/// NCHW floats (PyTorch's layout) to padded NHWC.
+pub fn nchw_to_nhwc4(data: &[f32], shape: ActivationShape) -> Vec<f32> {
+    let ActivationShape { n, h, w, c } = shape;
+    let c4 = shape.c4() * 4;
+    let mut out = vec![0.0f32; shape.padded_len()];
+    for b in 0..n {
+        for ch in 0..c {
+            for y in 0..h {
+                for x in 0..w {
+                    out[((b * h + y) * w + x) * c4 + ch] = data[((b * c + ch) * h + y) * w + x];
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Padded NHWC back to NCHW.
+pub fn nhwc4_to_nchw(data: &[f32], shape: ActivationShape) -> Vec<f32> {
+    let ActivationShape { n, h, w, c } = shape;
+    let c4 = shape.c4() * 4;
+    let mut out = vec![0.0f32; n * c * h * w];
+    for b in 0..n {
+        for ch in 0..c {
+            for y in 0..h {
+                for x in 0..w {
+                    out[((b * c + ch) * h + y) * w + x] = data[((b * h + y) * w + x) * c4 + ch];
+                }
+            }
+        }
+    }
+    out
+}

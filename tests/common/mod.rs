@@ -1,0 +1,34 @@
+//! Shared test helpers: fixtures, the GPU, named tolerances.
+#![allow(dead_code)]
+
+use pairloc::data::npy;
+use pairloc::gpu::Gpu;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+pub fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
+}
+
+pub fn load_npy(name: &str) -> (Vec<f32>, Vec<usize>) {
+    npy::read_f32(&fixture(name)).unwrap_or_else(|e| panic!("fixture {name}: {e}"))
+}
+
+/// The test GPU: `$PAIRLOC_ADAPTER` or the best adapter (lavapipe in CI).
+pub fn gpu() -> Arc<Gpu> {
+    Arc::new(Gpu::new(None).expect("a Vulkan adapter (install mesa-vulkan-drivers)"))
+}
+
+/// max |a - e| / max |e|
+pub fn max_rel_err(actual: &[f32], expected: &[f32]) -> f32 {
+    assert_eq!(actual.len(), expected.len(), "lengths differ");
+    let scale = expected.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(f32::MIN_POSITIVE);
+    actual.iter().zip(expected).fold(0.0f32, |m, (a, e)| m.max((a - e).abs())) / scale
+}
+
+pub fn cosine(a: &[f32], b: &[f32]) -> f64 {
+    let dot: f64 = a.iter().zip(b).map(|(x, y)| *x as f64 * *y as f64).sum();
+    let na: f64 = a.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+    let nb: f64 = b.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+    dot / (na * nb)
+}

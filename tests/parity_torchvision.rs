@@ -1,0 +1,120 @@
+//! The descriptor network against torchvision.
+//!
+//! The expected descriptors were computed by torchvision 0.29 / torch 2.15
+//! (CPU, float32) with `weights-tools/make_fixtures.py`, on weights from
+//! `weights-tools/synthetic.py` (seed 7), which `pairloc::nn::synthetic`
+//! regenerates bit for bit, and on the committed photos in
+//! `tests/fixtures/images/`.
+
+mod common;
+
+use common::*;
+use pairloc::nn::preprocess::{self, Preprocess};
+use pairloc::nn::resnet::Engine;
+use pairloc::nn::synthetic;
+use pairloc::nn::weights::BackboneWeights;
+
+/// From the same input tensor: max |a - e| / max |e|. f32 accumulation in
+/// another order over up to 4608 terms per output, 36 layers deep.
+const TENSOR_MAX_REL: f32 = 1e-3;
+/// From the same input tensor: cosine between ours and torchvision's.
+const TENSOR_MIN_COSINE: f64 = 0.99999;
+/// PNG through decode, resize and crop: Pillow's resampling is reproduced
+/// exactly, so the tensors agree to the float32 ulp.
+const PNG_TENSOR_MAX_ABS: f32 = 1e-6;
+/// JPEG through our decoder (zune-jpeg, via `image`) vs libjpeg-turbo (PIL):
+/// IDCT and chroma upsampling differ by a few levels on some pixels.
+/// Measured on rocket.jpg: 1.5e-4 and cosine 0.99999999; see the README.
+const JPEG_DESCRIPTOR_MIN_COSINE: f64 = 0.99999;
+const JPEG_DESCRIPTOR_MAX_REL: f32 = 2e-3;
+
+const SEED: u64 = 7;
+const IMAGES: [&str; 3] = ["chelsea.png", "coffee.png", "rocket.jpg"];
+
+fn engine(arch: &str) -> Engine {
+    let blocks = synthetic::block_counts(arch).unwrap();
+    let weights = BackboneWeights::from_tensors(&synthetic::resnet_state_dict(blocks, SEED)).unwrap();
+    Engine::new(gpu(), &weights).unwrap()
+}
+
+fn assert_matches(actual: &[f32], expected: &[f32], dim: usize, max_rel: f32, min_cos: f64, what: &str) {
+    for (i, (a, e)) in actual.chunks(dim).zip(expected.chunks(dim)).enumerate() {
+        let rel = max_rel_err(a, e);
+        let cos = cosine(a, e);
+        eprintln!("{what} image {i}: max rel err {rel:.3e}, cosine {cos:.8}");
+        assert!(rel <= max_rel, "{what} image {i}: max rel err {rel:.3e} > {max_rel:.1e}");
+        assert!(cos >= min_cos, "{what} image {i}: cosine {cos:.8} < {min_cos}");
+    }
+}
+
+#[test]
+fn resnet34_matches_torchvision_from_tensors() {
+    let (input, shape) = load_npy("inputs.npy");
+    let (expected, _) = load_npy("resnet34_seed7.npy");
+    let mut e = engine("resnet34");
+    let got = e.embed_nchw(&input, shape[0], shape[2], shape[3]).unwrap();
+    assert_matches(&got, &expected, 512, TENSOR_MAX_REL, TENSOR_MIN_COSINE, "resnet34");
+}
+
+#[test]
+fn resnet34_single_images_match_the_batch() {
+    let (input, shape) = load_npy("inputs.npy");
+    let (expected, _) = load_npy("resnet34_seed7.npy");
+    let mut e = engine("resnet34");
+    let per = 3 * shape[2] * shape[3];
+    for i in 0..shape[0] {
+        let got = e.embed_nchw(&input[i * per..(i + 1) * per], 1, shape[2], shape[3]).unwrap();
+        assert_matches(&got, &expected[i * 512..(i + 1) * 512], 512, TENSOR_MAX_REL, TENSOR_MIN_COSINE, "resnet34 batch 1");
+    }
+}
+
+#[test]
+fn resnet34_non_square_input_matches_torchvision() {
+    let (input, shape) = load_npy("input_rect.npy");
+    assert_eq!(&shape[2..], &[136, 204]);
+    let (expected, _) = load_npy("resnet34_seed7_rect.npy");
+    let mut e = engine("resnet34");
+    let got = e.embed_nchw(&input, 1, 136, 204).unwrap();
+    assert_matches(&got, &expected, 512, TENSOR_MAX_REL, TENSOR_MIN_COSINE, "resnet34 136x204");
+}
+
+#[test]
+fn resnet18_matches_torchvision_from_tensors() {
+    let (input, shape) = load_npy("inputs.npy");
+    let (expected, _) = load_npy("resnet18_seed7.npy");
+    let mut e = engine("resnet18");
+    let got = e.embed_nchw(&input, shape[0], shape[2], shape[3]).unwrap();
+    assert_matches(&got, &expected, 512, TENSOR_MAX_REL, TENSOR_MIN_COSINE, "resnet18");
+}
+
+#[test]
+fn png_preprocessing_reproduces_torchvision_exactly() {
+    let (input, _) = load_npy("inputs.npy");
+    let per = 3 * 224 * 224;
+    for (i, name) in IMAGES.iter().enumerate().filter(|(_, n)| n.ends_with(".png")) {
+        let img = preprocess::load(&fixture(&format!("images/{name}"))).unwrap();
+        let ours = Preprocess::default().tensor(&img).unwrap();
+        let theirs = &input[i * per..(i + 1) * per];
+        let max_abs = ours.iter().zip(theirs).fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+        eprintln!("{name}: max |ours - torchvision| = {max_abs:.3e}");
+        assert!(max_abs <= PNG_TENSOR_MAX_ABS, "{name}: preprocessing differs by {max_abs}");
+    }
+}
+
+#[test]
+fn whole_image_path_matches_torchvision() {
+    let (expected, _) = load_npy("resnet34_seed7.npy");
+    let mut e = engine("resnet34");
+    for (i, name) in IMAGES.iter().enumerate() {
+        let img = preprocess::load(&fixture(&format!("images/{name}"))).unwrap();
+        let tensor = Preprocess::default().tensor(&img).unwrap();
+        let got = e.embed_nchw(&tensor, 1, 224, 224).unwrap();
+        let exp = &expected[i * 512..(i + 1) * 512];
+        let (max_rel, min_cos) = if name.ends_with(".jpg") {
+            (JPEG_DESCRIPTOR_MAX_REL, JPEG_DESCRIPTOR_MIN_COSINE)
+        } else {
+            (TENSOR_MAX_REL, TENSOR_MIN_COSINE)
+        };
+        assert_matches(&got, exp, 512, max_rel, min_cos, name);
+    }
+}
