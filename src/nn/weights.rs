@@ -198,3 +198,27 @@ fn check_chain(p: &str, channels: usize, conv1: &ConvHost, conv2: &ConvHost, dow
     }
     Ok(())
 }
+
+/// Prefix of a weights argument that asks for the deterministic synthetic
+/// weights instead of a file: `synthetic:resnet34` or `synthetic:resnet18:SEED`.
+pub const SYNTHETIC_PREFIX: &str = "synthetic:";
+
+/// Loads a backbone from a safetensors path, or from a `synthetic:ARCH[:SEED]`
+/// spec (random but deterministic weights: right for timing and for trying
+/// the pipeline, meaningless as descriptors).
+pub fn load_backbone(spec: &str) -> Result<BackboneWeights> {
+    match spec.strip_prefix(SYNTHETIC_PREFIX) {
+        Some(rest) => {
+            let mut parts = rest.split(':');
+            let arch = parts.next().unwrap_or("");
+            let blocks = super::synthetic::block_counts(arch)
+                .ok_or_else(|| Error::Invalid(format!("unknown synthetic architecture {arch:?} (resnet18 or resnet34)")))?;
+            let seed = match parts.next() {
+                Some(s) => s.parse::<u64>().map_err(|_| Error::Invalid(format!("bad synthetic seed {s:?}")))?,
+                None => 7,
+            };
+            BackboneWeights::from_tensors(&super::synthetic::resnet_state_dict(blocks, seed))
+        }
+        None => BackboneWeights::load(Path::new(spec)),
+    }
+}

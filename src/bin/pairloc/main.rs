@@ -1,1 +1,63 @@
-fn main(){}
+//! The `pairloc` command line: argument parsing and printing only; the work
+//! is library calls.
+
+mod bench;
+mod embed;
+
+use clap::{Args, Parser, Subcommand};
+use pairloc::gpu::Gpu;
+use std::process::ExitCode;
+use std::sync::Arc;
+
+#[derive(Parser)]
+#[command(name = "pairloc", version, about = "Camera relocalization from one RGB photo, on WGSL compute shaders")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the chosen Vulkan adapter, its limits and the kernel variants.
+    Info(DeviceArgs),
+    /// Write one 512-d descriptor per image to a .npy file.
+    Embed(embed::EmbedArgs),
+    /// Time forwards of the descriptor network.
+    Bench(bench::BenchArgs),
+}
+
+#[derive(Args, Clone)]
+pub struct DeviceArgs {
+    /// Use the first Vulkan adapter whose name contains this (case-insensitive);
+    /// default: $PAIRLOC_ADAPTER, else discrete GPU, integrated GPU, CPU.
+    #[arg(long, value_name = "SUBSTRING")]
+    pub adapter: Option<String>,
+}
+
+impl DeviceArgs {
+    pub fn open(&self) -> pairloc::Result<Arc<Gpu>> {
+        Gpu::new(self.adapter.as_deref()).map(Arc::new)
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Info(args) => info(&args),
+        Command::Embed(args) => embed::run(&args),
+        Command::Bench(args) => bench::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn info(args: &DeviceArgs) -> pairloc::Result<()> {
+    let gpu = args.open()?;
+    print!("{}", gpu.describe());
+    Ok(())
+}
