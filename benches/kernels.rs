@@ -1,1 +1,78 @@
-fn main(){}
+//! Kernel benchmarks: every distinct convolution of ResNet34 at 224 x 224
+//! (GFLOP/s) and the whole forward at batch 1 and 8 (images/s), on the adapter
+//! `pairloc` picks (`$PAIRLOC_ADAPTER` to choose, `$PAIRLOC_CONV_VARIANT` to
+//! force a kernel variant). The adapter's name is printed with each group.
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use pairloc::gpu::conv::{ConvGeometry, ConvHost, ConvKernel, ConvLayer, Epilogue};
+use pairloc::gpu::{submit, ActivationShape, Gpu};
+use pairloc::nn::resnet::Engine;
+use pairloc::nn::synthetic;
+use pairloc::nn::weights::BackboneWeights;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// (name, in channels, out channels, kernel, stride, input side)
+const RESNET34_CONVS: [(&str, usize, usize, usize, usize, usize); 11] = [
+    ("conv1 7x7/2 3-64 @224", 3, 64, 7, 2, 224),
+    ("layer1 3x3 64-64 @56", 64, 64, 3, 1, 56),
+    ("layer2.0 3x3/2 64-128 @56", 64, 128, 3, 2, 56),
+    ("layer2 3x3 128-128 @28", 128, 128, 3, 1, 28),
+    ("layer2 down 1x1/2 64-128 @56", 64, 128, 1, 2, 56),
+    ("layer3.0 3x3/2 128-256 @28", 128, 256, 3, 2, 28),
+    ("layer3 3x3 256-256 @14", 256, 256, 3, 1, 14),
+    ("layer3 down 1x1/2 128-256 @28", 128, 256, 1, 2, 28),
+    ("layer4.0 3x3/2 256-512 @14", 256, 512, 3, 2, 14),
+    ("layer4 3x3 512-512 @7", 512, 512, 3, 1, 7),
+    ("layer4 down 1x1/2 256-512 @14", 256, 512, 1, 2, 14),
+];
+
+fn values(len: usize, seed: u64) -> Vec<f32> {
+    let mut rng = synthetic::SplitMix64(seed);
+    (0..len).map(|_| rng.next_signed_unit()).collect()
+}
+
+fn convs(c: &mut Criterion) {
+    let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
+    let kernel = ConvKernel::new(&gpu);
+    let mut group = c.benchmark_group(format!("conv [{} | {}]", gpu.info.name, gpu.conv_variant.name()));
+    group.sample_size(20).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
+    for (name, ci, co, k, stride, side) in RESNET34_CONVS {
+        let geometry = ConvGeometry { in_channels: ci, out_channels: co, kernel: k, stride, pad: k / 2 };
+        let host = ConvHost::from_oihw(geometry, &values(co * ci * k * k, 1), &values(co, 2));
+        let layer = ConvLayer::upload(&gpu, name, &host).unwrap();
+        let shape = ActivationShape { n: 1, h: side, w: side, c: ci };
+        let input = gpu.storage_init("input", &values(shape.padded_len(), 3)).unwrap();
+        let (oh, ow) = geometry.output_size(side, side).unwrap();
+        let out_shape = ActivationShape { n: 1, h: oh, w: ow, c: co };
+        let output = gpu.storage("output", out_shape.bytes()).unwrap();
+        let epilogue = Epilogue { relu: true, residual: None };
+        let (dispatch, _) = kernel.dispatch(&gpu, &layer, (&input, shape), &output, epilogue).unwrap();
+        let flops = 2 * geometry.macs_per_pixel() * (oh * ow) as u64;
+        group.throughput(Throughput::Elements(flops));
+        group.bench_function(format!("{name} (FLOP)"), |b| {
+            b.iter(|| {
+                submit(&gpu, std::slice::from_ref(&dispatch), |_| {});
+                gpu.wait().unwrap();
+            })
+        });
+    }
+    group.finish();
+}
+
+fn forward(c: &mut Criterion) {
+    let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
+    let weights = BackboneWeights::from_tensors(&synthetic::resnet_state_dict([3, 4, 6, 3], 7)).unwrap();
+    let mut engine = Engine::new(gpu.clone(), &weights).unwrap();
+    let mut group = c.benchmark_group(format!("resnet34 forward 224 [{} | {}]", gpu.info.name, gpu.conv_variant.name()));
+    group.sample_size(10).measurement_time(Duration::from_secs(10)).warm_up_time(Duration::from_secs(1));
+    for batch in [1usize, 8] {
+        let input = values(batch * 3 * 224 * 224, 4);
+        group.throughput(Throughput::Elements(batch as u64));
+        group.bench_function(format!("batch {batch} (images)"), |b| b.iter(|| engine.embed_nchw(&input, batch, 224, 224).unwrap()));
+    }
+    group.finish();
+}
+
+criterion_group!(benches, convs, forward);
+criterion_main!(benches);

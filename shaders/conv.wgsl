@@ -31,7 +31,13 @@ const FLAG_RELU: u32 = 1u;
 const FLAG_RESIDUAL: u32 = 2u;
 
 @group(0) @binding(0) var<storage, read> input: array<vec4<f32>>;
-@group(0) @binding(1) var<storage, read> weights: array<vec4<f32>>;
+@group(0) @binding(1) var weight_tex: texture_2d<f32>;
+
+// Weight row k (a K index), vec4 column co4. Texel fetches gather without
+// branches on llvmpipe, where storage loads at a non-constant index loop over lanes.
+fn w(k: u32, co4: u32) -> vec4<f32> {
+    return textureLoad(weight_tex, vec2<u32>(co4, k), 0);
+}
 @group(0) @binding(2) var<storage, read> bias: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> residual: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> output: array<vec4<f32>>;
@@ -117,13 +123,13 @@ fn conv_uniform_input(
             let t1 = tap(m0 + 1u, kh, kw);
             let t2 = tap(m0 + 2u, kh, kw);
             let t3 = tap(m0 + 3u, kh, kw);
-            var w_row = (kh * p.kernel_w + kw) * p.in_c4 * 4u * row_stride + co_read;
+            var k = (kh * p.kernel_w + kw) * p.in_c4 * 4u;
             for (var c = 0u; c < p.in_c4; c++) {
-                let w0 = weights[w_row];
-                let w1 = weights[w_row + row_stride];
-                let w2 = weights[w_row + 2u * row_stride];
-                let w3 = weights[w_row + 3u * row_stride];
-                w_row += 4u * row_stride;
+                let w0 = w(k, co_read);
+                let w1 = w(k + 1u, co_read);
+                let w2 = w(k + 2u, co_read);
+                let w3 = w(k + 3u, co_read);
+                k += 4u;
                 acc0 = mac(acc0, load_input(t0, c), w0, w1, w2, w3);
                 acc1 = mac(acc1, load_input(t1, c), w0, w1, w2, w3);
                 acc2 = mac(acc2, load_input(t2, c), w0, w1, w2, w3);
@@ -184,7 +190,7 @@ fn conv_tiled(
             let k = kv0 * 4u + k_row;
             var value = vec4<f32>(0.0);
             if (k < k_vec4s * 4u && co4 < p.out_c4) {
-                value = weights[k * row_stride + co4];
+                value = w(k, co4);
             }
             tile_b[k_row][local % TILE_CO4] = value;
         }

@@ -1,6 +1,6 @@
 //! Convolution with fused bias, residual add and ReLU (`shaders/conv.wgsl`).
 
-use super::{bind_buffers, split_blocks, ActivationShape, ConvVariant, Dispatch, Gpu};
+use super::{split_blocks, ActivationShape, ConvVariant, Dispatch, Gpu};
 use crate::error::{Error, Result};
 
 /// Geometry of one convolution; channel counts as the model has them.
@@ -72,7 +72,8 @@ impl ConvHost {
 /// A convolution's weights on the device.
 pub struct ConvLayer {
     pub geometry: ConvGeometry,
-    weights: wgpu::Buffer,
+    /// `[K rows][out_c4 vec4 columns]` as an rgba32float texture.
+    weights: wgpu::TextureView,
     bias: wgpu::Buffer,
 }
 
@@ -80,10 +81,38 @@ impl ConvLayer {
     pub fn upload(gpu: &Gpu, name: &str, host: &ConvHost) -> Result<Self> {
         Ok(ConvLayer {
             geometry: host.geometry,
-            weights: gpu.storage_init(name, &host.weights)?,
+            weights: weight_texture(gpu, name, host)?,
             bias: gpu.storage_init(name, &host.bias)?,
         })
     }
+}
+
+fn weight_texture(gpu: &Gpu, name: &str, host: &ConvHost) -> Result<wgpu::TextureView> {
+    let g = host.geometry;
+    let width = padded4(g.out_channels) / 4;
+    let height = g.kernel * g.kernel * padded4(g.in_channels);
+    let max = gpu.limits.max_texture_dimension_2d as usize;
+    if width > max || height > max {
+        return Err(Error::Gpu(format!("`{name}`: a {height} x {width} weight texture exceeds the adapter's {max} texels")));
+    }
+    let size = wgpu::Extent3d { width: width as u32, height: height as u32, depth_or_array_layers: 1 };
+    let texture = gpu.device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(name),
+        size,
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::Rgba32Float,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    });
+    gpu.queue.write_texture(
+        texture.as_image_copy(),
+        bytemuck::cast_slice(&host.weights),
+        wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(width as u32 * 16), rows_per_image: Some(height as u32) },
+        size,
+    );
+    Ok(texture.create_view(&Default::default()))
 }
 
 #[repr(C)]
@@ -122,9 +151,17 @@ pub struct ConvKernel {
 
 impl ConvKernel {
     pub fn new(gpu: &Gpu) -> Self {
-        let module = gpu.shader("conv.wgsl", include_str!("../../shaders/conv.wgsl"));
+        let common = include_str!("../../shaders/conv.wgsl");
+        let module = match gpu.conv_variant {
+            // Subgroup operations only compile where the adapter has them.
+            ConvVariant::Subgroup => {
+                gpu.shader("conv_subgroup.wgsl", &[common, include_str!("../../shaders/conv_subgroup.wgsl")].concat())
+            }
+            _ => gpu.shader("conv.wgsl", common),
+        };
         let entry = match gpu.conv_variant {
             ConvVariant::UniformInput => "conv_uniform_input",
+            ConvVariant::Subgroup => "conv_subgroup",
             ConvVariant::Tiled => "conv_tiled",
         };
         ConvKernel { variant: gpu.conv_variant, pipeline: gpu.pipeline(&module, entry) }
@@ -163,13 +200,28 @@ impl ConvKernel {
         let uniform = gpu.uniform("conv params", &params);
         // Without a residual, the bias stands in for the unused binding.
         let residual = epilogue.residual.unwrap_or(&layer.bias);
-        let bind_group = bind_buffers(gpu, &self.pipeline, &[input, &layer.weights, &layer.bias, residual, output, &uniform]);
+        let bind_group = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("conv"),
+            layout: &self.pipeline.get_bind_group_layout(0),
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: input.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: wgpu::BindingResource::TextureView(&layer.weights) },
+                wgpu::BindGroupEntry { binding: 2, resource: layer.bias.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 3, resource: residual.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 4, resource: output.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 5, resource: uniform.as_entire_binding() },
+            ],
+        });
         let pixels = out_shape.pixels() as u32;
         let co4 = out_shape.c4() as u32;
         let workgroups = match self.variant {
             ConvVariant::UniformInput => {
                 let (y, z) = split_blocks(pixels.div_ceil(4));
                 [co4.div_ceil(16), y, z]
+            }
+            ConvVariant::Subgroup => {
+                let (y, z) = split_blocks(pixels.div_ceil(8));
+                [co4.div_ceil(8), y, z]
             }
             ConvVariant::Tiled => {
                 let (y, z) = split_blocks(pixels.div_ceil(64));

@@ -5,6 +5,9 @@ use crate::error::{Error, Result};
 
 /// Environment variable that selects an adapter by a substring of its name.
 pub const ADAPTER_ENV: &str = "PAIRLOC_ADAPTER";
+/// Environment variable that overrides the convolution variant chosen for
+/// the adapter (for benchmarks and comparisons).
+pub const CONV_VARIANT_ENV: &str = "PAIRLOC_CONV_VARIANT";
 
 /// How the convolution kernels are blocked for this adapter.
 ///
@@ -18,6 +21,9 @@ pub enum ConvVariant {
     /// Lanes over output channels (4 each), 4 output pixels per workgroup held
     /// in registers; input reads are uniform across the workgroup.
     UniformInput,
+    /// 8-lane subgroups: each lane gathers one pixel's inputs and shares them
+    /// by subgroup broadcast; 8 pixels x 32 channels per subgroup.
+    Subgroup,
     /// 64x64 output tile per workgroup, operands staged in workgroup memory.
     Tiled,
 }
@@ -26,15 +32,42 @@ impl ConvVariant {
     pub fn name(&self) -> String {
         match self {
             ConvVariant::UniformInput => "uniform-input (4 px/workgroup, 4 ch/lane)".to_string(),
+            ConvVariant::Subgroup => "subgroup-broadcast (8 px x 32 ch per 8-lane subgroup)".to_string(),
             ConvVariant::Tiled => "workgroup-tiled (64x64 tile, 4x4 per lane)".to_string(),
         }
     }
 
-    /// The variant that suits an adapter of this type.
-    pub fn for_device_type(device_type: wgpu::DeviceType) -> Self {
-        match device_type {
+    /// Parses a variant's short name: `subgroup`, `uniform-input`, `tiled`.
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "uniform-input" => Some(ConvVariant::UniformInput),
+            "tiled" => Some(ConvVariant::Tiled),
+            "subgroup" => Some(ConvVariant::Subgroup),
+            _ => None,
+        }
+    }
+
+    /// The variant that suits an adapter: on CPUs the subgroup kernel where
+    /// subgroups are exactly 8 wide (measured 2.1x faster than uniform-input
+    /// on llvmpipe), on GPUs the tiled one.
+    pub fn for_adapter(info: &wgpu::AdapterInfo, features: wgpu::Features) -> Self {
+        let eight_wide = info.subgroup_min_size == 8 && info.subgroup_max_size == 8;
+        match info.device_type {
+            wgpu::DeviceType::Cpu if eight_wide && features.contains(wgpu::Features::SUBGROUP) => ConvVariant::Subgroup,
             wgpu::DeviceType::Cpu => ConvVariant::UniformInput,
             _ => ConvVariant::Tiled,
+        }
+    }
+
+    /// Whether the adapter can run this variant.
+    pub fn supported(&self, gpu: &Gpu) -> bool {
+        match self {
+            ConvVariant::Subgroup => {
+                gpu.device.features().contains(wgpu::Features::SUBGROUP)
+                    && gpu.info.subgroup_min_size == 8
+                    && gpu.info.subgroup_max_size == 8
+            }
+            _ => true,
         }
     }
 }
@@ -97,7 +130,7 @@ impl Gpu {
         let limits = adapter.limits();
         let desc = wgpu::DeviceDescriptor {
             label: Some("pairloc"),
-            required_features: wgpu::Features::empty(),
+            required_features: adapter.features() & wgpu::Features::SUBGROUP,
             required_limits: limits.clone(),
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,
@@ -105,14 +138,25 @@ impl Gpu {
         };
         let (device, queue) = pollster::block_on(adapter.request_device(&desc))
             .map_err(|e| Error::Device { adapter: info.name.clone(), reason: e.to_string() })?;
-        let conv_variant = ConvVariant::for_device_type(info.device_type);
-        Ok(Gpu { device, queue, info, limits, conv_variant })
+        let conv_variant = match std::env::var(CONV_VARIANT_ENV) {
+            Ok(name) if !name.is_empty() => ConvVariant::parse(&name)
+                .ok_or_else(|| Error::Invalid(format!("${CONV_VARIANT_ENV}={name:?} is not a variant (subgroup, uniform-input, tiled)")))?,
+            _ => ConvVariant::for_adapter(&info, adapter.features()),
+        };
+        let gpu = Gpu { device, queue, info, limits, conv_variant };
+        if !conv_variant.supported(&gpu) {
+            return Err(Error::Invalid(format!("conv variant {} is not supported on {}", conv_variant.name(), gpu.info.name)));
+        }
+        Ok(gpu)
     }
 
-    /// Overrides the convolution variant (tests and benchmarks compare them).
-    pub fn with_conv_variant(mut self, variant: ConvVariant) -> Self {
-        self.conv_variant = variant;
-        self
+    /// Overrides the convolution variant (tests and benchmarks compare them);
+    /// `None` where the adapter cannot run it.
+    pub fn with_conv_variant(mut self, variant: ConvVariant) -> Option<Self> {
+        variant.supported(&self).then(|| {
+            self.conv_variant = variant;
+            self
+        })
     }
 
     /// Human-readable report: adapter, driver, limits that matter, variants.
