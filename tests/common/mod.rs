@@ -32,3 +32,35 @@ pub fn cosine(a: &[f32], b: &[f32]) -> f64 {
     let nb: f64 = b.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
     dot / (na * nb)
 }
+
+/// Writes a state dict as safetensors in the given dtype (f32, f16, bf16).
+pub fn write_safetensors(map: &pairloc::nn::weights::TensorMap, dtype: safetensors::Dtype, path: &std::path::Path) {
+    let mut names: Vec<&String> = map.keys().collect();
+    names.sort();
+    let encoded: Vec<(String, Vec<usize>, Vec<u8>)> = names
+        .into_iter()
+        .map(|name| {
+            let t = &map[name];
+            let bytes: Vec<u8> = match dtype {
+                safetensors::Dtype::F32 => t.data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                safetensors::Dtype::F16 => t.data.iter().flat_map(|v| half::f16::from_f32(*v).to_le_bytes()).collect(),
+                safetensors::Dtype::BF16 => t.data.iter().flat_map(|v| half::bf16::from_f32(*v).to_le_bytes()).collect(),
+                other => panic!("unsupported test dtype {other:?}"),
+            };
+            (name.clone(), t.shape.clone(), bytes)
+        })
+        .collect();
+    let views: Vec<(String, safetensors::tensor::TensorView)> = encoded
+        .iter()
+        .map(|(n, s, b)| (n.clone(), safetensors::tensor::TensorView::new(dtype, s.clone(), b).unwrap()))
+        .collect();
+    safetensors::serialize_to_file(views, &None, path).unwrap();
+}
+
+/// A fresh empty directory under the target dir.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
