@@ -11,6 +11,25 @@
 //!    lavapipe included) and returns a 512-d descriptor per image.
 //!
 //! Weights are torchvision state dicts in safetensors ([`nn::weights`]).
+//!
+//! ```
+//! use pairloc::gpu::Gpu;
+//! use pairloc::nn::{preprocess::{Preprocess, Rgb8}, resnet::Engine, weights::load_backbone};
+//! use std::sync::Arc;
+//!
+//! # fn main() -> pairloc::Result<()> {
+//! // Deterministic stand-in weights; use a safetensors path for real ones.
+//! let weights = load_backbone("synthetic:resnet18")?;
+//! let mut engine = Engine::new(Arc::new(Gpu::new(None)?), &weights)?;
+//! // A 96 x 64 test image, resized to 72 (short side), centre 64 x 64 crop.
+//! let pixels = (0..96 * 64 * 3).map(|i| (i * 7 % 251) as u8).collect();
+//! let image = Rgb8 { width: 96, height: 64, pixels };
+//! let tensor = Preprocess { resize: 72, crop: 64 }.tensor(&image)?;
+//! let descriptor = engine.embed_nchw(&tensor, 1, 64, 64)?;
+//! assert_eq!(descriptor.len(), 512);
+//! # Ok(())
+//! # }
+//! ```
 
 pub mod data;
 pub mod error;
