@@ -43,23 +43,34 @@ fn w(k: u32, co4: u32) -> vec4<f32> {
 @group(0) @binding(4) var<storage, read_write> output: array<vec4<f32>>;
 @group(0) @binding(5) var<uniform> p: Params;
 
-// Where output pixel m reads its input for tap (kh, kw): the vec4 index of
-// channel 0, and whether the tap falls inside the image (else it reads zero
-// padding).
+// The input position an output pixel's kernel window starts at (top-left
+// tap, may lie in the padding), computed once per pixel.
+struct Origin {
+    n: u32,
+    ih: i32,
+    iw: i32,
+}
+
+fn origin(m: u32) -> Origin {
+    let ow = m % p.out_w;
+    let rest = m / p.out_w;
+    let oh = rest % p.out_h;
+    let n = rest / p.out_h;
+    return Origin(n, i32(oh * p.stride) - i32(p.pad), i32(ow * p.stride) - i32(p.pad));
+}
+
+// Where a pixel reads its input for tap (kh, kw): the vec4 index of channel
+// 0, and whether the tap falls inside the image (else it reads zero padding).
 struct Tap {
     base: u32,
     inside: bool,
 }
 
-fn tap(m: u32, kh: u32, kw: u32) -> Tap {
-    let ow = m % p.out_w;
-    let rest = m / p.out_w;
-    let oh = rest % p.out_h;
-    let n = rest / p.out_h;
-    let ih = i32(oh * p.stride + kh) - i32(p.pad);
-    let iw = i32(ow * p.stride + kw) - i32(p.pad);
-    let inside = ih >= 0 && iw >= 0 && ih < i32(p.in_h) && iw < i32(p.in_w) && n < p.batch;
-    let base = select(0u, ((n * p.in_h + u32(ih)) * p.in_w + u32(iw)) * p.in_c4, inside);
+fn tap(o: Origin, kh: u32, kw: u32) -> Tap {
+    let ih = o.ih + i32(kh);
+    let iw = o.iw + i32(kw);
+    let inside = ih >= 0 && iw >= 0 && ih < i32(p.in_h) && iw < i32(p.in_w) && o.n < p.batch;
+    let base = select(0u, ((o.n * p.in_h + u32(ih)) * p.in_w + u32(iw)) * p.in_c4, inside);
     return Tap(base, inside);
 }
 
@@ -117,12 +128,16 @@ fn conv_uniform_input(
     var acc1 = vec4<f32>(0.0);
     var acc2 = vec4<f32>(0.0);
     var acc3 = vec4<f32>(0.0);
+    let o0 = origin(m0);
+    let o1 = origin(m0 + 1u);
+    let o2 = origin(m0 + 2u);
+    let o3 = origin(m0 + 3u);
     for (var kh = 0u; kh < p.kernel_h; kh++) {
         for (var kw = 0u; kw < p.kernel_w; kw++) {
-            let t0 = tap(m0, kh, kw);
-            let t1 = tap(m0 + 1u, kh, kw);
-            let t2 = tap(m0 + 2u, kh, kw);
-            let t3 = tap(m0 + 3u, kh, kw);
+            let t0 = tap(o0, kh, kw);
+            let t1 = tap(o1, kh, kw);
+            let t2 = tap(o2, kh, kw);
+            let t3 = tap(o3, kh, kw);
             var k = (kh * p.kernel_w + kw) * p.in_c4 * 4u;
             for (var c = 0u; c < p.in_c4; c++) {
                 let w0 = w(k, co_read);
@@ -179,7 +194,7 @@ fn conv_tiled(
             if (kv < k_vec4s) {
                 let t = kv / p.in_c4;
                 let c = kv % p.in_c4;
-                value = load_input(tap(m_first + pixel, t / p.kernel_w, t % p.kernel_w), c);
+                value = load_input(tap(origin(m_first + pixel), t / p.kernel_w, t % p.kernel_w), c);
             }
             tile_a[pixel][local % TILE_KV] = value;
         }

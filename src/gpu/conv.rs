@@ -90,7 +90,11 @@ impl ConvLayer {
 fn weight_texture(gpu: &Gpu, name: &str, host: &ConvHost) -> Result<wgpu::TextureView> {
     let g = host.geometry;
     let width = padded4(g.out_channels) / 4;
-    let height = g.kernel * g.kernel * padded4(g.in_channels);
+    // llvmpipe compiles a shader variant per texture "shape class"
+    // (power-of-two sizes or not): one spare row keeps every weight texture
+    // in the same class, so the kernel is compiled once, not three times.
+    let rows = g.kernel * g.kernel * padded4(g.in_channels);
+    let height = if rows.is_power_of_two() { rows + 1 } else { rows };
     let max = gpu.limits.max_texture_dimension_2d as usize;
     if width > max || height > max {
         return Err(Error::Gpu(format!("`{name}`: a {height} x {width} weight texture exceeds the adapter's {max} texels")));
@@ -109,8 +113,8 @@ fn weight_texture(gpu: &Gpu, name: &str, host: &ConvHost) -> Result<wgpu::Textur
     gpu.queue.write_texture(
         texture.as_image_copy(),
         bytemuck::cast_slice(&host.weights),
-        wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(width as u32 * 16), rows_per_image: Some(height as u32) },
-        size,
+        wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(width as u32 * 16), rows_per_image: Some(rows as u32) },
+        wgpu::Extent3d { height: rows as u32, ..size },
     );
     Ok(texture.create_view(&Default::default()))
 }
@@ -131,6 +135,9 @@ struct ConvParams {
     pad: u32,
     flags: u32,
 }
+
+/// Output pixels per workgroup of `conv_subgroup.wgsl`.
+const SUBGROUP_PIXELS: u32 = 24;
 
 const FLAG_RELU: u32 = 1;
 const FLAG_RESIDUAL: u32 = 2;
@@ -220,8 +227,8 @@ impl ConvKernel {
                 [co4.div_ceil(16), y, z]
             }
             ConvVariant::Subgroup => {
-                let (y, z) = split_blocks(pixels.div_ceil(8));
-                [co4.div_ceil(8), y, z]
+                let (x, z) = split_blocks(pixels.div_ceil(SUBGROUP_PIXELS));
+                [x, co4.div_ceil(8), z]
             }
             ConvVariant::Tiled => {
                 let (y, z) = split_blocks(pixels.div_ceil(64));

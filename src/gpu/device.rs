@@ -21,8 +21,8 @@ pub enum ConvVariant {
     /// Lanes over output channels (4 each), 4 output pixels per workgroup held
     /// in registers; input reads are uniform across the workgroup.
     UniformInput,
-    /// 8-lane subgroups: each lane gathers one pixel's inputs and shares them
-    /// by subgroup broadcast; 8 pixels x 32 channels per subgroup.
+    /// 8-lane subgroups: each lane gathers three pixels' inputs and shares
+    /// them by subgroup broadcast; 24 pixels x 32 channels per subgroup.
     Subgroup,
     /// 64x64 output tile per workgroup, operands staged in workgroup memory.
     Tiled,
@@ -32,7 +32,7 @@ impl ConvVariant {
     pub fn name(&self) -> String {
         match self {
             ConvVariant::UniformInput => "uniform-input (4 px/workgroup, 4 ch/lane)".to_string(),
-            ConvVariant::Subgroup => "subgroup-broadcast (8 px x 32 ch per 8-lane subgroup)".to_string(),
+            ConvVariant::Subgroup => "subgroup-broadcast (24 px x 32 ch per 8-lane subgroup)".to_string(),
             ConvVariant::Tiled => "workgroup-tiled (64x64 tile, 4x4 per lane)".to_string(),
         }
     }
