@@ -33,6 +33,8 @@
 
 pub mod data;
 pub mod error;
+pub mod fusion;
+pub mod geometry;
 pub mod gpu;
 pub mod nn;
 
