@@ -16,6 +16,7 @@
 //! take the normalised, sign-aligned quaternion mean (their L1 loop stops
 //! after one pass).
 
+pub mod jsonl;
 pub mod rotation;
 pub mod translation;
 

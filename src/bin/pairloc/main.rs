@@ -3,6 +3,7 @@
 
 mod bench;
 mod embed;
+mod fuse;
 
 use clap::{Args, Parser, Subcommand};
 use pairloc::gpu::Gpu;
@@ -24,6 +25,8 @@ enum Command {
     Embed(embed::EmbedArgs),
     /// Time forwards of the descriptor network.
     Bench(bench::BenchArgs),
+    /// Fuse relative poses to absolute poses (JSON Lines in and out).
+    Fuse(fuse::FuseArgs),
 }
 
 #[derive(Args, Clone)]
@@ -46,6 +49,7 @@ fn main() -> ExitCode {
         Command::Info(args) => info(&args),
         Command::Embed(args) => embed::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Fuse(args) => fuse::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
