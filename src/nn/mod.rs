@@ -1,5 +1,6 @@
 //! The network: weights, the descriptor backbone, preprocessing.
 
+pub mod head;
 pub mod preprocess;
 pub mod resnet;
 pub mod synthetic;

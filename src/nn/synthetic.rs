@@ -96,3 +96,22 @@ pub fn resnet_state_dict(blocks: [usize; 4], seed: u64) -> TensorMap {
     }
     map
 }
+
+/// A head state dict (`head.fc_i`, `head.bn_i`, `head.fc_t`, `head.fc_r`) for
+/// `descriptor_len`-d descriptors and `hidden` units, Kaiming-scaled.
+pub fn head_state_dict(descriptor_len: usize, hidden: usize, seed: u64) -> TensorMap {
+    let mut map = TensorMap::new();
+    let dense = |map: &mut TensorMap, name: &str, out: usize, inp: usize| {
+        let key = format!("{name}.weight");
+        let data = tensor_values(seed, &key, out * inp, (6.0 / inp as f64).sqrt(), 0.0);
+        map.insert(key, HostTensor { shape: vec![out, inp], data });
+        let key = format!("{name}.bias");
+        let data = tensor_values(seed, &key, out, 0.1, 0.0);
+        map.insert(key, HostTensor { shape: vec![out], data });
+    };
+    dense(&mut map, "head.fc_i", hidden, 2 * descriptor_len);
+    dense(&mut map, "head.fc_t", 3, hidden);
+    dense(&mut map, "head.fc_r", 4, hidden);
+    insert_bn(&mut map, seed, "head.bn_i", hidden, false);
+    map
+}

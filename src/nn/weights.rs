@@ -114,13 +114,7 @@ pub struct BackboneWeights {
 
 impl BackboneWeights {
     pub fn load(path: &Path) -> Result<Self> {
-        let map = read_safetensors(path)?;
-        Self::from_tensors(&map).map_err(|e| match e {
-            Error::Tensor { name, reason } => {
-                Error::WeightsFile { path: path.to_path_buf(), reason: format!("tensor `{name}`: {reason}") }
-            }
-            other => other,
-        })
+        load_backbone(&path.to_string_lossy())
     }
 
     /// Builds the backbone from a state dict; the number of blocks per stage
@@ -207,6 +201,29 @@ pub const SYNTHETIC_PREFIX: &str = "synthetic:";
 /// spec (random but deterministic weights: right for timing and for trying
 /// the pipeline, meaningless as descriptors).
 pub fn load_backbone(spec: &str) -> Result<BackboneWeights> {
+    load_model(spec).map(|(backbone, _)| backbone)
+}
+
+/// Backbone and, where the file has `head.*` tensors, the relative-pose head,
+/// from one read of the file. `synthetic:` specs come with a synthetic head.
+pub fn load_model(spec: &str) -> Result<(BackboneWeights, Option<super::head::HeadWeights>)> {
+    use super::head::HeadWeights;
+    let map = read_spec(spec)?;
+    let backbone = BackboneWeights::from_tensors(&map).map_err(|e| in_file(spec, e))?;
+    let head = if HeadWeights::present(&map) { Some(HeadWeights::from_tensors(&map).map_err(|e| in_file(spec, e))?) } else { None };
+    Ok((backbone, head))
+}
+
+fn in_file(spec: &str, e: Error) -> Error {
+    match e {
+        Error::Tensor { name, reason } if !spec.starts_with(SYNTHETIC_PREFIX) => {
+            Error::WeightsFile { path: spec.into(), reason: format!("tensor `{name}`: {reason}") }
+        }
+        other => other,
+    }
+}
+
+fn read_spec(spec: &str) -> Result<TensorMap> {
     match spec.strip_prefix(SYNTHETIC_PREFIX) {
         Some(rest) => {
             let mut parts = rest.split(':');
@@ -217,8 +234,10 @@ pub fn load_backbone(spec: &str) -> Result<BackboneWeights> {
                 Some(s) => s.parse::<u64>().map_err(|_| Error::Invalid(format!("bad synthetic seed {s:?}")))?,
                 None => 7,
             };
-            BackboneWeights::from_tensors(&super::synthetic::resnet_state_dict(blocks, seed))
+            let mut map = super::synthetic::resnet_state_dict(blocks, seed);
+            map.extend(super::synthetic::head_state_dict(512, 1024, seed));
+            Ok(map)
         }
-        None => BackboneWeights::load(Path::new(spec)),
+        None => read_safetensors(Path::new(spec)),
     }
 }
