@@ -37,5 +37,6 @@ pub mod fusion;
 pub mod geometry;
 pub mod gpu;
 pub mod nn;
+pub mod retrieval;
 
 pub use error::{Error, Result};

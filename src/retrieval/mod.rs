@@ -1,0 +1,311 @@
+//! Retrieval on the GPU: the map's descriptors live in device buffers, split
+//! so that no binding exceeds the adapter's limit; a batch of queries is
+//! scored against all of them and only the top N indices and scores come
+//! back (`shaders/topk.wgsl`).
+
+use crate::error::{Error, Result};
+use crate::gpu::{Dispatch, Gpu};
+use std::sync::Arc;
+use wgpu::util::DeviceExt;
+
+/// Largest N the kernel keeps.
+pub const MAX_TOP: usize = 32;
+/// Label meaning "any scene".
+const ANY_LABEL: u32 = u32::MAX;
+const NO_INDEX: u32 = u32::MAX;
+/// Invocations that scan one chunk for one query, at most: enough to fill
+/// any device, few enough that the candidates stay small.
+const MAX_SCAN_INVOCATIONS: usize = 4096;
+/// Rows one invocation scans, at least.
+const MIN_ROWS_PER_INVOCATION: usize = 16;
+const SCAN_WORKGROUP: usize = 64;
+
+/// How the map's descriptors are stored on the device.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Precision {
+    F32,
+    /// Half the memory and bandwidth; scores change by ~1e-3 relative.
+    F16,
+}
+
+/// One query of a search.
+#[derive(Clone, Copy, Debug)]
+pub struct Query<'a> {
+    pub descriptor: &'a [f32],
+    /// Map indices never returned (the query itself when it is in the map).
+    pub exclude: &'a [u32],
+    /// Only map rows with this scene label.
+    pub scene: Option<u32>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    pub index: u32,
+    pub score: f32,
+}
+
+struct Chunk {
+    first_row: usize,
+    rows: usize,
+    descriptors: wgpu::Buffer,
+    labels: wgpu::Buffer,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ScanParams {
+    rows: u32,
+    first_row: u32,
+    d4: u32,
+    top_n: u32,
+    rows_per_invocation: u32,
+    invocations: u32,
+    first_invocation: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct MergeParams {
+    invocations: u32,
+    top_n: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct QueryInfo {
+    label: u32,
+    exclude_offset: u32,
+    exclude_count: u32,
+    _pad: u32,
+}
+
+/// A map of descriptors on the GPU.
+pub struct MapIndex {
+    gpu: Arc<Gpu>,
+    dim: usize,
+    d4: usize,
+    precision: Precision,
+    rows: usize,
+    chunks: Vec<Chunk>,
+    scan: wgpu::ComputePipeline,
+    merge: wgpu::ComputePipeline,
+}
+
+impl MapIndex {
+    /// Uploads `descriptors` (rows of `dim` floats) with optional per-row
+    /// scene labels.
+    pub fn new(gpu: Arc<Gpu>, descriptors: &[f32], dim: usize, labels: Option<&[u32]>, precision: Precision) -> Result<Self> {
+        Self::with_chunk_rows(gpu, descriptors, dim, labels, precision, usize::MAX)
+    }
+
+    /// As [`MapIndex::new`], with at most `max_chunk_rows` rows per device
+    /// buffer (besides the binding limit); tests use it to split small maps.
+    pub fn with_chunk_rows(
+        gpu: Arc<Gpu>,
+        descriptors: &[f32],
+        dim: usize,
+        labels: Option<&[u32]>,
+        precision: Precision,
+        max_chunk_rows: usize,
+    ) -> Result<Self> {
+        if dim == 0 || descriptors.len() % dim != 0 {
+            return Err(Error::Invalid(format!("map holds {} floats, not whole {dim}-d rows", descriptors.len())));
+        }
+        let rows = descriptors.len() / dim;
+        if rows == 0 {
+            return Err(Error::Invalid("the map is empty".into()));
+        }
+        if rows >= NO_INDEX as usize {
+            return Err(Error::Invalid(format!("{rows} map rows is more than 2^32 - 1")));
+        }
+        if let Some(l) = labels {
+            if l.len() != rows {
+                return Err(Error::Invalid(format!("{} scene labels for {rows} map rows", l.len())));
+            }
+            if l.contains(&ANY_LABEL) {
+                return Err(Error::Invalid(format!("scene label {ANY_LABEL} is reserved")));
+            }
+        }
+        if let Some(i) = descriptors.iter().position(|v| !v.is_finite()) {
+            return Err(Error::Invalid(format!("map row {} holds a non-finite value", i / dim)));
+        }
+        // f16 rows are vec2<u32> of 4 halves; f32 rows vec4s: both 4 values.
+        let d4 = dim.div_ceil(4);
+        let row_bytes = match precision {
+            Precision::F32 => d4 * 16,
+            Precision::F16 => d4 * 8,
+        };
+        let limit = gpu.limits.max_storage_buffer_binding_size.min(gpu.limits.max_buffer_size) as usize;
+        let rows_per_chunk = (limit / row_bytes).clamp(1, max_chunk_rows.max(1));
+        let mut chunks = Vec::new();
+        for first_row in (0..rows).step_by(rows_per_chunk) {
+            let n = rows_per_chunk.min(rows - first_row);
+            let bytes = encode_rows(&descriptors[first_row * dim..(first_row + n) * dim], dim, d4, precision);
+            let chunk_labels: Vec<u32> = match labels {
+                Some(l) => l[first_row..first_row + n].to_vec(),
+                None => vec![0; n],
+            };
+            chunks.push(Chunk {
+                first_row,
+                rows: n,
+                descriptors: init_buffer(&gpu, "map descriptors", &bytes),
+                labels: init_buffer(&gpu, "map labels", bytemuck::cast_slice(&chunk_labels)),
+            });
+        }
+        let module = gpu.shader("topk.wgsl", include_str!("../../shaders/topk.wgsl"));
+        let half = [("HALF", if precision == Precision::F16 { 1.0 } else { 0.0 })];
+        let scan = gpu.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("scan"),
+            layout: None,
+            module: &module,
+            entry_point: Some("scan"),
+            compilation_options: wgpu::PipelineCompilationOptions { constants: &half, ..Default::default() },
+            cache: None,
+        });
+        let merge = gpu.pipeline(&module, "merge");
+        Ok(MapIndex { gpu, dim, d4, precision, rows, chunks, scan, merge })
+    }
+
+    pub fn len(&self) -> usize {
+        self.rows
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rows == 0
+    }
+
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// Number of device buffers the map is split into.
+    pub fn chunk_count(&self) -> usize {
+        self.chunks.len()
+    }
+
+    /// Bytes of descriptors read per query.
+    pub fn bytes_per_query(&self) -> u64 {
+        self.chunks.iter().map(|c| c.descriptors.size()).sum()
+    }
+
+    /// The `top_n` best map rows per query by dot product, best first; fewer
+    /// where fewer rows are eligible. One submission for the whole batch.
+    pub fn search(&self, queries: &[Query<'_>], top_n: usize) -> Result<Vec<Vec<Hit>>> {
+        if top_n == 0 || top_n > MAX_TOP {
+            return Err(Error::Invalid(format!("top N must be 1..={MAX_TOP}, got {top_n}")));
+        }
+        if queries.is_empty() {
+            return Ok(Vec::new());
+        }
+        if queries.len() > crate::gpu::MAX_WORKGROUPS_PER_DIM as usize {
+            return Err(Error::Invalid(format!("at most {} queries per search", crate::gpu::MAX_WORKGROUPS_PER_DIM)));
+        }
+        let gpu = &self.gpu;
+        let (query_data, infos, excluded) = self.encode_queries(queries)?;
+        let query_buf = init_buffer(gpu, "queries", bytemuck::cast_slice(&query_data));
+        let info_buf = init_buffer(gpu, "query info", bytemuck::cast_slice(&infos));
+        let excluded_buf = init_buffer(gpu, "excluded", bytemuck::cast_slice(&excluded));
+
+        // Invocation slots per query: each chunk gets its own range.
+        let plans: Vec<(usize, usize)> = self.chunks.iter().map(|c| scan_shape(c.rows)).collect();
+        let invocations: usize = plans.iter().map(|p| p.0).sum();
+        let candidate_bytes = (queries.len() * invocations * top_n * 8) as u64;
+        let candidates = gpu.storage("candidates", candidate_bytes)?;
+        let mut dispatches = Vec::new();
+        let mut first_invocation = 0;
+        for (chunk, &(count, rows_per_invocation)) in self.chunks.iter().zip(&plans) {
+            let params = ScanParams {
+                rows: chunk.rows as u32,
+                first_row: chunk.first_row as u32,
+                d4: self.d4 as u32,
+                top_n: top_n as u32,
+                rows_per_invocation: rows_per_invocation as u32,
+                invocations: invocations as u32,
+                first_invocation: first_invocation as u32,
+                _pad: 0,
+            };
+            let uniform = gpu.uniform("scan params", &params);
+            let bind_group = crate::gpu::bind_buffers(
+                gpu,
+                &self.scan,
+                &[&query_buf, &info_buf, &excluded_buf, &chunk.labels, &candidates, &uniform, &chunk.descriptors, &chunk.descriptors],
+            );
+            let workgroups = [count.div_ceil(SCAN_WORKGROUP) as u32, queries.len() as u32, 1];
+            dispatches.push(Dispatch { pipeline: self.scan.clone(), bind_group, workgroups });
+            first_invocation += count;
+        }
+        let out_len = queries.len() * top_n;
+        let output = gpu.storage("top n", (out_len * 8) as u64)?;
+        let params = MergeParams { invocations: invocations as u32, top_n: top_n as u32, _pad: [0; 2] };
+        let uniform = gpu.uniform("merge params", &params);
+        let bind_group = crate::gpu::bind_buffers(gpu, &self.merge, &[&candidates, &output, &uniform]);
+        dispatches.push(Dispatch { pipeline: self.merge.clone(), bind_group, workgroups: [queries.len() as u32, 1, 1] });
+        let readback = gpu.readback_buffer((out_len * 8) as u64);
+        crate::gpu::submit(gpu, &dispatches, |enc| enc.copy_buffer_to_buffer(&output, 0, &readback, 0, (out_len * 8) as u64));
+        let raw = gpu.read_f32(&readback, out_len * 2)?;
+        Ok(raw
+            .chunks(top_n * 2)
+            .map(|q| {
+                q.chunks(2)
+                    .map(|c| Hit { score: c[0], index: c[1].to_bits() })
+                    .filter(|h| h.index != NO_INDEX)
+                    .collect()
+            })
+            .collect())
+    }
+
+    fn encode_queries(&self, queries: &[Query<'_>]) -> Result<(Vec<f32>, Vec<QueryInfo>, Vec<u32>)> {
+        let mut data = Vec::with_capacity(queries.len() * self.d4 * 4);
+        let mut infos = Vec::with_capacity(queries.len());
+        let mut excluded = vec![NO_INDEX]; // never empty: a binding needs bytes
+        for (i, q) in queries.iter().enumerate() {
+            if q.descriptor.len() != self.dim {
+                return Err(Error::Invalid(format!("query {i} has {} values, the map {}", q.descriptor.len(), self.dim)));
+            }
+            if q.scene == Some(ANY_LABEL) {
+                return Err(Error::Invalid(format!("scene label {ANY_LABEL} is reserved")));
+            }
+            data.extend_from_slice(q.descriptor);
+            data.resize(data.len() + self.d4 * 4 - self.dim, 0.0);
+            infos.push(QueryInfo {
+                label: q.scene.unwrap_or(ANY_LABEL),
+                exclude_offset: excluded.len() as u32,
+                exclude_count: q.exclude.len() as u32,
+                _pad: 0,
+            });
+            excluded.extend_from_slice(q.exclude);
+        }
+        Ok((data, infos, excluded))
+    }
+}
+
+/// (invocations, rows per invocation) for a chunk of `rows`.
+fn scan_shape(rows: usize) -> (usize, usize) {
+    let per = rows.div_ceil(MAX_SCAN_INVOCATIONS).max(MIN_ROWS_PER_INVOCATION);
+    (rows.div_ceil(per), per)
+}
+
+/// Rows padded to whole vec4s, as f32 or as packed f16 pairs.
+fn encode_rows(rows: &[f32], dim: usize, d4: usize, precision: Precision) -> Vec<u8> {
+    let mut out = Vec::with_capacity(rows.len() / dim * d4 * 16);
+    for row in rows.chunks(dim) {
+        let padded = row.iter().copied().chain(std::iter::repeat(0.0)).take(d4 * 4);
+        match precision {
+            Precision::F32 => padded.for_each(|v| out.extend_from_slice(&v.to_le_bytes())),
+            Precision::F16 => padded.for_each(|v| out.extend_from_slice(&half::f16::from_f32(v).to_le_bytes())),
+        }
+    }
+    out
+}
+
+fn init_buffer(gpu: &Gpu, label: &str, bytes: &[u8]) -> wgpu::Buffer {
+    let mut contents = bytes.to_vec();
+    contents.resize(contents.len().max(16).next_multiple_of(16), 0);
+    gpu.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: &contents, usage: wgpu::BufferUsages::STORAGE })
+}
