@@ -9,6 +9,15 @@
 //! 2. [`nn::resnet::Engine`] runs a ResNet34 truncated after global average
 //!    pooling on the GPU (hand-written WGSL through wgpu, any Vulkan device,
 //!    lavapipe included) and returns a 512-d descriptor per image.
+//! 3. [`retrieval::MapIndex`] holds a map's descriptors on the GPU and
+//!    returns the top N map images per query by dot product.
+//! 4. [`nn::head::Head`] predicts the relative pose of each (map image,
+//!    query) pair: a unit quaternion `dR = R_map^T R_query` and the unit
+//!    direction of `C_query - C_map` in the world frame.
+//! 5. [`fusion::fuse`] turns the N relative poses into the query's pose
+//!    (CPU), with inlier counts and spreads as confidence.
+//!
+//! Each stage is usable alone. Pose conventions: [`geometry`].
 //!
 //! Weights are torchvision state dicts in safetensors ([`nn::weights`]).
 //!

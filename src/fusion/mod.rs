@@ -33,6 +33,13 @@ pub struct Neighbour {
     pub relative_translation: Vec3,
 }
 
+impl Neighbour {
+    /// A retrieved map image with the head's prediction for the query.
+    pub fn from_prediction(map_pose: Pose, prediction: &crate::nn::head::RelativePose) -> Self {
+        Neighbour { pose: map_pose, relative_rotation: prediction.rotation, relative_translation: prediction.translation }
+    }
+}
+
 /// Which fusion rules to follow.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Compat {
