@@ -5,6 +5,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use pairloc::gpu::conv::{ConvGeometry, ConvHost, ConvKernel, ConvLayer, Epilogue};
+use pairloc::gpu::winograd::{WinogradKernels, WinogradLayer};
 use pairloc::gpu::{submit, ActivationShape, Gpu};
 use pairloc::nn::resnet::Engine;
 use pairloc::nn::synthetic;
@@ -60,6 +61,48 @@ fn convs(c: &mut Criterion) {
     group.finish();
 }
 
+/// The 3x3 stride-1 layers through Winograd F(2x2, 3x3) (three dispatches),
+/// counted in the direct convolution's FLOP for comparison.
+fn winograd(c: &mut Criterion) {
+    let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
+    if gpu.conv_variant != pairloc::gpu::ConvVariant::Subgroup {
+        eprintln!("winograd: needs the subgroup conv kernel, not {}", gpu.conv_variant.name());
+        return;
+    }
+    let kernel = ConvKernel::new(&gpu);
+    let wk = WinogradKernels::new(&gpu);
+    let mut group = c.benchmark_group(format!("winograd [{}]", gpu.info.name));
+    group.sample_size(20).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
+    for (name, ci, co, k, stride, side) in RESNET34_CONVS.into_iter().filter(|c| c.3 == 3 && c.4 == 1) {
+        let geometry = ConvGeometry { in_channels: ci, out_channels: co, kernel: k, stride, pad: 1 };
+        let host = ConvHost::from_oihw(geometry, &values(co * ci * k * k, 1), &values(co, 2));
+        let layer = WinogradLayer::upload(&gpu, name, &host).unwrap();
+        let shape = ActivationShape { n: 1, h: side, w: side, c: ci };
+        let input = gpu.storage_init("input", &values(shape.padded_len(), 3)).unwrap();
+        let (vb, mb) = layer.scratch_bytes(shape);
+        let (v, m) = (gpu.storage("v", vb).unwrap(), gpu.storage("m", mb).unwrap());
+        let output = gpu.storage("output", ActivationShape { c: co, ..shape }.bytes()).unwrap();
+        let epilogue = Epilogue { relu: true, residual: None };
+        let (dispatches, _) = wk.dispatch(&gpu, &kernel, &layer, (&input, shape), (&v, &m), &output, epilogue).unwrap();
+        group.throughput(Throughput::Elements(2 * geometry.macs_per_pixel() * (side * side) as u64));
+        group.bench_function(format!("{name} (direct-equivalent FLOP)"), |b| {
+            b.iter(|| {
+                submit(&gpu, &dispatches, |_| {});
+                gpu.wait().unwrap();
+            })
+        });
+        for (i, d) in dispatches.iter().enumerate() {
+            group.bench_function(format!("{name} step {i} (direct-equivalent FLOP)"), |b| {
+                b.iter(|| {
+                    submit(&gpu, std::slice::from_ref(d), |_| {});
+                    gpu.wait().unwrap();
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
 fn forward(c: &mut Criterion) {
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     let weights = BackboneWeights::from_tensors(&synthetic::resnet_state_dict([3, 4, 6, 3], 7)).unwrap();
@@ -74,5 +117,5 @@ fn forward(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, convs, forward);
+criterion_group!(benches, convs, winograd, forward);
 criterion_main!(benches);

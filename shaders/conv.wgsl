@@ -25,6 +25,13 @@ struct Params {
     stride: u32,
     pad: u32,
     flags: u32,
+    // Grouped GEMMs (the 16 of a Winograd convolution; subgroup kernel only):
+    // group g reads input at g * group_input_stride, weight rows from
+    // g * kernel_h * kernel_w * in_c4 * 4, writes at g * group_output_stride.
+    groups: u32,
+    blocks_per_group: u32,
+    group_input_stride: u32,
+    group_output_stride: u32,
 }
 
 const FLAG_RELU: u32 = 1u;
@@ -85,11 +92,15 @@ fn mac(acc: vec4<f32>, x: vec4<f32>, w0: vec4<f32>, w1: vec4<f32>, w2: vec4<f32>
 }
 
 fn store(m: u32, co4: u32, acc: vec4<f32>) {
+    store_at(0u, m, co4, acc);
+}
+
+fn store_at(offset: u32, m: u32, co4: u32, acc: vec4<f32>) {
     let npix = p.batch * p.out_h * p.out_w;
     if (m >= npix || co4 >= p.out_c4) {
         return;
     }
-    let index = m * p.out_c4 + co4;
+    let index = offset + m * p.out_c4 + co4;
     var v = acc + bias[co4];
     if ((p.flags & FLAG_RESIDUAL) != 0u) {
         v = v + residual[index];

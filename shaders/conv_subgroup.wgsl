@@ -23,7 +23,14 @@ fn conv_subgroup(
 ) {
     let co4 = wg.y * SUBGROUP_WIDTH + lane;
     let co_read = min(co4, p.out_c4 - 1u);
-    let m0 = (wg.z * nwg.x + wg.x) * SUBGROUP_PIXELS;
+    let flat = wg.z * nwg.x + wg.x;
+    let group = flat / p.blocks_per_group;
+    if (group >= p.groups) {
+        return; // the overhang of the x/z split, whole workgroups
+    }
+    let m0 = (flat % p.blocks_per_group) * SUBGROUP_PIXELS;
+    let in_off = group * p.group_input_stride;
+    let k_group = group * p.kernel_h * p.kernel_w * p.in_c4 * 4u;
     let o0 = origin(m0 + 0u + lane);
     let o1 = origin(m0 + 8u + lane);
     let o2 = origin(m0 + 16u + lane);
@@ -56,11 +63,11 @@ fn conv_subgroup(
             let t0 = tap(o0, kh, kw);
             let t1 = tap(o1, kh, kw);
             let t2 = tap(o2, kh, kw);
-            var k = (kh * p.kernel_w + kw) * p.in_c4 * 4u;
+            var k = k_group + (kh * p.kernel_w + kw) * p.in_c4 * 4u;
             for (var c = 0u; c < p.in_c4; c++) {
-                let x0 = load_input(t0, c);
-                let x1 = load_input(t1, c);
-                let x2 = load_input(t2, c);
+                let x0 = load_input(t0, in_off + c);
+                let x1 = load_input(t1, in_off + c);
+                let x2 = load_input(t2, in_off + c);
                 let w0 = w(k, co_read);
                 let w1 = w(k + 1u, co_read);
                 let w2 = w(k + 2u, co_read);
@@ -93,28 +100,29 @@ fn conv_subgroup(
             }
         }
     }
-    store(m0 + 0u, co4, acc0);
-    store(m0 + 1u, co4, acc1);
-    store(m0 + 2u, co4, acc2);
-    store(m0 + 3u, co4, acc3);
-    store(m0 + 4u, co4, acc4);
-    store(m0 + 5u, co4, acc5);
-    store(m0 + 6u, co4, acc6);
-    store(m0 + 7u, co4, acc7);
-    store(m0 + 8u, co4, acc8);
-    store(m0 + 9u, co4, acc9);
-    store(m0 + 10u, co4, acc10);
-    store(m0 + 11u, co4, acc11);
-    store(m0 + 12u, co4, acc12);
-    store(m0 + 13u, co4, acc13);
-    store(m0 + 14u, co4, acc14);
-    store(m0 + 15u, co4, acc15);
-    store(m0 + 16u, co4, acc16);
-    store(m0 + 17u, co4, acc17);
-    store(m0 + 18u, co4, acc18);
-    store(m0 + 19u, co4, acc19);
-    store(m0 + 20u, co4, acc20);
-    store(m0 + 21u, co4, acc21);
-    store(m0 + 22u, co4, acc22);
-    store(m0 + 23u, co4, acc23);
+    let out_off = group * p.group_output_stride;
+    store_at(out_off, m0 + 0u, co4, acc0);
+    store_at(out_off, m0 + 1u, co4, acc1);
+    store_at(out_off, m0 + 2u, co4, acc2);
+    store_at(out_off, m0 + 3u, co4, acc3);
+    store_at(out_off, m0 + 4u, co4, acc4);
+    store_at(out_off, m0 + 5u, co4, acc5);
+    store_at(out_off, m0 + 6u, co4, acc6);
+    store_at(out_off, m0 + 7u, co4, acc7);
+    store_at(out_off, m0 + 8u, co4, acc8);
+    store_at(out_off, m0 + 9u, co4, acc9);
+    store_at(out_off, m0 + 10u, co4, acc10);
+    store_at(out_off, m0 + 11u, co4, acc11);
+    store_at(out_off, m0 + 12u, co4, acc12);
+    store_at(out_off, m0 + 13u, co4, acc13);
+    store_at(out_off, m0 + 14u, co4, acc14);
+    store_at(out_off, m0 + 15u, co4, acc15);
+    store_at(out_off, m0 + 16u, co4, acc16);
+    store_at(out_off, m0 + 17u, co4, acc17);
+    store_at(out_off, m0 + 18u, co4, acc18);
+    store_at(out_off, m0 + 19u, co4, acc19);
+    store_at(out_off, m0 + 20u, co4, acc20);
+    store_at(out_off, m0 + 21u, co4, acc21);
+    store_at(out_off, m0 + 22u, co4, acc22);
+    store_at(out_off, m0 + 23u, co4, acc23);
 }

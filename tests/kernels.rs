@@ -213,3 +213,37 @@ fn global_average_pool_odd_sizes() {
         assert!(err <= KERNEL_MAX_REL, "avg pool {n}x{h}x{w}x{c}: {err:.3e}");
     }
 }
+
+#[test]
+fn winograd_matches_the_direct_reference_on_odd_sizes() {
+    use pairloc::gpu::winograd::{WinogradKernels, WinogradLayer};
+    let Some(gpu) = Gpu::new(None).ok().and_then(|g| g.with_conv_variant(ConvVariant::Subgroup)).map(Arc::new) else {
+        eprintln!("no subgroup kernel on this adapter: Winograd is not used here");
+        return;
+    };
+    let (kernel, wk) = (ConvKernel::new(&gpu), WinogradKernels::new(&gpu));
+    // Odd sizes leave partial 2x2 tiles at the right and bottom edges.
+    for (n, h, w, ci, co, seed) in [(2, 7, 9, 5, 7, 80), (1, 14, 14, 64, 70, 81), (3, 1, 3, 4, 4, 82)] {
+        let g = geometry(ci, co, 3, 1, 1);
+        let shape = ActivationShape { n, h, w, c: ci };
+        let out_shape = ActivationShape { c: co, ..shape };
+        let x = random(n * ci * h * w, seed);
+        let wt = random(co * ci * 9, seed + 1);
+        let b = random(co, seed + 2);
+        let r = random(n * co * h * w, seed + 3);
+        let (expected, _) = conv_reference(&x, shape, g, &wt, &b, Some(&r), true);
+        let layer = WinogradLayer::upload(&gpu, "test", &ConvHost::from_oihw(g, &wt, &b)).unwrap();
+        let (vb, mb) = layer.scratch_bytes(shape);
+        let (v, m) = (gpu.storage("v", vb).unwrap(), gpu.storage("m", mb).unwrap());
+        let input = gpu.storage_init("x", &nchw_to_nhwc4(&x, shape)).unwrap();
+        let residual = gpu.storage_init("r", &nchw_to_nhwc4(&r, out_shape)).unwrap();
+        let output = gpu.storage("y", out_shape.bytes()).unwrap();
+        let epilogue = Epilogue { relu: true, residual: Some(&residual) };
+        let (ds, got_shape) = wk.dispatch(&gpu, &kernel, &layer, (&input, shape), (&v, &m), &output, epilogue).unwrap();
+        assert_eq!(got_shape, out_shape);
+        submit(&gpu, &ds, |_| {});
+        let got = nhwc4_to_nchw(&gpu.download(&output, out_shape.padded_len()).unwrap(), out_shape);
+        let err = max_rel_err(&got, &expected);
+        assert!(err <= KERNEL_MAX_REL, "winograd {n}x{h}x{w} {ci}->{co}: max rel err {err:.3e}");
+    }
+}

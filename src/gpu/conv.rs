@@ -42,6 +42,9 @@ pub fn padded4(c: usize) -> usize {
 #[derive(Clone, Debug)]
 pub struct ConvHost {
     pub geometry: ConvGeometry,
+    /// Independent GEMMs sharing the geometry (16 for a Winograd
+    /// convolution), their weights one after another.
+    pub groups: usize,
     pub weights: Vec<f32>,
     pub bias: Vec<f32>,
 }
@@ -54,24 +57,27 @@ impl ConvHost {
         assert_eq!(bias.len(), co, "bias length");
         let (ci4, co4) = (padded4(ci), padded4(co));
         let mut weights = vec![0.0f32; k * k * ci4 * co4];
-        for o in 0..co {
-            for i in 0..ci {
-                for kh in 0..k {
-                    for kw in 0..k {
-                        weights[((kh * k + kw) * ci4 + i) * co4 + o] = weight[((o * ci + i) * k + kh) * k + kw];
+        // Destination order (tap, in, out), so that writes are sequential.
+        for kh in 0..k {
+            for kw in 0..k {
+                for i in 0..ci {
+                    let row = &mut weights[((kh * k + kw) * ci4 + i) * co4..][..co];
+                    for (o, dst) in row.iter_mut().enumerate() {
+                        *dst = weight[((o * ci + i) * k + kh) * k + kw];
                     }
                 }
             }
         }
         let mut padded_bias = vec![0.0f32; co4];
         padded_bias[..co].copy_from_slice(bias);
-        ConvHost { geometry, weights, bias: padded_bias }
+        ConvHost { geometry, groups: 1, weights, bias: padded_bias }
     }
 }
 
 /// A convolution's weights on the device.
 pub struct ConvLayer {
     pub geometry: ConvGeometry,
+    pub groups: usize,
     /// `[K rows][out_c4 vec4 columns]` as an rgba32float texture.
     weights: wgpu::TextureView,
     bias: wgpu::Buffer,
@@ -81,6 +87,7 @@ impl ConvLayer {
     pub fn upload(gpu: &Gpu, name: &str, host: &ConvHost) -> Result<Self> {
         Ok(ConvLayer {
             geometry: host.geometry,
+            groups: host.groups,
             weights: weight_texture(gpu, name, host)?,
             bias: gpu.storage_init(name, &host.bias)?,
         })
@@ -93,7 +100,7 @@ fn weight_texture(gpu: &Gpu, name: &str, host: &ConvHost) -> Result<wgpu::Textur
     // llvmpipe compiles a shader variant per texture "shape class"
     // (power-of-two sizes or not): one spare row keeps every weight texture
     // in the same class, so the kernel is compiled once, not three times.
-    let rows = g.kernel * g.kernel * padded4(g.in_channels);
+    let rows = host.groups * g.kernel * g.kernel * padded4(g.in_channels);
     let height = if rows.is_power_of_two() { rows + 1 } else { rows };
     let max = gpu.limits.max_texture_dimension_2d as usize;
     if width > max || height > max {
@@ -134,6 +141,10 @@ struct ConvParams {
     stride: u32,
     pad: u32,
     flags: u32,
+    groups: u32,
+    blocks_per_group: u32,
+    group_input_stride: u32,
+    group_output_stride: u32,
 }
 
 /// Output pixels per workgroup of `conv_subgroup.wgsl`.
@@ -175,6 +186,8 @@ impl ConvKernel {
     }
 
     /// Records `output = epilogue(conv(input))`; returns the output's shape.
+    /// A grouped layer reads and writes `groups` tensors of the shape, one
+    /// after another.
     pub fn dispatch(
         &self,
         gpu: &Gpu,
@@ -190,6 +203,11 @@ impl ConvKernel {
         }
         let (oh, ow) = g.output_size(shape.h, shape.w)?;
         let out_shape = ActivationShape { n: shape.n, h: oh, w: ow, c: g.out_channels };
+        if layer.groups != 1 && self.variant != ConvVariant::Subgroup {
+            return Err(Error::Invalid("grouped convolutions need the subgroup kernel".into()));
+        }
+        let pixels = out_shape.pixels() as u32;
+        let blocks_per_group = pixels.div_ceil(SUBGROUP_PIXELS);
         let params = ConvParams {
             batch: shape.n as u32,
             in_h: shape.h as u32,
@@ -203,6 +221,10 @@ impl ConvKernel {
             stride: g.stride as u32,
             pad: g.pad as u32,
             flags: if epilogue.relu { FLAG_RELU } else { 0 } | if epilogue.residual.is_some() { FLAG_RESIDUAL } else { 0 },
+            groups: layer.groups as u32,
+            blocks_per_group,
+            group_input_stride: (shape.pixels() * shape.c4()) as u32,
+            group_output_stride: (out_shape.pixels() * out_shape.c4()) as u32,
         };
         let uniform = gpu.uniform("conv params", &params);
         // Without a residual, the bias stands in for the unused binding.
@@ -219,7 +241,6 @@ impl ConvKernel {
                 wgpu::BindGroupEntry { binding: 5, resource: uniform.as_entire_binding() },
             ],
         });
-        let pixels = out_shape.pixels() as u32;
         let co4 = out_shape.c4() as u32;
         let workgroups = match self.variant {
             ConvVariant::UniformInput => {
@@ -227,7 +248,7 @@ impl ConvKernel {
                 [co4.div_ceil(16), y, z]
             }
             ConvVariant::Subgroup => {
-                let (x, z) = split_blocks(pixels.div_ceil(SUBGROUP_PIXELS));
+                let (x, z) = split_blocks(blocks_per_group * layer.groups as u32);
                 [x, co4.div_ceil(8), z]
             }
             ConvVariant::Tiled => {

@@ -5,6 +5,7 @@
 pub mod conv;
 pub mod device;
 pub mod pool;
+pub mod winograd;
 
 pub use device::{ConvVariant, Gpu, ADAPTER_ENV};
 

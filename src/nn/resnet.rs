@@ -5,8 +5,10 @@
 
 use super::weights::{BackboneWeights, BlockWeights};
 use crate::error::{Error, Result};
-use crate::gpu::conv::{ConvKernel, ConvLayer, Epilogue};
+use crate::gpu::conv::{ConvGeometry, ConvHost, ConvKernel, ConvLayer, Epilogue};
 use crate::gpu::pool::{MaxPoolGeometry, PoolKernels};
+use crate::gpu::winograd::{self, WinogradKernels, WinogradLayer};
+use crate::gpu::ConvVariant;
 use crate::gpu::{nchw_to_nhwc4, submit, ActivationShape, Dispatch, Gpu};
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -18,10 +20,28 @@ const MAX_PLANS: usize = 8;
 /// shortcut, output.
 const ACTIVATION_SLOTS: usize = 4;
 
+/// Environment variable: `0` turns the Winograd path off (for comparisons).
+pub const WINOGRAD_ENV: &str = "PAIRLOC_WINOGRAD";
+
+/// A convolution as the adapter runs it.
+enum Layer {
+    Direct(ConvLayer),
+    Winograd(WinogradLayer),
+}
+
+impl Layer {
+    fn geometry(&self) -> ConvGeometry {
+        match self {
+            Layer::Direct(l) => l.geometry,
+            Layer::Winograd(l) => l.geometry,
+        }
+    }
+}
+
 struct BlockLayers {
-    conv1: ConvLayer,
-    conv2: ConvLayer,
-    downsample: Option<ConvLayer>,
+    conv1: Layer,
+    conv2: Layer,
+    downsample: Option<Layer>,
 }
 
 /// Buffers and recorded dispatches for one input shape.
@@ -41,7 +61,8 @@ pub struct Engine {
     gpu: Arc<Gpu>,
     conv: ConvKernel,
     pool: PoolKernels,
-    stem: ConvLayer,
+    winograd: WinogradKernels,
+    stem: Layer,
     stages: Vec<Vec<BlockLayers>>,
     descriptor_len: usize,
     plans: HashMap<(usize, usize, usize), Plan>,
@@ -50,15 +71,42 @@ pub struct Engine {
 impl Engine {
     /// Uploads the (folded) weights and builds the pipelines.
     pub fn new(gpu: Arc<Gpu>, weights: &BackboneWeights) -> Result<Self> {
-        let stem = ConvLayer::upload(&gpu, "conv1", &weights.stem)?;
-        let stages = weights
-            .stages
-            .iter()
-            .enumerate()
-            .map(|(s, blocks)| blocks.iter().enumerate().map(|(b, w)| upload_block(&gpu, s, b, w)).collect())
-            .collect::<Result<Vec<Vec<_>>>>()?;
+        // Winograd's GEMMs use the subgroup kernel's grouped mode.
+        let use_winograd =
+            gpu.conv_variant == ConvVariant::Subgroup && std::env::var(WINOGRAD_ENV).map_or(true, |v| v != "0");
+        let upload = |name: &str, host: &ConvHost| -> Result<Layer> {
+            if use_winograd && winograd::eligible(&host.geometry) {
+                Ok(Layer::Winograd(WinogradLayer::upload(&gpu, name, host)?))
+            } else {
+                Ok(Layer::Direct(ConvLayer::upload(&gpu, name, host)?))
+            }
+        };
+        let stem = upload("conv1", &weights.stem)?;
+        let upload_block = |s: usize, b: usize, w: &BlockWeights| -> Result<BlockLayers> {
+            let p = format!("layer{}.{b}", s + 1);
+            Ok(BlockLayers {
+                conv1: upload(&format!("{p}.conv1"), &w.conv1)?,
+                conv2: upload(&format!("{p}.conv2"), &w.conv2)?,
+                downsample: w.downsample.as_ref().map(|d| upload(&format!("{p}.downsample"), d)).transpose()?,
+            })
+        };
+        // Blocks are laid out (Winograd filter transforms) and uploaded in
+        // parallel: start-up is paid by every command-line run.
+        let stages = std::thread::scope(|scope| {
+            let handles: Vec<Vec<_>> = weights
+                .stages
+                .iter()
+                .enumerate()
+                .map(|(s, blocks)| blocks.iter().enumerate().map(|(b, w)| scope.spawn(move || upload_block(s, b, w))).collect())
+                .collect();
+            handles
+                .into_iter()
+                .map(|stage| stage.into_iter().map(|h| h.join().expect("upload does not panic")).collect::<Result<Vec<_>>>())
+                .collect::<Result<Vec<_>>>()
+        })?;
         Ok(Engine {
             conv: ConvKernel::new(&gpu),
+            winograd: WinogradKernels::new(&gpu),
             pool: PoolKernels::new(&gpu),
             stem,
             stages,
@@ -80,8 +128,8 @@ impl Engine {
     /// Multiply-adds of one forward of one `h` x `w` image (convolutions).
     pub fn macs_per_image(&self, h: usize, w: usize) -> Result<u64> {
         let mut total = 0u64;
-        self.walk_shapes(ActivationShape { n: 1, h, w, c: 3 }, |layer, out| {
-            total += layer.geometry.macs_per_pixel() * (out.h * out.w) as u64;
+        self.walk_shapes(ActivationShape { n: 1, h, w, c: 3 }, |layer, _, out| {
+            total += layer.geometry().macs_per_pixel() * (out.h * out.w) as u64;
         })?;
         Ok(total)
     }
@@ -89,7 +137,9 @@ impl Engine {
     /// The largest batch whose activations fit one storage binding.
     pub fn max_batch(&self, h: usize, w: usize) -> Result<usize> {
         let mut largest = 0u64;
-        self.walk_shapes(ActivationShape { n: 1, h, w, c: 3 }, |_, out| largest = largest.max(out.bytes()))?;
+        self.walk_shapes(ActivationShape { n: 1, h, w, c: 3 }, |layer, input, out| {
+            largest = largest.max(out.bytes()).max(scratch_bytes(layer, input).0).max(scratch_bytes(layer, input).1)
+        })?;
         let limit = self.gpu.limits.max_storage_buffer_binding_size.min(self.gpu.limits.max_buffer_size);
         Ok(((limit / largest.max(1)) as usize).max(1))
     }
@@ -128,35 +178,70 @@ impl Engine {
         Ok(padded.chunks(stride).flat_map(|row| row[..self.descriptor_len].iter().copied()).collect())
     }
 
-    /// Calls `visit` with each convolution and its output shape, in order.
-    fn walk_shapes(&self, input: ActivationShape, mut visit: impl FnMut(&ConvLayer, ActivationShape)) -> Result<()> {
-        let step = |layer: &ConvLayer, s: ActivationShape| -> Result<ActivationShape> {
-            let (h, w) = layer.geometry.output_size(s.h, s.w)?;
-            Ok(ActivationShape { h, w, c: layer.geometry.out_channels, ..s })
+    /// Calls `visit` with each convolution, its input and its output shape,
+    /// in order.
+    fn walk_shapes(&self, input: ActivationShape, mut visit: impl FnMut(&Layer, ActivationShape, ActivationShape)) -> Result<()> {
+        let step = |layer: &Layer, s: ActivationShape| -> Result<ActivationShape> {
+            let g = layer.geometry();
+            let (h, w) = g.output_size(s.h, s.w)?;
+            Ok(ActivationShape { h, w, c: g.out_channels, ..s })
         };
         let mut s = step(&self.stem, input)?;
-        visit(&self.stem, s);
+        visit(&self.stem, input, s);
         let (h, w) = STEM_POOL.output_size(s.h, s.w)?;
         s = ActivationShape { h, w, ..s };
         for block in self.stages.iter().flatten() {
             let hidden = step(&block.conv1, s)?;
-            visit(&block.conv1, hidden);
+            visit(&block.conv1, s, hidden);
             if let Some(d) = &block.downsample {
-                visit(d, step(d, s)?);
+                visit(d, s, step(d, s)?);
             }
-            s = step(&block.conv2, hidden)?;
-            visit(&block.conv2, s);
+            let out = step(&block.conv2, hidden)?;
+            visit(&block.conv2, hidden, out);
+            s = out;
         }
         Ok(())
+    }
+
+    /// Records one convolution, direct or Winograd.
+    fn record(
+        &self,
+        layer: &Layer,
+        input: (&wgpu::Buffer, ActivationShape),
+        scratch: (&wgpu::Buffer, &wgpu::Buffer),
+        output: &wgpu::Buffer,
+        epilogue: Epilogue<'_>,
+        dispatches: &mut Vec<Dispatch>,
+    ) -> Result<ActivationShape> {
+        match layer {
+            Layer::Direct(l) => {
+                let (d, shape) = self.conv.dispatch(&self.gpu, l, input, output, epilogue)?;
+                dispatches.push(d);
+                Ok(shape)
+            }
+            Layer::Winograd(l) => {
+                let (ds, shape) = self.winograd.dispatch(&self.gpu, &self.conv, l, input, scratch, output, epilogue)?;
+                dispatches.extend(ds);
+                Ok(shape)
+            }
+        }
     }
 
     fn build_plan(&self, n: usize, h: usize, w: usize) -> Result<Plan> {
         let gpu = &self.gpu;
         let input_shape = ActivationShape { n, h, w, c: 3 };
-        let mut largest = 0u64;
-        self.walk_shapes(input_shape, |_, out| largest = largest.max(out.bytes()))?;
+        let (mut largest, mut scratch_v, mut scratch_m) = (0u64, 16u64, 16u64);
+        self.walk_shapes(input_shape, |layer, input, out| {
+            largest = largest.max(out.bytes());
+            let (v, m) = scratch_bytes(layer, input);
+            scratch_v = scratch_v.max(v);
+            scratch_m = scratch_m.max(m);
+        })?;
         let input = gpu.storage("input", input_shape.bytes())?;
-        let slots = (0..ACTIVATION_SLOTS).map(|_| gpu.storage("activation", largest)).collect::<Result<Vec<_>>>()?;
+        let mut slots = (0..ACTIVATION_SLOTS).map(|_| gpu.storage("activation", largest)).collect::<Result<Vec<_>>>()?;
+        let v = gpu.storage("winograd input tiles", scratch_v)?;
+        let m = gpu.storage("winograd output tiles", scratch_m)?;
+        let scratch = (&v, &m);
         let mut busy = [false; ACTIVATION_SLOTS];
         let alloc = |busy: &mut [bool; ACTIVATION_SLOTS]| {
             let i = busy.iter().position(|b| !b).expect("a BasicBlock needs at most 4 live activations");
@@ -167,8 +252,7 @@ impl Engine {
         let mut dispatches = Vec::new();
 
         let x = alloc(&mut busy);
-        let (d, shape) = self.conv.dispatch(gpu, &self.stem, (&input, input_shape), &slots[x], relu)?;
-        dispatches.push(d);
+        let shape = self.record(&self.stem, (&input, input_shape), scratch, &slots[x], relu, &mut dispatches)?;
         let pooled = alloc(&mut busy);
         let (d, mut shape) = self.pool.max_pool(gpu, STEM_POOL, (&slots[x], shape), &slots[pooled])?;
         dispatches.push(d);
@@ -177,21 +261,19 @@ impl Engine {
 
         for block in self.stages.iter().flatten() {
             let hidden = alloc(&mut busy);
-            let (d, hidden_shape) = self.conv.dispatch(gpu, &block.conv1, (&slots[x], shape), &slots[hidden], relu)?;
-            dispatches.push(d);
+            let hidden_shape = self.record(&block.conv1, (&slots[x], shape), scratch, &slots[hidden], relu, &mut dispatches)?;
             let shortcut = match &block.downsample {
                 Some(down) => {
                     let s = alloc(&mut busy);
                     let plain = Epilogue { relu: false, residual: None };
-                    dispatches.push(self.conv.dispatch(gpu, down, (&slots[x], shape), &slots[s], plain)?.0);
+                    self.record(down, (&slots[x], shape), scratch, &slots[s], plain, &mut dispatches)?;
                     s
                 }
                 None => x,
             };
             let out = alloc(&mut busy);
             let add = Epilogue { relu: true, residual: Some(&slots[shortcut]) };
-            let (d, out_shape) = self.conv.dispatch(gpu, &block.conv2, (&slots[hidden], hidden_shape), &slots[out], add)?;
-            dispatches.push(d);
+            let out_shape = self.record(&block.conv2, (&slots[hidden], hidden_shape), scratch, &slots[out], add, &mut dispatches)?;
             busy[hidden] = false;
             busy[shortcut] = false;
             busy[x] = false;
@@ -203,15 +285,16 @@ impl Engine {
         let descriptors = gpu.storage("descriptors", (descriptor_floats * 4) as u64)?;
         dispatches.push(self.pool.global_avg_pool(gpu, (&slots[x], shape), &descriptors)?.0);
         let readback = gpu.readback_buffer((descriptor_floats * 4) as u64);
+        slots.extend([v, m]);
         Ok(Plan { input, input_shape, readback, descriptors, descriptor_floats, dispatches, _activations: slots })
     }
 }
 
-fn upload_block(gpu: &Gpu, stage: usize, block: usize, w: &BlockWeights) -> Result<BlockLayers> {
-    let p = format!("layer{}.{block}", stage + 1);
-    Ok(BlockLayers {
-        conv1: ConvLayer::upload(gpu, &format!("{p}.conv1"), &w.conv1)?,
-        conv2: ConvLayer::upload(gpu, &format!("{p}.conv2"), &w.conv2)?,
-        downsample: w.downsample.as_ref().map(|d| ConvLayer::upload(gpu, &format!("{p}.downsample"), d)).transpose()?,
-    })
+/// Winograd scratch (transformed input, GEMM output) a layer needs; zero
+/// for direct convolutions.
+fn scratch_bytes(layer: &Layer, input: ActivationShape) -> (u64, u64) {
+    match layer {
+        Layer::Winograd(l) => l.scratch_bytes(input),
+        Layer::Direct(_) => (0, 0),
+    }
 }

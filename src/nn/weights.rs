@@ -134,25 +134,14 @@ impl BackboneWeights {
             if map.keys().any(|k| k.starts_with(&format!("layer{stage}.")) && k.contains(".conv3.")) {
                 return Err(Error::tensor(&format!("layer{stage}.0.conv3.weight"), "bottleneck blocks (resnet50+) are not supported"));
             }
-            let mut blocks = Vec::new();
-            for b in 0..count {
-                let p = format!("layer{stage}.{b}");
-                let stride = if stage > 1 && b == 0 { 2 } else { 1 };
-                let conv1 = conv_bn(map, &format!("{p}.conv1"), &format!("{p}.bn1"), stride, 1)?;
-                let conv2 = conv_bn(map, &format!("{p}.conv2"), &format!("{p}.bn2"), 1, 1)?;
-                let has_shortcut = map.contains_key(&format!("{p}.downsample.0.weight"));
-                let needs_shortcut = stride != 1 || conv1.geometry.in_channels != conv2.geometry.out_channels;
-                if needs_shortcut && !has_shortcut {
-                    return Err(Error::tensor(&format!("{p}.downsample.0.weight"), "missing"));
-                }
-                let downsample = if has_shortcut {
-                    Some(conv_bn(map, &format!("{p}.downsample.0"), &format!("{p}.downsample.1"), stride, 0)?)
-                } else {
-                    None
-                };
-                check_chain(&p, channels, &conv1, &conv2, downsample.as_ref())?;
-                channels = conv2.geometry.out_channels;
-                blocks.push(BlockWeights { conv1, conv2, downsample });
+            // Blocks fold and lay out independently: one thread each.
+            let blocks = std::thread::scope(|scope| {
+                let handles: Vec<_> = (0..count).map(|b| scope.spawn(move || block(map, stage, b))).collect();
+                handles.into_iter().map(|h| h.join().expect("weight folding does not panic")).collect::<Result<Vec<_>>>()
+            })?;
+            for (b, blk) in blocks.iter().enumerate() {
+                check_chain(&format!("layer{stage}.{b}"), channels, &blk.conv1, &blk.conv2, blk.downsample.as_ref())?;
+                channels = blk.conv2.geometry.out_channels;
             }
             stages.push(blocks);
         }
@@ -168,6 +157,25 @@ impl BackboneWeights {
     pub fn block_counts(&self) -> Vec<usize> {
         self.stages.iter().map(Vec::len).collect()
     }
+}
+
+/// Block `b` of `layer{stage}`, folded.
+fn block(map: &TensorMap, stage: usize, b: usize) -> Result<BlockWeights> {
+    let p = format!("layer{stage}.{b}");
+    let stride = if stage > 1 && b == 0 { 2 } else { 1 };
+    let conv1 = conv_bn(map, &format!("{p}.conv1"), &format!("{p}.bn1"), stride, 1)?;
+    let conv2 = conv_bn(map, &format!("{p}.conv2"), &format!("{p}.bn2"), 1, 1)?;
+    let has_shortcut = map.contains_key(&format!("{p}.downsample.0.weight"));
+    let needs_shortcut = stride != 1 || conv1.geometry.in_channels != conv2.geometry.out_channels;
+    if needs_shortcut && !has_shortcut {
+        return Err(Error::tensor(&format!("{p}.downsample.0.weight"), "missing"));
+    }
+    let downsample = if has_shortcut {
+        Some(conv_bn(map, &format!("{p}.downsample.0"), &format!("{p}.downsample.1"), stride, 0)?)
+    } else {
+        None
+    };
+    Ok(BlockWeights { conv1, conv2, downsample })
 }
 
 fn check_chain(p: &str, channels: usize, conv1: &ConvHost, conv2: &ConvHost, down: Option<&ConvHost>) -> Result<()> {
