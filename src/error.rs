@@ -36,6 +36,9 @@ pub enum Error {
     #[error("image {path}: {reason}")]
     Image { path: PathBuf, reason: String },
 
+    #[error("{path}:{line}: {reason}")]
+    Parse { path: PathBuf, line: usize, reason: String },
+
     #[error("{0}")]
     Invalid(String),
 }
@@ -45,6 +48,9 @@ pub type Result<T> = std::result::Result<T, Error>;
 impl Error {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io { path: path.into(), source }
+    }
+    pub(crate) fn parse(path: impl Into<PathBuf>, line: usize, reason: impl Into<String>) -> Self {
+        Error::Parse { path: path.into(), line, reason: reason.into() }
     }
     pub(crate) fn tensor(name: &str, reason: impl Into<String>) -> Self {
         Error::Tensor { name: name.to_string(), reason: reason.into() }

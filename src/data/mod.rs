@@ -1,3 +1,9 @@
-//! Data formats, one file each.
+//! Data formats, one file each: posed-image datasets (7-Scenes, Cambridge
+//! Landmarks, COLMAP, CSV) and `.npy`.
 
+pub mod cambridge;
+pub mod colmap;
+pub mod csv;
 pub mod npy;
+pub mod poses;
+pub mod seven_scenes;
