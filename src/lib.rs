@@ -40,11 +40,13 @@
 //! # }
 //! ```
 
+pub mod batch;
 pub mod data;
 pub mod error;
 pub mod fusion;
 pub mod geometry;
 pub mod gpu;
+pub mod mapping;
 pub mod nn;
 pub mod retrieval;
 

@@ -4,6 +4,8 @@
 pub mod cambridge;
 pub mod colmap;
 pub mod csv;
+pub mod dataset;
+pub mod map_file;
 pub mod npy;
 pub mod poses;
 pub mod seven_scenes;

@@ -36,6 +36,11 @@ impl HeadWeights {
         map.contains_key(&format!("{HEAD_PREFIX}.fc_i.weight"))
     }
 
+    /// `FC_i` (BN folded) and the joint `FC_t`/`FC_r` layer.
+    pub fn layers(&self) -> [&ConvHost; 2] {
+        [&self.fc_i, &self.fc_out]
+    }
+
     pub fn from_tensors(map: &TensorMap) -> Result<Self> {
         let name = |s: &str| format!("{HEAD_PREFIX}.{s}");
         let shape = shape_of(map, &name("fc_i.weight"))?.to_vec();

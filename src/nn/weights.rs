@@ -249,3 +249,23 @@ fn read_spec(spec: &str) -> Result<TensorMap> {
         None => read_safetensors(Path::new(spec)),
     }
 }
+
+/// A stable fingerprint of a model as loaded (BatchNorm folded): the hash of
+/// every layer's weights and biases in order, as 16 hex digits. Maps record
+/// it and refuse other weights.
+pub fn fingerprint(backbone: &BackboneWeights, head: Option<&super::head::HeadWeights>) -> String {
+    let mut layers: Vec<&ConvHost> = vec![&backbone.stem];
+    for b in backbone.stages.iter().flatten() {
+        layers.extend([&b.conv1, &b.conv2]);
+        layers.extend(b.downsample.as_ref());
+    }
+    if let Some(h) = head {
+        layers.extend(h.layers());
+    }
+    let mut combined = Vec::with_capacity(layers.len() * 16);
+    for l in layers {
+        combined.extend(crate::data::map_file::hash64(bytemuck::cast_slice(&l.weights)).to_le_bytes());
+        combined.extend(crate::data::map_file::hash64(bytemuck::cast_slice(&l.bias)).to_le_bytes());
+    }
+    format!("{:016x}", crate::data::map_file::hash64(&combined))
+}

@@ -3,7 +3,8 @@
 use crate::DeviceArgs;
 use clap::Args;
 use pairloc::data::npy;
-use pairloc::nn::preprocess::{self, Preprocess};
+use pairloc::batch::{embed_files, OnBadImage};
+use pairloc::nn::preprocess::Preprocess;
 use pairloc::nn::resnet::Engine;
 use pairloc::nn::weights::load_backbone;
 use pairloc::{Error, Result};
@@ -58,7 +59,9 @@ pub fn run(args: &EmbedArgs) -> Result<()> {
     let weights = load_backbone(&args.weights)?;
     let mut engine = Engine::new(args.device.open()?, &weights)?;
     let batch = args.batch.max(1);
-    let (rows, kept) = embed_paths(&mut engine, &paths, prep, batch, args.skip_bad)?;
+    let mut report = |path: &std::path::Path, e: &Error| eprintln!("skipped {}: {e}", path.display());
+    let on_bad = if args.skip_bad { OnBadImage::Skip(&mut report) } else { OnBadImage::Fail };
+    let (rows, kept) = embed_files(&mut engine, &paths, prep, batch, on_bad)?;
     npy::write_f32(&args.out, &rows, &[kept.len(), engine.descriptor_len()])?;
     if args.skip_bad {
         let list = args.out.with_extension("rows.txt");
@@ -67,53 +70,4 @@ pub fn run(args: &EmbedArgs) -> Result<()> {
     }
     eprintln!("wrote {} descriptors to {}", kept.len(), args.out.display());
     Ok(())
-}
-
-/// Decodes on a CPU thread while the GPU runs the previous batch.
-fn embed_paths(
-    engine: &mut Engine,
-    paths: &[PathBuf],
-    prep: Preprocess,
-    batch: usize,
-    skip_bad: bool,
-) -> Result<(Vec<f32>, Vec<PathBuf>)> {
-    let (tx, rx) = std::sync::mpsc::sync_channel::<(PathBuf, Result<Vec<f32>>)>(2 * batch);
-    std::thread::scope(|scope| {
-        scope.spawn(move || {
-            for path in paths {
-                let tensor = preprocess::load(path).and_then(|img| prep.tensor(&img));
-                if tx.send((path.clone(), tensor)).is_err() {
-                    return;
-                }
-            }
-        });
-        let mut rows = Vec::new();
-        let mut kept = Vec::new();
-        let mut pending = Vec::new();
-        let mut pending_paths = Vec::new();
-        let side = prep.crop;
-        let mut flush = |pending: &mut Vec<f32>, pending_paths: &mut Vec<PathBuf>| -> Result<()> {
-            if !pending_paths.is_empty() {
-                rows.extend(engine.embed_nchw(pending, pending_paths.len(), side, side)?);
-                kept.append(pending_paths);
-                pending.clear();
-            }
-            Ok(())
-        };
-        for (path, tensor) in rx {
-            match tensor {
-                Ok(t) => {
-                    pending.extend(t);
-                    pending_paths.push(path);
-                    if pending_paths.len() == batch {
-                        flush(&mut pending, &mut pending_paths)?;
-                    }
-                }
-                Err(e) if skip_bad => eprintln!("skipped: {e}"),
-                Err(e) => return Err(e),
-            }
-        }
-        flush(&mut pending, &mut pending_paths)?;
-        Ok((rows, kept))
-    })
 }

@@ -4,6 +4,7 @@
 mod bench;
 mod embed;
 mod fuse;
+mod map;
 
 use clap::{Args, Parser, Subcommand};
 use pairloc::gpu::Gpu;
@@ -27,6 +28,9 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Fuse relative poses to absolute poses (JSON Lines in and out).
     Fuse(fuse::FuseArgs),
+    /// Build, extend and inspect map files.
+    #[command(subcommand)]
+    Map(map::MapCommand),
 }
 
 #[derive(Args, Clone)]
@@ -50,6 +54,7 @@ fn main() -> ExitCode {
         Command::Embed(args) => embed::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Fuse(args) => fuse::run(&args),
+        Command::Map(cmd) => map::run(&cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
