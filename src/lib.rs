@@ -43,11 +43,14 @@
 pub mod batch;
 pub mod data;
 pub mod error;
+pub mod eval;
 pub mod fusion;
 pub mod geometry;
 pub mod gpu;
+pub mod localizer;
 pub mod mapping;
 pub mod nn;
+pub mod plot;
 pub mod retrieval;
 
 pub use error::{Error, Result};

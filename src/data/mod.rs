@@ -8,4 +8,5 @@ pub mod dataset;
 pub mod map_file;
 pub mod npy;
 pub mod poses;
+pub mod results;
 pub mod seven_scenes;

@@ -3,7 +3,9 @@
 
 mod bench;
 mod embed;
+mod eval;
 mod fuse;
+mod localize;
 mod map;
 
 use clap::{Args, Parser, Subcommand};
@@ -28,6 +30,10 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Fuse relative poses to absolute poses (JSON Lines in and out).
     Fuse(fuse::FuseArgs),
+    /// Localize images against a map; results are written as they are computed.
+    Localize(localize::LocalizeArgs),
+    /// Evaluate localization on a dataset split with ground-truth poses.
+    Eval(eval::EvalArgs),
     /// Build, extend and inspect map files.
     #[command(subcommand)]
     Map(map::MapCommand),
@@ -55,6 +61,8 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::run(&args),
         Command::Fuse(args) => fuse::run(&args),
         Command::Map(cmd) => map::run(&cmd),
+        Command::Localize(args) => localize::run(&args),
+        Command::Eval(args) => eval::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

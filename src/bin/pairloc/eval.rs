@@ -1,0 +1,75 @@
+//! `pairloc eval`: localize a dataset's test split against a map and
+//! compare with its poses.
+
+use crate::DeviceArgs;
+use clap::Args;
+use pairloc::data::dataset::{self, Format};
+use pairloc::data::map_file::Map;
+use pairloc::data::seven_scenes::Split;
+use pairloc::eval::{evaluate, table};
+use pairloc::localizer::{Localizer, LocalizerOptions};
+use pairloc::{Error, Result};
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct EvalArgs {
+    #[arg(long)]
+    pub map: PathBuf,
+    #[arg(long)]
+    pub weights: String,
+    /// The dataset with ground-truth poses (any format `map build` reads).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    #[arg(long)]
+    pub format: Option<String>,
+    /// Folder of a COLMAP model's images.
+    #[arg(long)]
+    pub images: Option<PathBuf>,
+    /// Replace retrieval with the map images nearest to the true pose.
+    #[arg(long)]
+    pub oracle: bool,
+    /// Write the report as JSON.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Write cumulative error curves per scene (PNG).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    #[arg(long, default_value_t = 5)]
+    pub top: usize,
+    #[arg(long, default_value_t = 20.0)]
+    pub threshold: f64,
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    #[command(flatten)]
+    pub device: DeviceArgs,
+}
+
+pub fn run(args: &EvalArgs) -> Result<()> {
+    let split = Split::parse(&args.split).ok_or_else(|| Error::Invalid(format!("--split must be train or test, not {:?}", args.split)))?;
+    let format = match &args.format {
+        Some(f) => Some(Format::parse(f).ok_or_else(|| Error::Invalid(format!("unknown --format {f:?}")))?),
+        None => None,
+    };
+    let test = dataset::load(&args.dataset, split, format, args.images.as_deref())?;
+    let mut options = LocalizerOptions { top_n: args.top, ..Default::default() };
+    options.fusion.neighbours = args.top;
+    options.fusion.translation_threshold_deg = args.threshold;
+    options.fusion.rotation_threshold_deg = args.threshold;
+    let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
+    let map_poses: Vec<_> = Map::read(&args.map)?.entries.iter().map(|e| e.pose).collect();
+    let report = evaluate(&mut localizer, &test, &map_poses, args.top, args.oracle, args.batch)?;
+    for s in &report.skipped {
+        eprintln!("skipped unreadable image {s}");
+    }
+    print!("{}", table(&report));
+    if let Some(path) = &args.report {
+        let json = serde_json::to_string_pretty(&report).map_err(|e| Error::Invalid(e.to_string()))?;
+        std::fs::write(path, json).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+    }
+    if let Some(path) = &args.plot {
+        pairloc::plot::cumulative_errors(&report, path)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,168 @@
+//! `pairloc localize`: folders of photos against a map, results as computed.
+
+use crate::DeviceArgs;
+use clap::Args;
+use pairloc::batch::{for_each_batch, OnBadImage};
+use pairloc::data::map_file::Map;
+use pairloc::data::results::{complete_records, format_record, Record, ResultFormat};
+use pairloc::localizer::{Localizer, LocalizerOptions};
+use pairloc::{Error, Result};
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+#[derive(Args)]
+pub struct LocalizeArgs {
+    /// The map file.
+    #[arg(long)]
+    pub map: PathBuf,
+    /// Weights with the relative-pose head, the ones the map was built with.
+    #[arg(long)]
+    pub weights: String,
+    /// Every PNG/JPEG under this folder (recursively, sorted).
+    #[arg(long)]
+    pub dir: Option<PathBuf>,
+    /// A file of image paths, one a line.
+    #[arg(long)]
+    pub list: Option<PathBuf>,
+    /// Results file; written as computed.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// csv, jsonl, tum or colmap (default: from the extension of --out).
+    #[arg(long)]
+    pub format: Option<String>,
+    /// Skip the images already in --out (after an interruption).
+    #[arg(long)]
+    pub resume: bool,
+    /// Neighbours retrieved and fused.
+    #[arg(long, default_value_t = 5)]
+    pub top: usize,
+    /// Fusion threshold for both stages, degrees.
+    #[arg(long, default_value_t = 20.0)]
+    pub threshold: f64,
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    #[command(flatten)]
+    pub device: DeviceArgs,
+    /// Images.
+    pub images: Vec<PathBuf>,
+}
+
+fn is_image(p: &Path) -> bool {
+    matches!(p.extension().map(|e| e.to_string_lossy().to_lowercase()).as_deref(), Some("png" | "jpg" | "jpeg"))
+}
+
+fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    let mut entries: Vec<PathBuf> =
+        std::fs::read_dir(dir).map_err(|e| Error::Invalid(format!("{}: {e}", dir.display())))?.filter_map(|e| e.ok()).map(|e| e.path()).collect();
+    entries.sort();
+    for p in entries {
+        if p.is_dir() {
+            walk(&p, out)?;
+        } else if is_image(&p) {
+            out.push(p);
+        }
+    }
+    Ok(())
+}
+
+pub fn inputs(images: &[PathBuf], dir: Option<&Path>, list: Option<&Path>) -> Result<Vec<PathBuf>> {
+    let mut paths = images.to_vec();
+    if let Some(d) = dir {
+        walk(d, &mut paths)?;
+    }
+    if let Some(l) = list {
+        let text = std::fs::read_to_string(l).map_err(|e| Error::Invalid(format!("{}: {e}", l.display())))?;
+        paths.extend(text.lines().map(str::trim).filter(|s| !s.is_empty() && !s.starts_with('#')).map(PathBuf::from));
+    }
+    if paths.is_empty() {
+        return Err(Error::Invalid("no images given (paths, --dir or --list)".into()));
+    }
+    Ok(paths)
+}
+
+pub fn run(args: &LocalizeArgs) -> Result<()> {
+    let format = match &args.format {
+        Some(f) => ResultFormat::parse(f).ok_or_else(|| Error::Invalid(format!("unknown --format {f:?} (csv, jsonl, tum, colmap)")))?,
+        None => ResultFormat::from_path(&args.out)
+            .ok_or_else(|| Error::Invalid(format!("{}: cannot tell the format from the extension; pass --format", args.out.display())))?,
+    };
+    let all = inputs(&args.images, args.dir.as_deref(), args.list.as_deref())?;
+    let (mut file, done) = open_output(&args.out, format, args.resume)?;
+    let todo: Vec<(usize, PathBuf)> = all.iter().cloned().enumerate().filter(|(_, p)| !done.contains(&p.display().to_string())).collect();
+    let mut options = LocalizerOptions { top_n: args.top, ..Default::default() };
+    options.fusion.neighbours = args.top;
+    options.fusion.translation_threshold_deg = args.threshold;
+    options.fusion.rotation_threshold_deg = args.threshold;
+    let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
+    let map_paths: Vec<String> = Map::read(&args.map)?.entries.iter().map(|e| e.path.display().to_string()).collect();
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    // Ctrl-C: finish the batch in flight, leave whole records only.
+    let _ = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed));
+    let bar = progress_bar(todo.len());
+    let index_of: std::collections::HashMap<&Path, usize> = todo.iter().map(|(i, p)| (p.as_path(), *i)).collect();
+    let paths: Vec<PathBuf> = todo.iter().map(|(_, p)| p.clone()).collect();
+    let (mut written, mut skipped) = (0usize, 0usize);
+    let mut report = |p: &Path, e: &Error| {
+        skipped += 1;
+        bar.suspend(|| eprintln!("skipped {}: {e}", p.display()));
+    };
+    for_each_batch(&paths, localizer.preprocess(), args.batch, OnBadImage::Skip(&mut report), &stop, |tensors, batch| {
+        let results = localizer.localize_tensors(tensors, batch.len())?;
+        let mut text = String::new();
+        for (path, loc) in batch.iter().zip(&results) {
+            let name = path.display().to_string();
+            let record = Record {
+                index: index_of[path.as_path()],
+                image: &name,
+                pose: loc.pose,
+                translation_inliers: loc.fused.translation_inliers,
+                rotation_inliers: loc.fused.rotation_inliers,
+                neighbours: loc.neighbours.iter().map(|h| (map_paths[h.index as usize].clone(), h.score)).collect(),
+            };
+            text.push_str(&format_record(format, &record));
+        }
+        file.write_all(text.as_bytes()).and_then(|_| file.flush()).map_err(|e| Error::Invalid(format!("{}: {e}", args.out.display())))?;
+        written += batch.len();
+        bar.inc(batch.len() as u64);
+        Ok(())
+    })?;
+    bar.finish_and_clear();
+    let interrupted = if stop.load(Ordering::Relaxed) { " (interrupted: run again with --resume)" } else { "" };
+    eprintln!("localized {written} images, skipped {skipped}, {} already done{interrupted}", done.len());
+    Ok(())
+}
+
+/// Opens the output for appending after its whole records (`--resume`), or
+/// creates it with its header.
+fn open_output(path: &Path, format: ResultFormat, resume: bool) -> Result<(std::fs::File, std::collections::HashSet<String>)> {
+    let err = |e: std::io::Error| Error::Invalid(format!("{}: {e}", path.display()));
+    if resume && path.exists() {
+        let text = std::fs::read_to_string(path).map_err(err)?;
+        let (valid, done) = complete_records(format, &text);
+        let file = std::fs::OpenOptions::new().write(true).open(path).map_err(err)?;
+        file.set_len(valid as u64).map_err(err)?;
+        let mut file = std::fs::OpenOptions::new().append(true).open(path).map_err(err)?;
+        if valid == 0 {
+            file.write_all(format.header().as_bytes()).map_err(err)?;
+        }
+        return Ok((file, done));
+    }
+    let mut file = std::fs::File::create(path).map_err(err)?;
+    file.write_all(format.header().as_bytes()).map_err(err)?;
+    Ok((file, Default::default()))
+}
+
+fn progress_bar(len: usize) -> indicatif::ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(len as u64);
+    let style = indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} images, {per_sec}, ETA {eta}")
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+    bar.set_style(style);
+    bar
+}

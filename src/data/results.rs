@@ -1,0 +1,166 @@
+//! Localization results as files: CSV, JSON Lines, a TUM trajectory or a
+//! COLMAP `images.txt`, one record per image, written as computed, each
+//! naming its image so that `--resume` can skip what is done.
+
+use crate::data::poses::{quat_text, to_world_to_camera, vec_text};
+use crate::geometry::{quat_to_wxyz, Pose};
+use std::collections::HashSet;
+use std::path::Path;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResultFormat {
+    /// `image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,neighbours`
+    /// (camera-to-world; neighbours are map paths with scores, `;`-separated).
+    Csv,
+    /// One JSON object per line.
+    Jsonl,
+    /// `timestamp tx ty tz qx qy qz qw` (camera-to-world; the timestamp is
+    /// the image's index in the input), each line after a `# image ...` comment.
+    Tum,
+    /// COLMAP `images.txt` (world-to-camera), each image after a `# image ...` comment.
+    Colmap,
+}
+
+impl ResultFormat {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "csv" => Some(ResultFormat::Csv),
+            "jsonl" | "json" => Some(ResultFormat::Jsonl),
+            "tum" => Some(ResultFormat::Tum),
+            "colmap" => Some(ResultFormat::Colmap),
+            _ => None,
+        }
+    }
+
+    /// By extension: `.csv`, `.jsonl`/`.json`, `.tum`, and `images.txt` or
+    /// `.txt` for COLMAP.
+    pub fn from_path(path: &Path) -> Option<Self> {
+        let ext = path.extension().map(|e| e.to_string_lossy().to_lowercase()).unwrap_or_default();
+        match ext.as_str() {
+            "csv" => Some(ResultFormat::Csv),
+            "jsonl" | "json" => Some(ResultFormat::Jsonl),
+            "tum" => Some(ResultFormat::Tum),
+            "txt" => Some(ResultFormat::Colmap),
+            _ => None,
+        }
+    }
+
+    /// Text at the top of a new file.
+    pub fn header(&self) -> &'static str {
+        match self {
+            ResultFormat::Csv => "image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,neighbours\n",
+            ResultFormat::Jsonl => "",
+            ResultFormat::Tum => "# pairloc localize: timestamp tx ty tz qx qy qz qw (camera-to-world)\n",
+            ResultFormat::Colmap => "# pairloc localize: IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME (world-to-camera)\n",
+        }
+    }
+}
+
+/// One image's result.
+pub struct Record<'a> {
+    /// 0-based position in the input, for TUM timestamps and COLMAP ids.
+    pub index: usize,
+    pub image: &'a str,
+    pub pose: Pose,
+    pub translation_inliers: usize,
+    pub rotation_inliers: usize,
+    /// (map image path, score), best first.
+    pub neighbours: Vec<(String, f32)>,
+}
+
+/// The record's text, ending in a newline, written in one piece.
+pub fn format_record(format: ResultFormat, r: &Record<'_>) -> String {
+    let neighbours = r.neighbours.iter().map(|(p, s)| format!("{p}:{s}")).collect::<Vec<_>>().join(";");
+    match format {
+        ResultFormat::Csv => format!(
+            "{},{},{},{},{},{}\n",
+            r.image.replace(',', "%2C"),
+            quat_text(&r.pose.rotation, ","),
+            vec_text(&r.pose.center, ","),
+            r.translation_inliers,
+            r.rotation_inliers,
+            neighbours.replace(',', "%2C")
+        ),
+        ResultFormat::Jsonl => {
+            let c = r.pose.center;
+            let v = serde_json::json!({
+                "image": r.image,
+                "rotation": quat_to_wxyz(&r.pose.rotation),
+                "position": [c.x, c.y, c.z],
+                "translation_inliers": r.translation_inliers,
+                "rotation_inliers": r.rotation_inliers,
+                "neighbours": r.neighbours.iter().map(|(p, s)| serde_json::json!({"path": p, "score": s})).collect::<Vec<_>>(),
+            });
+            format!("{v}\n")
+        }
+        ResultFormat::Tum => {
+            let q = quat_to_wxyz(&r.pose.rotation);
+            let c = r.pose.center;
+            format!(
+                "# image {} translation_inliers {} rotation_inliers {} neighbours {}\n{} {} {} {} {} {} {} {}\n",
+                r.image, r.translation_inliers, r.rotation_inliers, neighbours, r.index, c.x, c.y, c.z, q[1], q[2], q[3], q[0]
+            )
+        }
+        ResultFormat::Colmap => {
+            let (q, t) = to_world_to_camera(&r.pose);
+            format!(
+                "# image {} translation_inliers {} rotation_inliers {} neighbours {}\n{} {} {} 1 {}\n\n",
+                r.image,
+                r.translation_inliers,
+                r.rotation_inliers,
+                neighbours,
+                r.index + 1,
+                quat_text(&q, " "),
+                vec_text(&t, " "),
+                r.image
+            )
+        }
+    }
+}
+
+/// The part of an existing output that holds whole records (a write cut
+/// short by a crash is dropped), and the images it names.
+pub fn complete_records(format: ResultFormat, text: &str) -> (usize, HashSet<String>) {
+    let mut done = HashSet::new();
+    let mut valid = 0;
+    let mut offset = 0;
+    let lines: Vec<&str> = text.split_inclusive('\n').collect();
+    let mut i = 0;
+    // Header lines are whole records of their own.
+    while i < lines.len() {
+        let line = lines[i];
+        if !line.ends_with('\n') {
+            break;
+        }
+        let per_record = match format {
+            ResultFormat::Csv | ResultFormat::Jsonl => 1,
+            ResultFormat::Tum => 2,
+            ResultFormat::Colmap => 3,
+        };
+        let is_header = (format == ResultFormat::Csv && line.starts_with("image,"))
+            || (matches!(format, ResultFormat::Tum | ResultFormat::Colmap) && line.starts_with("# pairloc"));
+        if is_header {
+            offset += line.len();
+            valid = offset;
+            i += 1;
+            continue;
+        }
+        if i + per_record > lines.len() || !lines[i + per_record - 1].ends_with('\n') {
+            break;
+        }
+        let name = match format {
+            ResultFormat::Csv => line.split(',').next().map(|s| s.replace("%2C", ",")),
+            ResultFormat::Jsonl => serde_json::from_str::<serde_json::Value>(line).ok().and_then(|v| v["image"].as_str().map(str::to_string)),
+            ResultFormat::Tum | ResultFormat::Colmap => line
+                .strip_prefix("# image ")
+                .and_then(|rest| rest.rsplit_once(" translation_inliers "))
+                .map(|(name, _)| name.to_string()),
+        };
+        let Some(name) = name else { break };
+        done.insert(name);
+        offset += lines[i..i + per_record].iter().map(|l| l.len()).sum::<usize>();
+        valid = offset;
+        i += per_record;
+    }
+    (valid, done)
+}

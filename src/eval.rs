@@ -1,0 +1,173 @@
+//! Evaluation against ground truth: per scene and overall, median
+//! translation and rotation errors and recall at 5 cm / 5 deg,
+//! 25 cm / 10 deg and 50 cm / 20 deg, beside the retrieval-only baseline
+//! (the pose of the top-1 neighbour). With `oracle`, retrieval is replaced
+//! by the map images nearest to the true pose (camera-centre distance, ties
+//! by rotation angle), as in the paper's ideal-retrieval experiment.
+
+use crate::batch::{for_each_batch, OnBadImage};
+use crate::data::poses::PosedImage;
+use crate::error::Result;
+use crate::geometry::{rotation_angle_deg, Pose};
+use crate::localizer::Localizer;
+use crate::retrieval::Hit;
+use serde::Serialize;
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+
+/// (metres, degrees) pairs that count as localized.
+pub const RECALL_THRESHOLDS: [(f64, f64); 3] = [(0.05, 5.0), (0.25, 10.0), (0.5, 20.0)];
+
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Recall {
+    pub metres: f64,
+    pub degrees: f64,
+    pub fraction: f64,
+}
+
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct ErrorStats {
+    pub images: usize,
+    pub median_translation_m: f64,
+    pub median_rotation_deg: f64,
+    pub recall: Vec<Recall>,
+}
+
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct SceneReport {
+    pub scene: String,
+    pub pairloc: ErrorStats,
+    pub retrieval_baseline: ErrorStats,
+    /// Per image: (translation m, rotation deg) of pairloc, for the curves.
+    #[serde(skip)]
+    pub errors: Vec<(f64, f64)>,
+}
+
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Report {
+    pub oracle: bool,
+    pub neighbours: usize,
+    pub scenes: Vec<SceneReport>,
+    pub overall: SceneReport,
+    /// Test images that could not be read.
+    pub skipped: Vec<String>,
+}
+
+/// Translation (m) and rotation (deg) error of an estimate.
+pub fn pose_error(estimate: &Pose, truth: &Pose) -> (f64, f64) {
+    ((estimate.center - truth.center).norm(), rotation_angle_deg(&estimate.rotation, &truth.rotation))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+pub fn stats(errors: &[(f64, f64)]) -> ErrorStats {
+    let n = errors.len();
+    ErrorStats {
+        images: n,
+        median_translation_m: median(errors.iter().map(|e| e.0).collect()),
+        median_rotation_deg: median(errors.iter().map(|e| e.1).collect()),
+        recall: RECALL_THRESHOLDS
+            .iter()
+            .map(|&(m, d)| Recall {
+                metres: m,
+                degrees: d,
+                fraction: if n == 0 { 0.0 } else { errors.iter().filter(|e| e.0 <= m && e.1 <= d).count() as f64 / n as f64 },
+            })
+            .collect(),
+    }
+}
+
+/// The `n` map images nearest to `truth`: by camera-centre distance, ties
+/// by rotation angle, then by index.
+pub fn oracle_neighbours(map_poses: &[Pose], truth: &Pose, n: usize) -> Vec<Hit> {
+    let mut order: Vec<(f64, f64, usize)> = map_poses
+        .iter()
+        .enumerate()
+        .map(|(i, p)| ((p.center - truth.center).norm(), rotation_angle_deg(&p.rotation, &truth.rotation), i))
+        .collect();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
+    order.into_iter().take(n).map(|(_, _, i)| Hit { index: i as u32, score: 0.0 }).collect()
+}
+
+/// Localizes every test image and compares with its pose.
+pub fn evaluate(localizer: &mut Localizer, test: &[PosedImage], map_poses: &[Pose], neighbours: usize, oracle: bool, batch: usize) -> Result<Report> {
+    let by_path: HashMap<&std::path::Path, &PosedImage> = test.iter().map(|t| (t.path.as_path(), t)).collect();
+    let paths: Vec<PathBuf> = test.iter().map(|t| t.path.clone()).collect();
+    let mut per_scene: Vec<(String, Vec<(f64, f64)>, Vec<(f64, f64)>)> = Vec::new();
+    let mut skipped = Vec::new();
+    let mut report_bad = |p: &std::path::Path, _: &crate::Error| skipped.push(p.display().to_string());
+    for_each_batch(&paths, localizer.preprocess(), batch, OnBadImage::Skip(&mut report_bad), &AtomicBool::new(false), |tensors, batch_paths| {
+        let truths: Vec<&PosedImage> = batch_paths.iter().map(|p| by_path[p.as_path()]).collect();
+        let results = if oracle {
+            let descriptors = localizer.encode(tensors, batch_paths.len())?;
+            let hits = truths.iter().map(|t| oracle_neighbours(map_poses, &t.pose, neighbours)).collect();
+            localizer.localize_with_neighbours(&descriptors, hits)?
+        } else {
+            localizer.localize_tensors(tensors, batch_paths.len())?
+        };
+        for (truth, loc) in truths.iter().zip(&results) {
+            let ours = pose_error(&loc.pose, &truth.pose);
+            let top = loc.neighbours.first().map(|h| map_poses[h.index as usize]).unwrap_or(loc.pose);
+            let base = pose_error(&top, &truth.pose);
+            let slot = match per_scene.iter().position(|s| s.0 == truth.scene) {
+                Some(i) => i,
+                None => {
+                    per_scene.push((truth.scene.clone(), Vec::new(), Vec::new()));
+                    per_scene.len() - 1
+                }
+            };
+            per_scene[slot].1.push(ours);
+            per_scene[slot].2.push(base);
+        }
+        Ok(())
+    })?;
+    let scene = |name: &str, ours: &[(f64, f64)], base: &[(f64, f64)]| SceneReport {
+        scene: name.to_string(),
+        pairloc: stats(ours),
+        retrieval_baseline: stats(base),
+        errors: ours.to_vec(),
+    };
+    let all_ours: Vec<(f64, f64)> = per_scene.iter().flat_map(|s| s.1.iter().copied()).collect();
+    let all_base: Vec<(f64, f64)> = per_scene.iter().flat_map(|s| s.2.iter().copied()).collect();
+    Ok(Report {
+        oracle,
+        neighbours,
+        scenes: per_scene.iter().map(|(n, o, b)| scene(n, o, b)).collect(),
+        overall: scene("overall", &all_ours, &all_base),
+        skipped,
+    })
+}
+
+/// The per-scene table as text.
+pub fn table(report: &Report) -> String {
+    let mut out = format!(
+        "{:<16} {:>6} | {:>17} {:>20} | {:>17}\n",
+        "scene", "images", "pairloc m / deg", "recall 5/25/50 cm", "top-1 m / deg"
+    );
+    for s in report.scenes.iter().chain(std::iter::once(&report.overall)) {
+        let r = |e: &ErrorStats| e.recall.iter().map(|r| format!("{:.0}%", r.fraction * 100.0)).collect::<Vec<_>>().join("/");
+        out.push_str(&format!(
+            "{:<16} {:>6} | {:>8.3} / {:>6.2} {:>20} | {:>8.3} / {:>6.2}\n",
+            s.scene,
+            s.pairloc.images,
+            s.pairloc.median_translation_m,
+            s.pairloc.median_rotation_deg,
+            r(&s.pairloc),
+            s.retrieval_baseline.median_translation_m,
+            s.retrieval_baseline.median_rotation_deg
+        ));
+    }
+    out
+}
