@@ -1,0 +1,157 @@
+//! End to end on a small dataset in 7-Scenes layout: build a map, localize
+//! the test split, evaluate; results files, bad images, resume.
+
+mod common;
+
+use common::*;
+use pairloc::data::dataset;
+use pairloc::data::map_file::Map;
+use pairloc::data::results::{complete_records, format_record, Record, ResultFormat};
+use pairloc::data::seven_scenes::Split;
+use pairloc::eval::{evaluate, pose_error, stats};
+use pairloc::fusion::{fuse, FusionOptions, Neighbour};
+use pairloc::localizer::{Localizer, LocalizerOptions};
+use pairloc::mapping::add_images;
+use pairloc::nn::resnet::Engine;
+use pairloc::nn::weights::{fingerprint, load_model};
+use std::process::Command;
+
+const WEIGHTS: &str = "synthetic:resnet18";
+
+fn build_map() -> Map {
+    let root = fixture("datasets/seven_scenes");
+    let train = dataset::load(&root, Split::Train, None, None).unwrap();
+    let (backbone, head) = load_model(WEIGHTS).unwrap();
+    let mut map = Map::new(512, &fingerprint(&backbone, head.as_ref()), Default::default());
+    let mut engine = Engine::new(gpu(), &backbone).unwrap();
+    add_images(&mut map, &mut engine, &train, &root, 4, pairloc::batch::OnBadImage::Fail).unwrap();
+    map
+}
+
+#[test]
+fn evaluation_reports_what_the_fusion_gives() {
+    let map = build_map();
+    assert_eq!(map.entries.len(), 6);
+    let (backbone, head) = load_model(WEIGHTS).unwrap();
+    let options = LocalizerOptions::default();
+    let mut localizer = Localizer::new(gpu(), &backbone, head.as_ref().unwrap(), &map, options).unwrap();
+    let test = dataset::load(&fixture("datasets/seven_scenes"), Split::Test, None, None).unwrap();
+    let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
+    let report = evaluate(&mut localizer, &test, &poses, 5, false, 3).unwrap();
+    assert_eq!(report.scenes.iter().map(|s| (s.scene.as_str(), s.pairloc.images)).collect::<Vec<_>>(), vec![("chess", 2), ("fire", 2)]);
+    assert_eq!(report.overall.pairloc.images, 4);
+    // Each image again, one by one: the fusion of its neighbours and
+    // predictions is the pose reported, and the stats are those errors'.
+    let mut errors = Vec::new();
+    for t in &test {
+        let image = pairloc::nn::preprocess::load(&t.path).unwrap();
+        let loc = localizer.localize(&image).unwrap();
+        assert_eq!(loc.neighbours.len(), 5);
+        let neighbours: Vec<Neighbour> =
+            loc.neighbours.iter().zip(&loc.predictions).map(|(h, p)| Neighbour::from_prediction(poses[h.index as usize], p)).collect();
+        let fused = fuse(&neighbours, &FusionOptions::default()).unwrap();
+        assert_eq!(fused.pose, loc.pose);
+        errors.push((t.scene.clone(), pose_error(&loc.pose, &t.pose)));
+    }
+    let chess: Vec<(f64, f64)> = errors.iter().filter(|e| e.0 == "chess").map(|e| e.1).collect();
+    let got = &report.scenes[0].pairloc;
+    let want = stats(&chess);
+    assert!((got.median_translation_m - want.median_translation_m).abs() < 1e-9);
+    assert!((got.median_rotation_deg - want.median_rotation_deg).abs() < 1e-9);
+    assert_eq!(got.recall, want.recall);
+    // Oracle: neighbours are the map images nearest by true pose.
+    let oracle = evaluate(&mut localizer, &test, &poses, 3, true, 4).unwrap();
+    assert!(oracle.oracle && oracle.overall.pairloc.images == 4);
+}
+
+fn pairloc() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_pairloc"))
+}
+
+fn run(args: &[&str]) -> (bool, String) {
+    let out = pairloc().args(args).output().unwrap();
+    (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+#[test]
+fn localize_skips_a_corrupt_image_and_resumes_without_loss_or_duplicates() {
+    let dir = temp_dir("localize_cli");
+    let map = dir.join("m.map");
+    let d = fixture("datasets/seven_scenes");
+    let (ok, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", d.to_str().unwrap(), "--out", map.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    // A folder of 4 test frames and one corrupt file.
+    let photos = dir.join("photos");
+    std::fs::create_dir_all(&photos).unwrap();
+    let test = dataset::load(&d, Split::Test, None, None).unwrap();
+    for (i, t) in test.iter().enumerate() {
+        std::fs::copy(&t.path, photos.join(format!("f{i}.png"))).unwrap();
+    }
+    std::fs::write(photos.join("f9_broken.png"), b"\x89PNG broken").unwrap();
+    let m = map.to_str().unwrap();
+    let p = photos.to_str().unwrap();
+    for format in ["csv", "jsonl", "tum", "colmap"] {
+        let full = dir.join(format!("full.{format}"));
+        let ext_out = full.to_str().unwrap();
+        let (ok, err) = run(&["localize", "--map", m, "--weights", WEIGHTS, "--dir", p, "--out", ext_out, "--format", format, "--batch", "3"]);
+        assert!(ok, "{err}");
+        assert!(err.contains("f9_broken.png") && err.contains("skipped 1"), "{err}");
+        let text = std::fs::read_to_string(&full).unwrap();
+        let (valid, done) = complete_records(ResultFormat::parse(format).unwrap(), &text);
+        assert_eq!((valid, done.len()), (text.len(), 4), "{format}: {text}");
+        // Interrupted mid-write: the last record cut in half.
+        let cut = dir.join(format!("cut.{format}"));
+        let keep = text.len() - text.lines().last().unwrap().len() / 2 - 40.min(text.len() / 3);
+        std::fs::write(&cut, &text.as_bytes()[..keep]).unwrap();
+        let (ok, err) = run(&["localize", "--map", m, "--weights", WEIGHTS, "--dir", p, "--out", cut.to_str().unwrap(), "--format", format, "--resume"]);
+        assert!(ok, "{err}");
+        assert_eq!(std::fs::read_to_string(&cut).unwrap(), text, "{format}: resumed output differs from a full run");
+    }
+}
+
+#[test]
+fn result_records_read_back_as_the_same_pose() {
+    let pose = pairloc::geometry::Pose::new(pairloc::geometry::Rot::from_euler_angles(0.3, -1.1, 2.0), pairloc::geometry::Vec3::new(1.5, -2.0, 0.25));
+    let record = Record { index: 0, image: "a b.png", pose, translation_inliers: 5, rotation_inliers: 4, neighbours: vec![("m/x.png".into(), 0.5)] };
+    let dir = temp_dir("records");
+    let colmap = dir.join("images.txt");
+    std::fs::write(&colmap, [ResultFormat::Colmap.header(), &format_record(ResultFormat::Colmap, &record)].concat()).unwrap();
+    let back = pairloc::data::colmap::read(&colmap, std::path::Path::new(""), "s").unwrap();
+    assert_eq!(back.len(), 1);
+    assert!(back[0].path.ends_with("a b.png"));
+    assert!((back[0].pose.center - pose.center).norm() < 1e-12 && back[0].pose.rotation.angle_to(&pose.rotation) < 1e-12);
+    let tum = format_record(ResultFormat::Tum, &record);
+    let v: Vec<f64> = tum.lines().nth(1).unwrap().split_whitespace().map(|x| x.parse().unwrap()).collect();
+    assert!((pairloc::geometry::Vec3::new(v[1], v[2], v[3]) - pose.center).norm() < 1e-12);
+    let q = pairloc::geometry::quat_from_wxyz([v[7], v[4], v[5], v[6]]).unwrap();
+    assert!(q.angle_to(&pose.rotation) < 1e-12);
+}
+
+#[test]
+fn eval_cli_writes_report_and_plot() {
+    let dir = temp_dir("eval_cli");
+    let map = dir.join("m.map");
+    let d = fixture("datasets/seven_scenes");
+    let (ok, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", d.to_str().unwrap(), "--out", map.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let (report, plot) = (dir.join("r.json"), dir.join("p.png"));
+    let out = pairloc()
+        .args(["eval", "--map", map.to_str().unwrap(), "--weights", WEIGHTS, "--dataset", d.to_str().unwrap()])
+        .args(["--report", report.to_str().unwrap(), "--plot", plot.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("chess") && table.contains("overall"), "{table}");
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let overall = &json["overall"];
+    for field in ["median_translation_m", "median_rotation_deg", "recall"] {
+        assert!(!overall["pairloc"][field].is_null() && !overall["retrieval_baseline"][field].is_null(), "{field}");
+    }
+    assert_eq!(overall["pairloc"]["recall"].as_array().unwrap().len(), 3);
+    let png = std::fs::read(&plot).unwrap();
+    assert_eq!(&png[..4], b"\x89PNG");
+    // A map made with other weights is refused.
+    let out = pairloc().args(["eval", "--map", map.to_str().unwrap(), "--weights", "synthetic:resnet18:3", "--dataset", d.to_str().unwrap()]).output().unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("other weights"));
+}
