@@ -75,5 +75,53 @@ fn fusion(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, retrieval, head, fusion);
+/// Per-frame latency of the real-time API on a 224 x 224 crop of a photo
+/// against a map of 1000 images, with the split by stage printed.
+fn localizer(c: &mut Criterion) {
+    use pairloc::data::map_file::{Map, MapEntry};
+    use pairloc::localizer::{Localizer, LocalizerOptions, StageTimes};
+    let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
+    let (backbone, head) = pairloc::nn::weights::load_model("synthetic:resnet34").unwrap();
+    let mut map = Map::new(512, "bench", Default::default());
+    let mut rng = SplitMix64(9);
+    for i in 0..1000 {
+        let mut f = || rng.next_signed_unit() as f64;
+        let pose = Pose::new(Rot::from_euler_angles(f(), f(), f()), Vec3::new(f(), f(), f()) * 5.0);
+        map.entries.push(MapEntry { path: format!("{i}.png").into(), scene: "s".into(), pose, descriptor: random(512, i) });
+    }
+    let mut loc = Localizer::new(gpu.clone(), &backbone, head.as_ref().unwrap(), &map, LocalizerOptions::default()).unwrap();
+    let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/images/coffee.png")).unwrap();
+    let mut group = c.benchmark_group(format!("localizer per frame [{}]", gpu.info.name));
+    group.sample_size(10).measurement_time(Duration::from_secs(10));
+    let mut totals = StageTimes::default();
+    let (mut decode, mut frames) = (Duration::ZERO, 0u32);
+    group.bench_function("decode + localize (frames)", |b| {
+        b.iter(|| {
+            let t = std::time::Instant::now();
+            let image = pairloc::nn::preprocess::decode(&bytes).unwrap();
+            decode += t.elapsed();
+            let r = loc.localize(&image).unwrap();
+            totals.preprocess += r.times.preprocess;
+            totals.encode += r.times.encode;
+            totals.retrieve += r.times.retrieve;
+            totals.head += r.times.head;
+            totals.fuse += r.times.fuse;
+            frames += 1;
+        })
+    });
+    group.finish();
+    let ms = |d: Duration| d.as_secs_f64() * 1e3 / frames.max(1) as f64;
+    eprintln!(
+        "localizer stages on {} (ms per frame, mean of {frames}): decode {:.2}, preprocess {:.2}, encode {:.2}, retrieve {:.2}, head {:.2}, fuse {:.3}",
+        gpu.info.name,
+        ms(decode),
+        ms(totals.preprocess),
+        ms(totals.encode),
+        ms(totals.retrieve),
+        ms(totals.head),
+        ms(totals.fuse)
+    );
+}
+
+criterion_group!(benches, retrieval, head, fusion, localizer);
 criterion_main!(benches);
