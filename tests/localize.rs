@@ -155,3 +155,32 @@ fn eval_cli_writes_report_and_plot() {
     let out = pairloc().args(["eval", "--map", map.to_str().unwrap(), "--weights", "synthetic:resnet18:3", "--dataset", d.to_str().unwrap()]).output().unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("other weights"));
 }
+
+#[test]
+fn ctrl_c_leaves_a_valid_file_that_resume_completes() {
+    let dir = temp_dir("localize_sigint");
+    let map = dir.join("m.map");
+    let d = fixture("datasets/seven_scenes");
+    let (ok, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", d.to_str().unwrap(), "--out", map.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let photos = dir.join("photos");
+    std::fs::create_dir_all(&photos).unwrap();
+    for i in 0..60 {
+        std::fs::copy(fixture("images/coffee.png"), photos.join(format!("f{i:03}.png"))).unwrap();
+    }
+    let out = dir.join("r.jsonl");
+    let args = ["localize", "--map", map.to_str().unwrap(), "--weights", WEIGHTS, "--dir", photos.to_str().unwrap(), "--out", out.to_str().unwrap(), "--batch", "2"];
+    let child = pairloc().args(args).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(2500));
+    let _ = Command::new("kill").args(["-INT", &child.id().to_string()]).status();
+    let result = child.wait_with_output().unwrap();
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let text = std::fs::read_to_string(&out).unwrap();
+    let (valid, done) = complete_records(ResultFormat::Jsonl, &text);
+    assert_eq!(valid, text.len(), "only whole records after Ctrl-C");
+    let (ok, err) = run(&[&args[..], &["--resume"]].concat());
+    assert!(ok, "{err}");
+    let text = std::fs::read_to_string(&out).unwrap();
+    let (_, all) = complete_records(ResultFormat::Jsonl, &text);
+    assert_eq!((all.len(), text.lines().count()), (60, 60), "every image once (had {} before resuming)", done.len());
+}
