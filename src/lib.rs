@@ -52,5 +52,6 @@ pub mod mapping;
 pub mod nn;
 pub mod plot;
 pub mod retrieval;
+pub mod synth;
 
 pub use error::{Error, Result};

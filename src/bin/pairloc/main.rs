@@ -7,6 +7,7 @@ mod eval;
 mod fuse;
 mod localize;
 mod map;
+mod synth;
 
 use clap::{Args, Parser, Subcommand};
 use pairloc::gpu::Gpu;
@@ -34,6 +35,8 @@ enum Command {
     Localize(localize::LocalizeArgs),
     /// Evaluate localization on a dataset split with ground-truth poses.
     Eval(eval::EvalArgs),
+    /// Render a posed multi-room image set (7-Scenes layout).
+    Synth(synth::SynthArgs),
     /// Build, extend and inspect map files.
     #[command(subcommand)]
     Map(map::MapCommand),
@@ -63,6 +66,7 @@ fn main() -> ExitCode {
         Command::Map(cmd) => map::run(&cmd),
         Command::Localize(args) => localize::run(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Synth(args) => synth::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
