@@ -152,6 +152,12 @@ pub fn add_room(scene: &mut Scene, name: &str, origin: Vec3, size: Vec3, room_se
         scene.quad(*corner, *along, up, Material::Wall, wall_seed + i as f32, id, false);
         scene.markers.push((id, corner + along * 0.5 + up * 0.92));
     }
+    // Skirting boards: a dark band along the floor of every wall.
+    for (i, (corner, along)) in walls.iter().enumerate() {
+        let id = scene.new_object();
+        let inward_i = Vec3::z().cross(&along.normalize()) * 0.005;
+        scene.quad(corner + inward_i, *along, Vec3::new(0.0, 0.0, 0.1), Material::Furniture, 3.0 + i as f32, id, false);
+    }
     // Door on wall 0 and a window on wall 2, 1 cm off the wall.
     let inward = |i: usize| Vec3::z().cross(&walls[i].1.normalize()) * 0.01;
     let door_at = 0.2 + 0.6 * r();
@@ -164,12 +170,14 @@ pub fn add_room(scene: &mut Scene, name: &str, origin: Vec3, size: Vec3, room_se
     // Furniture, posters and shelves from the layout seed.
     let mut lrng = SplitMix64(layout_seed);
     let mut l = move || (lrng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-    for i in 0..(2 + (l() * 3.0) as usize) {
+    // Posters on the side walls (the door and the window have the others),
+    // 2 cm off the wall so that an overlapping one never z-fights.
+    for i in 0..(4 + (l() * 3.0) as usize) {
         let wall = [1, 3][i % 2];
         let (corner, along) = walls[wall];
-        let at = 0.15 + 0.6 * l();
+        let at = 0.1 + 0.7 * (i / 2) as f64 / 3.0 + 0.1 * l();
         let id = scene.new_object();
-        let p = corner + along * at + inward(wall) + Vec3::new(0.0, 0.0, 1.2 + 0.4 * l());
+        let p = corner + along * at + inward(wall) * (2.0 + 0.2 * i as f64) + Vec3::new(0.0, 0.0, 1.2 + 0.4 * l());
         let (pw, ph) = (0.5 + 0.5 * l(), 0.6 + 0.4 * l());
         scene.quad(p, along.normalize() * pw, Vec3::new(0.0, 0.0, ph), Material::Poster, (layout_seed % 997) as f32 + i as f32 * 7.3, id, true);
         scene.markers.push((id, p + along.normalize() * pw * 0.5 + Vec3::new(0.0, 0.0, ph * 0.5)));
@@ -178,6 +186,11 @@ pub fn add_room(scene: &mut Scene, name: &str, origin: Vec3, size: Vec3, room_se
     let sx = o.x + 0.3 + (w - 2.0) * l();
     let shelf_depth = 0.35;
     scene.cuboid(Vec3::new(sx, o.y + d - shelf_depth - 0.02, o.z), Vec3::new(sx + 1.2, o.y + d - 0.02, o.z + 2.0), Material::Furniture, Material::Books, l() as f32 * 90.0);
+    // A low cabinet against the right wall, a second shelf on the left one.
+    let cy = o.y + 0.5 + (d - 2.0) * l();
+    scene.cuboid(Vec3::new(o.x + w - 0.5, cy, o.z), Vec3::new(o.x + w - 0.02, cy + 1.4, o.z + 0.8), Material::Furniture, Material::Furniture, l() as f32 * 70.0);
+    let sy = o.y + 0.5 + (d - 2.0) * l();
+    scene.cuboid(Vec3::new(o.x + 0.02, sy, o.z + 1.0), Vec3::new(o.x + 0.3, sy + 1.1, o.z + 1.9), Material::Furniture, Material::Furniture, l() as f32 * 80.0);
     // Tables and cabinets, a sofa-like block, cylinders (bins, lamps).
     for _ in 0..(2 + (l() * 3.0) as usize) {
         let (bw, bd, bh) = (0.6 + 0.9 * l(), 0.5 + 0.6 * l(), 0.45 + 0.5 * l());
