@@ -29,6 +29,24 @@ pub fn read_safetensors(path: &Path) -> Result<TensorMap> {
     })
 }
 
+/// The preprocessing a model file asks for in its metadata
+/// (`pairloc.resize`, `pairloc.crop`, written by `weights-tools/train.py`).
+pub fn preferred_preprocess(spec: &str) -> Option<super::preprocess::Preprocess> {
+    if spec.starts_with(SYNTHETIC_PREFIX) {
+        return None;
+    }
+    let mut f = std::fs::File::open(spec).ok()?;
+    let mut len = [0u8; 8];
+    std::io::Read::read_exact(&mut f, &mut len).ok()?;
+    let n = u64::from_le_bytes(len).min(100 << 20) as usize;
+    let mut header = vec![0u8; n];
+    std::io::Read::read_exact(&mut f, &mut header).ok()?;
+    let json: serde_json::Value = serde_json::from_slice(&header).ok()?;
+    let meta = &json["__metadata__"];
+    let get = |k: &str| meta[k].as_str()?.parse::<usize>().ok();
+    Some(super::preprocess::Preprocess { resize: get("pairloc.resize")?, crop: get("pairloc.crop")? })
+}
+
 /// As [`read_safetensors`], from bytes in memory.
 pub fn parse_safetensors(bytes: &[u8]) -> Result<TensorMap> {
     let file = safetensors::SafeTensors::deserialize(bytes)

@@ -5,6 +5,7 @@ mod bench;
 mod embed;
 mod eval;
 mod fuse;
+mod head;
 mod localize;
 mod map;
 mod synth;
@@ -35,6 +36,8 @@ enum Command {
     Localize(localize::LocalizeArgs),
     /// Evaluate localization on a dataset split with ground-truth poses.
     Eval(eval::EvalArgs),
+    /// Run the relative-pose head on descriptor pairs (.npy in, .npy out).
+    Head(head::HeadArgs),
     /// Render a posed multi-room image set (7-Scenes layout).
     Synth(synth::SynthArgs),
     /// Build, extend and inspect map files.
@@ -67,6 +70,7 @@ fn main() -> ExitCode {
         Command::Localize(args) => localize::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Synth(args) => synth::run(&args),
+        Command::Head(args) => head::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -9,7 +9,7 @@ use pairloc::data::seven_scenes::Split;
 use pairloc::mapping::{add_images, scene_counts};
 use pairloc::nn::preprocess::Preprocess;
 use pairloc::nn::resnet::Engine;
-use pairloc::nn::weights::{fingerprint, load_model};
+use pairloc::nn::weights::{fingerprint, load_model, preferred_preprocess};
 use pairloc::{Error, Result};
 use std::path::{Path, PathBuf};
 
@@ -61,10 +61,12 @@ pub struct BuildArgs {
     /// The map file to write (atomically).
     #[arg(long)]
     pub out: PathBuf,
-    #[arg(long, default_value_t = 256)]
-    pub resize: usize,
-    #[arg(long, default_value_t = 224)]
-    pub crop: usize,
+    /// Short side after resizing (default: the model's, from its metadata, else 256).
+    #[arg(long)]
+    pub resize: Option<usize>,
+    /// Centre crop (default: the model's, else 224).
+    #[arg(long)]
+    pub crop: Option<usize>,
 }
 
 #[derive(Args)]
@@ -79,7 +81,9 @@ pub struct AddArgs {
 pub fn run(cmd: &MapCommand) -> Result<()> {
     match cmd {
         MapCommand::Build(a) => {
-            let mut map = Map::new(0, "", Preprocess { resize: a.resize, crop: a.crop });
+            let preferred = preferred_preprocess(&a.data.weights).unwrap_or_default();
+            let prep = Preprocess { resize: a.resize.unwrap_or(preferred.resize), crop: a.crop.unwrap_or(preferred.crop) };
+            let mut map = Map::new(0, "", prep);
             let added = encode_into(&mut map, &a.data, None)?;
             map.write(&a.out)?;
             eprintln!("wrote {} ({added} images)", a.out.display());
