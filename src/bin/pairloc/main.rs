@@ -2,6 +2,7 @@
 //! is library calls.
 
 mod bench;
+mod demo;
 mod embed;
 mod eval;
 mod fuse;
@@ -24,6 +25,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The whole system on a synthetic building: render (cached), map, localize, evaluate.
+    Demo(demo::DemoArgs),
     /// Print the chosen Vulkan adapter, its limits and the kernel variants.
     Info(DeviceArgs),
     /// Write one 512-d descriptor per image to a .npy file.
@@ -63,6 +66,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info(args) => info(&args),
+        Command::Demo(args) => demo::run(&args),
         Command::Embed(args) => embed::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Fuse(args) => fuse::run(&args),

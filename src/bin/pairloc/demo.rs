@@ -1,0 +1,77 @@
+//! `pairloc demo`: render the default synthetic building (cached), map its
+//! training sequences with the bundled model, localize its test sequences,
+//! print the per-room table beside the retrieval-only baseline, plot.
+
+use crate::DeviceArgs;
+use clap::Args;
+use pairloc::batch::OnBadImage;
+use pairloc::data::map_file::Map;
+use pairloc::data::seven_scenes::{self, Split};
+use pairloc::eval::{evaluate, table};
+use pairloc::localizer::{Localizer, LocalizerOptions};
+use pairloc::mapping::add_images;
+use pairloc::nn::resnet::Engine;
+use pairloc::nn::weights::{fingerprint, load_model, preferred_preprocess};
+use pairloc::synth::{generate, SynthOptions};
+use pairloc::{Error, Result};
+use std::path::PathBuf;
+
+/// The model trained on `pairloc synth` data (see the README's model card).
+pub const BUNDLED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors");
+
+#[derive(Args)]
+pub struct DemoArgs {
+    /// Weights (default: the bundled model).
+    #[arg(long)]
+    pub weights: Option<String>,
+    /// Where the rendered building is cached (default: ~/.cache/pairloc).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+    /// Cumulative error curves (default: demo-curves.png in the cache).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    #[command(flatten)]
+    pub device: DeviceArgs,
+}
+
+fn cache_dir(args: &DemoArgs) -> PathBuf {
+    if let Some(c) = &args.cache {
+        return c.clone();
+    }
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
+        .unwrap_or_else(|| PathBuf::from("."));
+    base.join("pairloc")
+}
+
+pub fn run(args: &DemoArgs) -> Result<()> {
+    let weights = args.weights.clone().unwrap_or_else(|| BUNDLED_MODEL.to_string());
+    let gpu = args.device.open()?;
+    let options = SynthOptions::default();
+    let building = cache_dir(args).join(format!("synth-{}rooms-{}frames-{}x{}-seed{}", options.rooms, options.frames, options.width, options.height, options.seed));
+    let marker = building.join(".complete");
+    if !marker.exists() {
+        eprintln!("rendering the demo building into {} (once)...", building.display());
+        generate(&gpu, &building, &options, |_, _| {})?;
+        std::fs::write(&marker, "").map_err(|e| Error::Invalid(format!("{}: {e}", marker.display())))?;
+    }
+    let (backbone, head) = load_model(&weights)?;
+    let head = head.ok_or_else(|| Error::Invalid(format!("{weights}: no relative-pose head")))?;
+    let prep = preferred_preprocess(&weights).unwrap_or_default();
+    let train = seven_scenes::read(&building, Split::Train)?;
+    let test = seven_scenes::read(&building, Split::Test)?;
+    eprintln!("mapping {} training frames, localizing {} test frames on {}", train.len(), test.len(), gpu.info.name);
+    let mut map = Map::new(backbone.descriptor_len(), &fingerprint(&backbone, Some(&head)), prep);
+    let mut engine = Engine::new(gpu.clone(), &backbone)?;
+    add_images(&mut map, &mut engine, &train, &building, 8, OnBadImage::Fail)?;
+    drop(engine);
+    let mut localizer = Localizer::new(gpu, &backbone, &head, &map, LocalizerOptions::default())?;
+    let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
+    let report = evaluate(&mut localizer, &test, &poses, 5, false, 8)?;
+    print!("{}", table(&report));
+    let plot = args.plot.clone().unwrap_or_else(|| building.join("demo-curves.png"));
+    pairloc::plot::cumulative_errors(&report, &plot)?;
+    eprintln!("cumulative error curves: {}", plot.display());
+    Ok(())
+}
