@@ -1,13 +1,12 @@
 //! `pairloc eval`: localize a dataset's test split against a map and
 //! compare with its poses.
 
-use crate::DeviceArgs;
+use crate::{DeviceArgs, FusionArgs};
 use clap::Args;
-use pairloc::data::dataset::{self, Format};
+use pairloc::data::dataset;
 use pairloc::data::map_file::Map;
-use pairloc::data::seven_scenes::Split;
 use pairloc::eval::{evaluate, table};
-use pairloc::localizer::{Localizer, LocalizerOptions};
+use pairloc::localizer::Localizer;
 use pairloc::{Error, Result};
 use std::path::PathBuf;
 
@@ -36,10 +35,8 @@ pub struct EvalArgs {
     /// Write cumulative error curves per scene (PNG).
     #[arg(long)]
     pub plot: Option<PathBuf>,
-    #[arg(long, default_value_t = 5)]
-    pub top: usize,
-    #[arg(long, default_value_t = 20.0)]
-    pub threshold: f64,
+    #[command(flatten)]
+    pub fusion: FusionArgs,
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
     #[command(flatten)]
@@ -47,19 +44,12 @@ pub struct EvalArgs {
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
-    let split = Split::parse(&args.split).ok_or_else(|| Error::Invalid(format!("--split must be train or test, not {:?}", args.split)))?;
-    let format = match &args.format {
-        Some(f) => Some(Format::parse(f).ok_or_else(|| Error::Invalid(format!("unknown --format {f:?}")))?),
-        None => None,
-    };
+    let (split, format) = (crate::parse_split(&args.split)?, crate::parse_format(args.format.as_deref())?);
     let test = dataset::load(&args.dataset, split, format, args.images.as_deref())?;
-    let mut options = LocalizerOptions { top_n: args.top, ..Default::default() };
-    options.fusion.neighbours = args.top;
-    options.fusion.translation_threshold_deg = args.threshold;
-    options.fusion.rotation_threshold_deg = args.threshold;
+    let options = args.fusion.options();
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
     let map_poses: Vec<_> = Map::read(&args.map)?.entries.iter().map(|e| e.pose).collect();
-    let report = evaluate(&mut localizer, &test, &map_poses, args.top, args.oracle, args.batch)?;
+    let report = evaluate(&mut localizer, &test, &map_poses, args.fusion.top, args.oracle, args.batch)?;
     for s in &report.skipped {
         eprintln!("skipped unreadable image {s}");
     }

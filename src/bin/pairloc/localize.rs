@@ -1,11 +1,11 @@
 //! `pairloc localize`: folders of photos against a map, results as computed.
 
-use crate::DeviceArgs;
+use crate::{DeviceArgs, FusionArgs};
 use clap::Args;
 use pairloc::batch::{for_each_batch, OnBadImage};
 use pairloc::data::map_file::Map;
 use pairloc::data::results::{complete_records, format_record, Record, ResultFormat};
-use pairloc::localizer::{Localizer, LocalizerOptions};
+use pairloc::localizer::Localizer;
 use pairloc::{Error, Result};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -35,12 +35,8 @@ pub struct LocalizeArgs {
     /// Skip the images already in --out (after an interruption).
     #[arg(long)]
     pub resume: bool,
-    /// Neighbours retrieved and fused.
-    #[arg(long, default_value_t = 5)]
-    pub top: usize,
-    /// Fusion threshold for both stages, degrees.
-    #[arg(long, default_value_t = 20.0)]
-    pub threshold: f64,
+    #[command(flatten)]
+    pub fusion: FusionArgs,
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
     #[command(flatten)]
@@ -91,10 +87,7 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
     let all = inputs(&args.images, args.dir.as_deref(), args.list.as_deref())?;
     let (mut file, done) = open_output(&args.out, format, args.resume)?;
     let todo: Vec<(usize, PathBuf)> = all.iter().cloned().enumerate().filter(|(_, p)| !done.contains(&p.display().to_string())).collect();
-    let mut options = LocalizerOptions { top_n: args.top, ..Default::default() };
-    options.fusion.neighbours = args.top;
-    options.fusion.translation_threshold_deg = args.threshold;
-    options.fusion.rotation_threshold_deg = args.threshold;
+    let options = args.fusion.options();
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
     let map_paths: Vec<String> = Map::read(&args.map)?.entries.iter().map(|e| e.path.display().to_string()).collect();
 

@@ -56,6 +56,40 @@ pub struct DeviceArgs {
     pub adapter: Option<String>,
 }
 
+/// N and the fusion thresholds, for `localize` and `eval`.
+#[derive(Args, Clone)]
+pub struct FusionArgs {
+    /// Neighbours retrieved and fused.
+    #[arg(long, default_value_t = 5)]
+    pub top: usize,
+    /// Fusion threshold for both stages, degrees.
+    #[arg(long, default_value_t = 20.0)]
+    pub threshold: f64,
+}
+
+impl FusionArgs {
+    pub fn options(&self) -> pairloc::localizer::LocalizerOptions {
+        let mut options = pairloc::localizer::LocalizerOptions { top_n: self.top, ..Default::default() };
+        options.fusion.neighbours = self.top;
+        options.fusion.translation_threshold_deg = self.threshold;
+        options.fusion.rotation_threshold_deg = self.threshold;
+        options
+    }
+}
+
+/// `--split` and `--format` values.
+pub fn parse_split(s: &str) -> pairloc::Result<pairloc::data::seven_scenes::Split> {
+    pairloc::data::seven_scenes::Split::parse(s).ok_or_else(|| pairloc::Error::Invalid(format!("--split must be train or test, not {s:?}")))
+}
+
+pub fn parse_format(s: Option<&str>) -> pairloc::Result<Option<pairloc::data::dataset::Format>> {
+    s.map(|f| {
+        pairloc::data::dataset::Format::parse(f)
+            .ok_or_else(|| pairloc::Error::Invalid(format!("unknown --format {f:?} (7scenes, cambridge, colmap, csv)")))
+    })
+    .transpose()
+}
+
 impl DeviceArgs {
     pub fn open(&self) -> pairloc::Result<Arc<Gpu>> {
         Gpu::new(self.adapter.as_deref()).map(Arc::new)

@@ -3,9 +3,8 @@
 use crate::DeviceArgs;
 use clap::{Args, Subcommand};
 use pairloc::batch::OnBadImage;
-use pairloc::data::dataset::{self, Format};
+use pairloc::data::dataset;
 use pairloc::data::map_file::Map;
-use pairloc::data::seven_scenes::Split;
 use pairloc::mapping::{add_images, scene_counts};
 use pairloc::nn::preprocess::Preprocess;
 use pairloc::nn::resnet::Engine;
@@ -106,11 +105,7 @@ fn root_of(dataset: &Path) -> PathBuf {
 }
 
 fn encode_into(map: &mut Map, a: &DatasetArgs, existing: Option<&Path>) -> Result<usize> {
-    let split = Split::parse(&a.split).ok_or_else(|| Error::Invalid(format!("--split must be train or test, not {:?}", a.split)))?;
-    let format = match &a.format {
-        Some(f) => Some(Format::parse(f).ok_or_else(|| Error::Invalid(format!("unknown --format {f:?} (7scenes, cambridge, colmap, csv)")))?),
-        None => None,
-    };
+    let (split, format) = (crate::parse_split(&a.split)?, crate::parse_format(a.format.as_deref())?);
     let images = dataset::load(&a.dataset, split, format, a.images.as_deref())?;
     let (backbone, head) = load_model(&a.weights)?;
     let print = fingerprint(&backbone, head.as_ref());
