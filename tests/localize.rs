@@ -171,7 +171,11 @@ fn ctrl_c_leaves_a_valid_file_that_resume_completes() {
     let out = dir.join("r.jsonl");
     let args = ["localize", "--map", map.to_str().unwrap(), "--weights", WEIGHTS, "--dir", photos.to_str().unwrap(), "--out", out.to_str().unwrap(), "--batch", "2"];
     let child = pairloc().args(args).stderr(std::process::Stdio::piped()).spawn().unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(2500));
+    // Interrupt once the first records are out (the handler is installed by then).
+    let started = std::time::Instant::now();
+    while std::fs::read_to_string(&out).map_or(true, |t| t.lines().count() < 2) && started.elapsed().as_secs() < 120 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
     let _ = Command::new("kill").args(["-INT", &child.id().to_string()]).status();
     let result = child.wait_with_output().unwrap();
     assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));

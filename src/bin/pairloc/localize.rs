@@ -79,6 +79,10 @@ pub fn inputs(images: &[PathBuf], dir: Option<&Path>, list: Option<&Path>) -> Re
 }
 
 pub fn run(args: &LocalizeArgs) -> Result<()> {
+    // Ctrl-C: finish the batch in flight, leave whole records only.
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let _ = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed));
     let format = match &args.format {
         Some(f) => ResultFormat::parse(f).ok_or_else(|| Error::Invalid(format!("unknown --format {f:?} (csv, jsonl, tum, colmap)")))?,
         None => ResultFormat::from_path(&args.out)
@@ -91,10 +95,6 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
     let map_paths: Vec<String> = Map::read(&args.map)?.entries.iter().map(|e| e.path.display().to_string()).collect();
 
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    // Ctrl-C: finish the batch in flight, leave whole records only.
-    let _ = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed));
     let bar = progress_bar(todo.len());
     let index_of: std::collections::HashMap<&Path, usize> = todo.iter().map(|(i, p)| (p.as_path(), *i)).collect();
     let paths: Vec<PathBuf> = todo.iter().map(|(_, p)| p.clone()).collect();
