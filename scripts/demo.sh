@@ -1,18 +1,23 @@
 #!/usr/bin/env bash
-# Installs a Vulkan driver if missing, builds pairloc, shows the adapter,
-# embeds the bundled photos and benchmarks a forward.
+# Installs a Vulkan driver if missing, builds pairloc and runs the whole
+# system on the synthetic building `pairloc demo` renders (cached after the
+# first run): map its training sequences, localize its test sequences, print
+# the per-room table beside the retrieval-only baseline, plot the curves;
+# then benchmark a forward. WEIGHTS= picks the model (default: the bundled
+# one once it ships; until then deterministic synthetic weights, whose poses
+# are meaningless -- the run shows the pipeline, not accuracy).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/ensure-vulkan.sh
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 cargo build --release --quiet
 bin=target/release/pairloc
-WEIGHTS="${WEIGHTS:-synthetic:resnet34}"
 $bin info
-$bin embed --weights "$WEIGHTS" --out target/descriptors.npy tests/fixtures/images/*
-python3 - <<'PY' 2>/dev/null || true
-import numpy as np
-d = np.load("target/descriptors.npy"); n = d / np.linalg.norm(d, axis=1, keepdims=True)
-print("descriptors", d.shape, "- cosine similarity between the photos:"); print(np.round(n @ n.T, 4))
-PY
-$bin bench --weights "$WEIGHTS" --iters 10
+if [ -n "${WEIGHTS:-}" ]; then
+  $bin demo --weights "$WEIGHTS"
+elif [ -f models/pairloc-synth-r18.safetensors ]; then
+  $bin demo
+else
+  $bin demo --weights synthetic:resnet18 --resize 128 --crop 112
+fi
+$bin bench --weights "${WEIGHTS:-synthetic:resnet34}" --iters 10

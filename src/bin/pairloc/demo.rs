@@ -30,6 +30,12 @@ pub struct DemoArgs {
     /// Cumulative error curves (default: demo-curves.png in the cache).
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Short side after resizing (default: the model's, else 256).
+    #[arg(long)]
+    pub resize: Option<usize>,
+    /// Centre crop (default: the model's, else 224).
+    #[arg(long)]
+    pub crop: Option<usize>,
     #[command(flatten)]
     pub device: DeviceArgs,
 }
@@ -46,7 +52,16 @@ fn cache_dir(args: &DemoArgs) -> PathBuf {
 }
 
 pub fn run(args: &DemoArgs) -> Result<()> {
-    let weights = args.weights.clone().unwrap_or_else(|| BUNDLED_MODEL.to_string());
+    let weights = match &args.weights {
+        Some(w) => w.clone(),
+        None if std::path::Path::new(BUNDLED_MODEL).is_file() => BUNDLED_MODEL.to_string(),
+        None => {
+            return Err(Error::Invalid(format!(
+                "no bundled model in this build ({BUNDLED_MODEL}); pass --weights: a model from weights-tools/train.py, \
+                 or synthetic:resnet18 to see the pipeline run (its poses are meaningless)"
+            )))
+        }
+    };
     let gpu = args.device.open()?;
     let options = SynthOptions::default();
     let building = cache_dir(args).join(format!("synth-{}rooms-{}frames-{}x{}-seed{}", options.rooms, options.frames, options.width, options.height, options.seed));
@@ -58,7 +73,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     }
     let (backbone, head) = load_model(&weights)?;
     let head = head.ok_or_else(|| Error::Invalid(format!("{weights}: no relative-pose head")))?;
-    let prep = preferred_preprocess(&weights).unwrap_or_default();
+    let preferred = preferred_preprocess(&weights).unwrap_or_default();
+    let prep = pairloc::nn::preprocess::Preprocess { resize: args.resize.unwrap_or(preferred.resize), crop: args.crop.unwrap_or(preferred.crop) };
     let train = seven_scenes::read(&building, Split::Train)?;
     let test = seven_scenes::read(&building, Split::Test)?;
     eprintln!("mapping {} training frames, localizing {} test frames on {}", train.len(), test.len(), gpu.info.name);
