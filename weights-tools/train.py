@@ -98,12 +98,13 @@ def export(model, path, dtype=torch.float16, resize=256, crop=224):
     save_file(tensors, path, metadata=metadata)
 
 
-def evaluate(model, loader):
+def evaluate(model, loader, device):
     model.eval()
     t_err, r_err = [], []
     with torch.no_grad():
         for db, q, dt, dq in loader:
-            t, r = model(db, q)
+            t, r = model(db.to(device), q.to(device))
+            t, r = t.cpu(), r.cpu()
             t = torch.nn.functional.normalize(t, dim=1)
             r = torch.nn.functional.normalize(r, dim=1)
             cos_t = (t * torch.nn.functional.normalize(dt, dim=1)).sum(1).clamp(-1, 1)
@@ -139,6 +140,7 @@ def main():
     ap.add_argument("--exclude-scene", action="append", default=[], help="leave a scene out of training")
     ap.add_argument("--checkpoint", help="checkpoint file, written every epoch and resumed from")
     ap.add_argument("--max-minutes", type=float, default=0, help="stop (and export) after this long")
+    ap.add_argument("--device", default="auto", help="cpu, cuda, or auto (cuda when available)")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
@@ -159,7 +161,8 @@ def main():
     if args.imagenet:
         state = torch.load(args.imagenet, map_location="cpu", weights_only=True)
         model.backbone.load_state_dict({k: v for k, v in state.items() if not k.startswith("fc.")}, strict=False)
-    model = model.to(memory_format=torch.channels_last)
+    device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available() else ("cpu" if args.device == "auto" else args.device))
+    model = model.to(device, memory_format=torch.channels_last)
     if args.optimizer == "sgd":
         opt = torch.optim.SGD(model.parameters(), lr=args.lr, momentum=args.momentum, weight_decay=args.weight_decay)
     else:
@@ -167,7 +170,7 @@ def main():
     sched = torch.optim.lr_scheduler.StepLR(opt, args.lr_step, args.lr_gamma)
     start_epoch = 0
     if args.checkpoint and os.path.exists(args.checkpoint):
-        ck = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+        ck = torch.load(args.checkpoint, map_location=device, weights_only=False)
         model.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"]); sched.load_state_dict(ck["sched"])
         start_epoch = ck["epoch"] + 1
         print(f"resumed from {args.checkpoint} at epoch {start_epoch}")
@@ -179,14 +182,15 @@ def main():
                                              shuffle=True, num_workers=args.workers, drop_last=len(pairs) > args.batch)
         losses = []
         for db, q, dt, dq in loader:
-            t, r = model(db.to(memory_format=torch.channels_last), q.to(memory_format=torch.channels_last))
-            loss = paper_loss(t, r, dt, dq, args.beta)
+            to = lambda x: x.to(device, memory_format=torch.channels_last, non_blocking=True)
+            t, r = model(to(db), to(q))
+            loss = paper_loss(t, r, dt.to(device), dq.to(device), args.beta)
             opt.zero_grad()
             loss.backward()
             opt.step()
             losses.append(loss.item())
         sched.step()
-        t_med, r_med = evaluate(model, val_loader) if len(val) else (float("nan"), float("nan"))
+        t_med, r_med = evaluate(model, val_loader, device) if len(val) else (float("nan"), float("nan"))
         minutes = (time.time() - started) / 60
         print(f"epoch {epoch + 1}: loss {statistics.mean(losses):.4f}, validation median direction error {t_med:.1f} deg, "
               f"rotation error {r_med:.1f} deg, {minutes:.1f} min", flush=True)
@@ -195,7 +199,7 @@ def main():
         if args.max_minutes and minutes > args.max_minutes:
             print("time budget reached")
             break
-    model.eval()
+    model.eval().cpu()
     export(model, args.out, torch.float16 if args.dtype == "f16" else torch.float32, args.resize, args.crop)
     print(f"exported {args.out}")
 
