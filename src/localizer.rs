@@ -98,8 +98,10 @@ impl Localizer {
             )));
         }
         let descriptors = map.descriptors();
+        // Retrieval ranks by cosine similarity; the head takes raw features.
+        let unit = crate::retrieval::normalized(&descriptors, map.descriptor_len);
         Ok(Localizer {
-            index: MapIndex::new(gpu.clone(), &descriptors, map.descriptor_len, None, options.precision)?,
+            index: MapIndex::new(gpu.clone(), &unit, map.descriptor_len, None, options.precision)?,
             engine: Engine::new(gpu.clone(), backbone)?,
             head: Head::new(gpu, head)?,
             map_poses: map.entries.iter().map(|e| e.pose).collect(),
@@ -137,7 +139,8 @@ impl Localizer {
         let encode = t.elapsed();
         let d = self.engine.descriptor_len();
         let t = Instant::now();
-        let queries: Vec<Query> = descriptors.chunks(d).map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
+        let unit = crate::retrieval::normalized(&descriptors, d);
+        let queries: Vec<Query> = unit.chunks(d).map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
         let hits = self.index.search(&queries, self.options.top_n)?;
         let retrieve = t.elapsed();
         let per = |x: Duration| x / n.max(1) as u32;

@@ -8,6 +8,20 @@ use crate::gpu::{Dispatch, Gpu};
 use std::sync::Arc;
 use wgpu::util::DeviceExt;
 
+/// Rows scaled to unit length (zero rows stay zero): the dot product of
+/// normalised descriptors is their cosine similarity. Raw ResNet features
+/// differ in norm by image brightness and texture, and unnormalised dot
+/// products let the largest-norm map images win every query.
+pub fn normalized(rows: &[f32], dim: usize) -> Vec<f32> {
+    rows.chunks(dim)
+        .flat_map(|r| {
+            let n = r.iter().map(|v| v * v).sum::<f32>().sqrt();
+            let s = if n > 0.0 { 1.0 / n } else { 0.0 };
+            r.iter().map(move |v| v * s)
+        })
+        .collect()
+}
+
 /// Largest N the kernel keeps.
 pub const MAX_TOP: usize = 32;
 /// Label meaning "any scene".
