@@ -126,3 +126,19 @@ fn bad_maps_and_queries_are_errors() {
     assert!(index.search(&[Query { descriptor: &[1.0; 3], exclude: &[], scene: None }], 1).is_err());
     assert!(index.search(&[Query { descriptor: &[1.0; 4], exclude: &[], scene: None }], 33).is_err());
 }
+
+#[test]
+fn large_query_batches_are_split_and_keep_their_order() {
+    let gpu = gpu();
+    let (rows, dim) = (40_000, 8);
+    let map = random(rows * dim, 31);
+    let index = MapIndex::new(gpu, &map, dim, None, Precision::F32).unwrap();
+    // 300 queries x 2500 invocations x 32 x 8 bytes is far over one 128 MiB binding.
+    let qs: Vec<Vec<f32>> = (0..300).map(|i| map[(i * 97) * dim..(i * 97 + 1) * dim].to_vec()).collect();
+    let queries: Vec<Query> = qs.iter().map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
+    let results = index.search(&queries, 32).unwrap();
+    assert_eq!(results.len(), 300);
+    for (i, (q, hits)) in qs.iter().zip(&results).enumerate().step_by(37) {
+        assert_hits(hits, &reference(&map, dim, q, 32, |_| true), &format!("query {i}"));
+    }
+}

@@ -214,12 +214,20 @@ impl MapIndex {
         if top_n == 0 || top_n > MAX_TOP {
             return Err(Error::Invalid(format!("top N must be 1..={MAX_TOP}, got {top_n}")));
         }
-        if queries.is_empty() {
-            return Ok(Vec::new());
+        // As many queries per submission as the candidates' binding and the
+        // grid allow; larger batches go in several.
+        let invocations: usize = self.chunks.iter().map(|c| scan_shape(c.rows).0).sum();
+        let limit = self.gpu.limits.max_storage_buffer_binding_size.min(self.gpu.limits.max_buffer_size) as usize;
+        let per_submission =
+            (limit / (invocations * top_n * 8)).clamp(1, crate::gpu::MAX_WORKGROUPS_PER_DIM as usize);
+        let mut out = Vec::with_capacity(queries.len());
+        for batch in queries.chunks(per_submission) {
+            out.extend(self.search_batch(batch, top_n)?);
         }
-        if queries.len() > crate::gpu::MAX_WORKGROUPS_PER_DIM as usize {
-            return Err(Error::Invalid(format!("at most {} queries per search", crate::gpu::MAX_WORKGROUPS_PER_DIM)));
-        }
+        Ok(out)
+    }
+
+    fn search_batch(&self, queries: &[Query<'_>], top_n: usize) -> Result<Vec<Vec<Hit>>> {
         let gpu = &self.gpu;
         let (query_data, infos, excluded) = self.encode_queries(queries)?;
         let query_buf = init_buffer(gpu, "queries", bytemuck::cast_slice(&query_data));
