@@ -54,6 +54,9 @@ pub struct Report {
     pub skipped: Vec<String>,
 }
 
+/// (translation m, rotation deg).
+pub type PoseError = (f64, f64);
+
 /// Translation (m) and rotation (deg) error of an estimate.
 pub fn pose_error(estimate: &Pose, truth: &Pose) -> (f64, f64) {
     ((estimate.center - truth.center).norm(), rotation_angle_deg(&estimate.rotation, &truth.rotation))
@@ -105,7 +108,8 @@ pub fn oracle_neighbours(map_poses: &[Pose], truth: &Pose, n: usize) -> Vec<Hit>
 pub fn evaluate(localizer: &mut Localizer, test: &[PosedImage], map_poses: &[Pose], neighbours: usize, oracle: bool, batch: usize) -> Result<Report> {
     let by_path: HashMap<&std::path::Path, &PosedImage> = test.iter().map(|t| (t.path.as_path(), t)).collect();
     let paths: Vec<PathBuf> = test.iter().map(|t| t.path.clone()).collect();
-    let mut per_scene: Vec<(String, Vec<(f64, f64)>, Vec<(f64, f64)>)> = Vec::new();
+    // Per scene: name, pairloc's errors, the top-1 baseline's errors.
+    let mut per_scene: Vec<(String, Vec<PoseError>, Vec<PoseError>)> = Vec::new();
     let mut skipped = Vec::new();
     let mut report_bad = |p: &std::path::Path, _: &crate::Error| skipped.push(p.display().to_string());
     for_each_batch(&paths, localizer.preprocess(), batch, OnBadImage::Skip(&mut report_bad), &AtomicBool::new(false), |tensors, batch_paths| {

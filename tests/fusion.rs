@@ -85,7 +85,7 @@ fn noisy_median_errors(sigma: f64) -> (f64, f64) {
         let (truth, mut neighbours) = scene(&mut rng, 5);
         for nb in &mut neighbours {
             nb.relative_translation = rng.perturbation(sigma) * nb.relative_translation;
-            nb.relative_rotation = nb.relative_rotation * rng.perturbation(sigma);
+            nb.relative_rotation *= rng.perturbation(sigma);
         }
         let fused = fuse(&neighbours, &FusionOptions::default()).unwrap();
         let (t, r) = errors(&fused.pose, &truth);
@@ -126,7 +126,7 @@ fn one_or_two_outliers_among_five_are_rejected() {
                 // 60-120 degrees off, in both rotation and direction.
                 let axis = rng.vec(1.0).normalize();
                 let bad = Rot::from_scaled_axis(axis * (60.0 + 60.0 * rng.uniform()).to_radians());
-                nb.relative_rotation = nb.relative_rotation * bad;
+                nb.relative_rotation *= bad;
                 nb.relative_translation = bad * nb.relative_translation;
             }
             let fused = fuse(&neighbours, &FusionOptions::default()).unwrap();

@@ -93,7 +93,7 @@ pub fn shape_of<'a>(map: &'a TensorMap, name: &str) -> Result<&'a [usize]> {
 pub fn conv_bn(map: &TensorMap, conv: &str, bn: &str, stride: usize, pad: usize) -> Result<ConvHost> {
     let wname = format!("{conv}.weight");
     let shape = shape_of(map, &wname)?;
-    if shape.len() != 4 || shape[2] != shape[3] || shape.iter().any(|&d| d == 0) {
+    if shape.len() != 4 || shape[2] != shape[3] || shape.contains(&0) {
         return Err(Error::tensor(&wname, format!("shape {shape:?} is not a square [out, in, k, k] kernel")));
     }
     let (co, ci, k) = (shape[0], shape[1], shape[2]);

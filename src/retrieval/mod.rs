@@ -124,7 +124,7 @@ impl MapIndex {
         precision: Precision,
         max_chunk_rows: usize,
     ) -> Result<Self> {
-        if dim == 0 || descriptors.len() % dim != 0 {
+        if dim == 0 || !descriptors.len().is_multiple_of(dim) {
             return Err(Error::Invalid(format!("map holds {} floats, not whole {dim}-d rows", descriptors.len())));
         }
         let rows = descriptors.len() / dim;
