@@ -65,6 +65,10 @@ pub struct FusionArgs {
     /// Fusion threshold for both stages, degrees.
     #[arg(long, default_value_t = 20.0)]
     pub threshold: f64,
+    /// The authors' MATLAB fusion (rays as lines, 2 acos(|cos|) test,
+    /// quaternion-mean ties), to set results beside published ones.
+    #[arg(long)]
+    pub matlab_compat: bool,
 }
 
 impl FusionArgs {
@@ -73,6 +77,9 @@ impl FusionArgs {
         options.fusion.neighbours = self.top;
         options.fusion.translation_threshold_deg = self.threshold;
         options.fusion.rotation_threshold_deg = self.threshold;
+        if self.matlab_compat {
+            options.fusion.compat = pairloc::fusion::Compat::Matlab;
+        }
         options
     }
 }
