@@ -158,3 +158,17 @@ fn unknown_adapter_lists_the_available_ones() {
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(stderr.contains("no-such-gpu-xyz") && stderr.contains("available"), "{stderr}");
 }
+
+#[test]
+fn no_vulkan_driver_says_how_to_install_lavapipe() {
+    // Point the Vulkan loader at no driver at all.
+    let run = pairloc()
+        .args(["info"])
+        .env("VK_DRIVER_FILES", "/nonexistent/icd.json")
+        .env("VK_ICD_FILENAMES", "/nonexistent/icd.json")
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(stderr.contains("no Vulkan adapter") && stderr.contains("mesa-vulkan-drivers"), "{stderr}");
+}
