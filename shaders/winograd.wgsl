@@ -38,6 +38,11 @@ fn tile_index(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.z * nwg.y * 4u + gid.y;
 }
 
+// (tx, ty, image) of tile t.
+fn tile_position(t: u32) -> vec3<u32> {
+    return vec3<u32>(t % p.tiles_w, (t / p.tiles_w) % p.tiles_h, t / (p.tiles_w * p.tiles_h));
+}
+
 fn load_pixel(n: u32, y: i32, x: i32, c: u32) -> vec4<f32> {
     let inside = y >= 0 && x >= 0 && y < i32(p.h) && x < i32(p.w);
     let index = select(0u, ((n * p.h + u32(y)) * p.w + u32(x)) * p.c4 + c, inside);
@@ -57,9 +62,10 @@ fn input_transform(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
     if (c >= p.c4 || t >= tiles) {
         return;
     }
-    let tx = t % p.tiles_w;
-    let ty = (t / p.tiles_w) % p.tiles_h;
-    let n = t / (p.tiles_w * p.tiles_h);
+    let tile = tile_position(t);
+    let tx = tile.x;
+    let ty = tile.y;
+    let n = tile.z;
     let y0 = i32(2u * ty) - 1;
     let x0 = i32(2u * tx) - 1;
     // Columns first: for each input row i, B^T over the 4 columns.
@@ -90,9 +96,10 @@ fn output_transform(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     if (c >= p.c4 || t >= tiles) {
         return;
     }
-    let tx = t % p.tiles_w;
-    let ty = (t / p.tiles_w) % p.tiles_h;
-    let n = t / (p.tiles_w * p.tiles_h);
+    let tile = tile_position(t);
+    let tx = tile.x;
+    let ty = tile.y;
+    let n = tile.z;
     // A^T over each row of M (j), then over the columns.
     var half: array<array<vec4<f32>, 2>, 4>;
     for (var i = 0u; i < 4u; i++) {
