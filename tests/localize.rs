@@ -68,6 +68,17 @@ fn pairloc() -> Command {
     Command::new(env!("CARGO_BIN_EXE_pairloc"))
 }
 
+/// A fresh folder with `m.map` built by the CLI from the 7-Scenes sample;
+/// returns (folder, map, dataset).
+fn cli_map(name: &str) -> (std::path::PathBuf, std::path::PathBuf, std::path::PathBuf) {
+    let dir = temp_dir(name);
+    let map = dir.join("m.map");
+    let d = fixture("datasets/seven_scenes");
+    let (ok, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", d.to_str().unwrap(), "--out", map.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    (dir, map, d)
+}
+
 fn run(args: &[&str]) -> (bool, String) {
     let out = pairloc().args(args).output().unwrap();
     (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
@@ -75,11 +86,7 @@ fn run(args: &[&str]) -> (bool, String) {
 
 #[test]
 fn localize_skips_a_corrupt_image_and_resumes_without_loss_or_duplicates() {
-    let dir = temp_dir("localize_cli");
-    let map = dir.join("m.map");
-    let d = fixture("datasets/seven_scenes");
-    let (ok, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", d.to_str().unwrap(), "--out", map.to_str().unwrap()]);
-    assert!(ok, "{err}");
+    let (dir, map, d) = cli_map("localize_cli");
     // A folder of 4 test frames and one corrupt file.
     let photos = dir.join("photos");
     std::fs::create_dir_all(&photos).unwrap();
@@ -129,11 +136,7 @@ fn result_records_read_back_as_the_same_pose() {
 
 #[test]
 fn eval_cli_writes_report_and_plot() {
-    let dir = temp_dir("eval_cli");
-    let map = dir.join("m.map");
-    let d = fixture("datasets/seven_scenes");
-    let (ok, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", d.to_str().unwrap(), "--out", map.to_str().unwrap()]);
-    assert!(ok, "{err}");
+    let (dir, map, d) = cli_map("eval_cli");
     let (report, plot) = (dir.join("r.json"), dir.join("p.png"));
     let out = pairloc()
         .args(["eval", "--map", map.to_str().unwrap(), "--weights", WEIGHTS, "--dataset", d.to_str().unwrap()])
@@ -158,11 +161,7 @@ fn eval_cli_writes_report_and_plot() {
 
 #[test]
 fn ctrl_c_leaves_a_valid_file_that_resume_completes() {
-    let dir = temp_dir("localize_sigint");
-    let map = dir.join("m.map");
-    let d = fixture("datasets/seven_scenes");
-    let (ok, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", d.to_str().unwrap(), "--out", map.to_str().unwrap()]);
-    assert!(ok, "{err}");
+    let (dir, map, _) = cli_map("localize_sigint");
     let photos = dir.join("photos");
     std::fs::create_dir_all(&photos).unwrap();
     for i in 0..60 {
