@@ -87,18 +87,22 @@ def build_pairs(items, rot_band=(7.0, 54.0), base_band=(0.2, 2.2), seed=0):
     for i, (_, scene, _) in enumerate(items):
         by_scene.setdefault(scene, []).append(i)
     mid_r, mid_b = sum(rot_band) / 2, sum(base_band) / 2
-    pairs = []
-    for i, (_, scene, pose) in enumerate(items):
-        others = [j for j in by_scene[scene] if j != i]
-        if not others:
+    partner = {}
+    for members in by_scene.values():
+        if len(members) < 2:
             continue
-        rots = np.array([angle_deg(pose[:3, :3], items[j][2][:3, :3]) for j in others])
-        bases = np.array([np.linalg.norm(pose[:3, 3] - items[j][2][:3, 3]) for j in others])
+        rotations = np.stack([items[i][2][:3, :3] for i in members])
+        centres = np.stack([items[i][2][:3, 3] for i in members])
+        # Angle of R_i^T R_j from its trace, for all pairs of the scene at once.
+        cos = (np.einsum("iab,jab->ij", rotations, rotations) - 1) / 2
+        rots = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        bases = np.linalg.norm(centres[:, None, :] - centres[None, :, :], axis=2)
         ok = (rots >= rot_band[0]) & (rots <= rot_band[1]) & (bases >= base_band[0]) & (bases <= base_band[1])
-        if ok.any():
-            j = others[int(rng.choice(np.flatnonzero(ok)))]
-        else:
-            cost = np.abs(rots - mid_r) / (rot_band[1] - rot_band[0]) + np.abs(bases - mid_b) / (base_band[1] - base_band[0])
-            j = others[int(np.argmin(cost))]
-        pairs.append((j, i))
-    return pairs
+        cost = np.abs(rots - mid_r) / (rot_band[1] - rot_band[0]) + np.abs(bases - mid_b) / (base_band[1] - base_band[0])
+        np.fill_diagonal(ok, False)
+        np.fill_diagonal(cost, np.inf)
+        for row, i in enumerate(members):
+            candidates = np.flatnonzero(ok[row])
+            col = int(rng.choice(candidates)) if len(candidates) else int(np.argmin(cost[row]))
+            partner[i] = members[col]
+    return [(partner[i], i) for i in range(len(items)) if i in partner]

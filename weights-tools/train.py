@@ -83,6 +83,68 @@ class Pairs(torch.utils.data.Dataset):
         return load(i), load(j), torch.tensor(dt, dtype=torch.float32), torch.tensor(dq, dtype=torch.float32)
 
 
+class Preloaded:
+    """The whole training set decoded once and resized (Pillow, as pairloc
+    resizes) into one uint8 tensor; random crops and colour jitter then run on
+    batches of tensors. Decoding a PNG per sample costs more than a small
+    network's training step on a CPU, so this is what makes low-resolution
+    CPU training fast. Memory: images x 3 x resize x (resize * aspect) bytes."""
+
+    def __init__(self, items, resize):
+        resize_tf = transforms.Resize(resize)
+        frames = [torch.from_numpy(np.array(resize_tf(Image.open(path).convert("RGB")))).permute(2, 0, 1) for path, _, _ in items]
+        shapes = {tuple(f.shape) for f in frames}
+        if len(shapes) != 1:
+            raise SystemExit(f"--preload needs images of one size, found {sorted(shapes)}")
+        self.images = torch.stack(frames)
+        self.items = items
+
+    def crops(self, indices, crop, random_offsets, jitter):
+        """Float, normalised crops of the given images (random or centre)."""
+        _, _, h, w = self.images.shape
+        out = torch.empty(len(indices), 3, crop, crop, dtype=torch.uint8)
+        for k, idx in enumerate(indices):
+            y = random.randint(0, h - crop) if random_offsets else (h - crop) // 2
+            x = random.randint(0, w - crop) if random_offsets else (w - crop) // 2
+            out[k] = self.images[idx, :, y:y + crop, x:x + crop]
+        batch = out.float() / 255
+        if jitter > 0:
+            batch = colour_jitter(batch, jitter)
+        return NORMALIZE(batch)
+
+    def batches(self, pairs, batch, crop, jitter, swap_prob, shuffle):
+        """(db, query, dt, dq) batches of the pairs, swap augmentation applied."""
+        order = list(range(len(pairs)))
+        if shuffle:
+            random.shuffle(order)
+        for start in range(0, len(order), batch):
+            chunk = [pairs[k] for k in order[start:start + batch]]
+            if shuffle and len(chunk) < batch and len(order) > batch:
+                break  # drop the last, partial batch: its BatchNorm statistics are noisy
+            chunk = [(j, i) if random.random() < swap_prob else (i, j) for i, j in chunk]
+            labels = [relative(self.items[i][2], self.items[j][2]) for i, j in chunk]
+            dq = torch.tensor(np.array([l[0] for l in labels]), dtype=torch.float32)
+            dt = torch.tensor(np.array([l[1] for l in labels]), dtype=torch.float32)
+            db = self.crops([i for i, _ in chunk], crop, shuffle, jitter)
+            q = self.crops([j for _, j in chunk], crop, shuffle, jitter)
+            yield db, q, dt, dq
+
+
+def colour_jitter(batch, strength):
+    """Brightness, contrast and saturation factors drawn per image from
+    [1 - strength, 1 + strength] (torchvision's ColorJitter without hue, in a
+    fixed order) on a (n, 3, h, w) batch in [0, 1]."""
+    n = batch.shape[0]
+    factor = lambda: (1 + strength * (2 * torch.rand(n, 1, 1, 1) - 1)).clamp(min=0)
+    grey = lambda b: (0.299 * b[:, 0:1] + 0.587 * b[:, 1:2] + 0.114 * b[:, 2:3])
+    batch = (batch * factor()).clamp(0, 1)
+    mean = grey(batch).mean(dim=(2, 3), keepdim=True)
+    c = factor()
+    batch = (c * batch + (1 - c) * mean).clamp(0, 1)
+    s = factor()
+    return (s * batch + (1 - s) * grey(batch)).clamp(0, 1)
+
+
 def export(model, path, dtype=torch.float16, resize=256, crop=224):
     tensors = {k: v for k, v in model.backbone.state_dict().items() if not k.endswith("num_batches_tracked") and not k.startswith("fc.")}
     for name in ["fc_i", "bn_i", "fc_t", "fc_r"]:
@@ -96,6 +158,31 @@ def export(model, path, dtype=torch.float16, resize=256, crop=224):
     # pairloc reads the preprocessing the model was trained with from here.
     metadata = {"format": "pairloc", "pairloc.resize": str(resize), "pairloc.crop": str(crop)}
     save_file(tensors, path, metadata=metadata)
+
+
+def embed(model, images, device, batch=256):
+    """L2-normalised backbone descriptors of preprocessed images."""
+    model.eval()
+    out = []
+    with torch.no_grad():
+        for start in range(0, len(images), batch):
+            x = images[start:start + batch].to(device, memory_format=torch.channels_last)
+            out.append(torch.nn.functional.normalize(model.backbone(x).cpu(), dim=1))
+    model.train()
+    return torch.cat(out)
+
+
+def retrieval_check(model, db, queries, crop, device):
+    """Top-1 cosine retrieval of each validation image among the training
+    images: (median distance to the retrieved camera in metres, share of
+    queries that retrieved their own scene) -- the retrieval-only baseline's
+    translation error, which the fused poses must beat."""
+    d_db = embed(model, db.crops(range(len(db.items)), crop, False, 0), device)
+    d_q = embed(model, queries.crops(range(len(queries.items)), crop, False, 0), device)
+    top = (d_q @ d_db.T).argmax(dim=1).tolist()
+    dist = [float(np.linalg.norm(queries.items[k][2][:3, 3] - db.items[t][2][:3, 3])) for k, t in enumerate(top)]
+    same = sum(queries.items[k][1] == db.items[t][1] for k, t in enumerate(top)) / len(top)
+    return statistics.median(dist), same
 
 
 def evaluate(model, loader, device):
@@ -125,6 +212,7 @@ def main():
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--optimizer", default="sgd", choices=["sgd", "adam"])
     ap.add_argument("--lr", type=float, default=0.1)
+    ap.add_argument("--schedule", default="step", choices=["step", "cosine"], help="step: lr x gamma every --lr-step epochs; cosine: to 0 over --epochs")
     ap.add_argument("--lr-step", type=int, default=50)
     ap.add_argument("--lr-gamma", type=float, default=0.1)
     ap.add_argument("--momentum", type=float, default=0.9)
@@ -140,6 +228,8 @@ def main():
     ap.add_argument("--exclude-scene", action="append", default=[], help="leave a scene out of training")
     ap.add_argument("--checkpoint", help="checkpoint file, written every epoch and resumed from")
     ap.add_argument("--max-minutes", type=float, default=0, help="stop (and export) after this long")
+    ap.add_argument("--preload", action="store_true", help="decode and resize every image once into memory (fast; images of one size)")
+    ap.add_argument("--retrieval-every", type=int, default=5, help="with --preload: top-1 retrieval check every N epochs (0: never)")
     ap.add_argument("--device", default="auto", help="cpu, cuda, or auto (cuda when available)")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
@@ -155,8 +245,15 @@ def main():
     train_tf = transforms.Compose([transforms.Resize(args.resize), transforms.RandomCrop(args.crop),
                                    transforms.ColorJitter(args.jitter, args.jitter, args.jitter), transforms.ToTensor(), NORMALIZE])
     val_tf = transforms.Compose([transforms.Resize(args.resize), transforms.CenterCrop(args.crop), transforms.ToTensor(), NORMALIZE])
-    val = Pairs(val_items, build_pairs(val_items, seed=1), val_tf, 0.0)
-    val_loader = torch.utils.data.DataLoader(val, batch_size=args.batch, num_workers=args.workers)
+    val_pairs = build_pairs(val_items, seed=1)
+    if args.preload:
+        started_loading = time.time()
+        train_set, val_set = Preloaded(train_items, args.resize), Preloaded(val_items, args.resize)
+        print(f"preloaded {len(train_items) + len(val_items)} images in {time.time() - started_loading:.0f} s", flush=True)
+        val_loader = lambda: val_set.batches(val_pairs, args.batch, args.crop, 0.0, 0.0, shuffle=False)
+    else:
+        val = Pairs(val_items, val_pairs, val_tf, 0.0)
+        val_loader = lambda: torch.utils.data.DataLoader(val, batch_size=args.batch, num_workers=args.workers)
     model = RelPoseNet(args.arch, args.hidden, not args.no_head_bn, args.dropout)
     if args.imagenet:
         state = torch.load(args.imagenet, map_location="cpu", weights_only=True)
@@ -167,7 +264,10 @@ def main():
         opt = torch.optim.SGD(model.parameters(), lr=args.lr, momentum=args.momentum, weight_decay=args.weight_decay)
     else:
         opt = torch.optim.Adam(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
-    sched = torch.optim.lr_scheduler.StepLR(opt, args.lr_step, args.lr_gamma)
+    if args.schedule == "step":
+        sched = torch.optim.lr_scheduler.StepLR(opt, args.lr_step, args.lr_gamma)
+    else:
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.epochs)
     start_epoch = 0
     if args.checkpoint and os.path.exists(args.checkpoint):
         ck = torch.load(args.checkpoint, map_location=device, weights_only=False)
@@ -178,8 +278,11 @@ def main():
     print(f"{len(train_items)} training images, {len(val_items)} validation images, {args.arch} at {args.crop}")
     for epoch in range(start_epoch, args.epochs):
         pairs = build_pairs(train_items, seed=args.seed + epoch)  # a fresh partner per image each epoch
-        loader = torch.utils.data.DataLoader(Pairs(train_items, pairs, train_tf, args.swap), batch_size=args.batch,
-                                             shuffle=True, num_workers=args.workers, drop_last=len(pairs) > args.batch)
+        if args.preload:
+            loader = train_set.batches(pairs, args.batch, args.crop, args.jitter, args.swap, shuffle=True)
+        else:
+            loader = torch.utils.data.DataLoader(Pairs(train_items, pairs, train_tf, args.swap), batch_size=args.batch,
+                                                 shuffle=True, num_workers=args.workers, drop_last=len(pairs) > args.batch)
         losses = []
         for db, q, dt, dq in loader:
             to = lambda x: x.to(device, memory_format=torch.channels_last, non_blocking=True)
@@ -190,10 +293,14 @@ def main():
             opt.step()
             losses.append(loss.item())
         sched.step()
-        t_med, r_med = evaluate(model, val_loader, device) if len(val) else (float("nan"), float("nan"))
+        t_med, r_med = evaluate(model, val_loader(), device) if val_pairs else (float("nan"), float("nan"))
         minutes = (time.time() - started) / 60
-        print(f"epoch {epoch + 1}: loss {statistics.mean(losses):.4f}, validation median direction error {t_med:.1f} deg, "
-              f"rotation error {r_med:.1f} deg, {minutes:.1f} min", flush=True)
+        retrieval = ""
+        if args.preload and val_pairs and args.retrieval_every and (epoch + 1) % args.retrieval_every == 0:
+            dist, same = retrieval_check(model, train_set, val_set, args.crop, device)
+            retrieval = f", top-1 retrieval {dist:.2f} m ({100 * same:.0f} % own scene)"
+        print(f"epoch {epoch + 1}: loss {statistics.mean(losses):.4f}, lr {opt.param_groups[0]['lr']:.2g}, validation median direction error {t_med:.1f} deg, "
+              f"rotation error {r_med:.1f} deg{retrieval}, {minutes:.1f} min", flush=True)
         if args.checkpoint:
             torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(), "epoch": epoch}, args.checkpoint)
         if args.max_minutes and minutes > args.max_minutes:

@@ -13,7 +13,7 @@ import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from pairs import angle_deg, build_pairs, conjugate, relative, rot_to_quat  # noqa: E402
-from train import RelPoseNet, export, paper_loss  # noqa: E402
+from train import Preloaded, RelPoseNet, colour_jitter, export, paper_loss  # noqa: E402
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 
@@ -82,6 +82,50 @@ def test_pair_builder_keeps_scenes_and_bands():
         in_band += 7 <= rot <= 54 and 0.2 <= base <= 2.2
     assert in_band >= len(pairs) // 2
     assert build_pairs(items, seed=3) == pairs  # deterministic
+
+
+def synthetic_images(tmp_path, count, size=(100, 80)):
+    from PIL import Image
+    rng = np.random.default_rng(5)
+    items = []
+    for i in range(count):
+        path = str(tmp_path / f"{i}.png")
+        Image.fromarray(rng.integers(0, 256, size=(size[1], size[0], 3), dtype=np.uint8)).save(path)
+        items.append((path, "a", random_pose(rng)))
+    return items
+
+
+def test_preloaded_centre_crops_equal_the_pillow_pipeline(tmp_path):
+    from PIL import Image
+    from torchvision import transforms
+    items = synthetic_images(tmp_path, 3)
+    tf = transforms.Compose([transforms.Resize(36), transforms.CenterCrop(32), transforms.ToTensor(),
+                             transforms.Normalize([0.485, 0.456, 0.406], [0.229, 0.224, 0.225])])
+    expected = torch.stack([tf(Image.open(p).convert("RGB")) for p, _, _ in items])
+    got = Preloaded(items, 36).crops(range(3), 32, random_offsets=False, jitter=0.0)
+    assert got.shape == expected.shape
+    assert (got - expected).abs().max().item() < 1e-6
+
+
+def test_preloaded_batches_carry_the_swapped_labels(tmp_path):
+    items = synthetic_images(tmp_path, 4)
+    data = Preloaded(items, 36)
+    pairs = [(0, 1), (2, 3), (1, 3)]
+    for swap_prob, flip in [(0.0, False), (1.0, True)]:
+        (db, q, dt, dq), = list(data.batches(pairs, 8, 32, 0.0, swap_prob, shuffle=False))
+        for k, (i, j) in enumerate(pairs):
+            i, j = (j, i) if flip else (i, j)
+            want_dq, want_dt = relative(items[i][2], items[j][2])
+            assert np.allclose(dt[k].numpy(), want_dt, atol=1e-6) and np.allclose(dq[k].numpy(), want_dq, atol=1e-6)
+            assert torch.equal(db[k], data.crops([i], 32, False, 0.0)[0]) and torch.equal(q[k], data.crops([j], 32, False, 0.0)[0])
+
+
+def test_colour_jitter_stays_in_range_and_zero_is_identity():
+    batch = torch.rand(6, 3, 8, 8)
+    assert torch.equal(colour_jitter(batch, 0.0), batch)
+    jittered = colour_jitter(batch, 0.4)
+    assert jittered.min() >= 0 and jittered.max() <= 1
+    assert (jittered - batch).abs().max() > 0.01
 
 
 def pairloc_bin():
