@@ -4,8 +4,7 @@
 # first run): map its training sequences, localize its test sequences, print
 # the per-room table beside the retrieval-only baseline, plot the curves;
 # then benchmark a forward. WEIGHTS= picks the model (default: the bundled
-# one once it ships; until then deterministic synthetic weights, whose poses
-# are meaningless -- the run shows the pipeline, not accuracy).
+# one, trained on pairloc synth data; see the README's model card).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/ensure-vulkan.sh
@@ -15,9 +14,7 @@ bin=target/release/pairloc
 $bin info
 if [ -n "${WEIGHTS:-}" ]; then
   $bin demo --weights "$WEIGHTS"
-elif [ -f models/pairloc-synth-r18.safetensors ]; then
-  $bin demo
 else
-  $bin demo --weights synthetic:resnet18 --resize 128 --crop 112
+  $bin demo  # the bundled model, models/pairloc-synth-r18.safetensors
 fi
 $bin bench --weights "${WEIGHTS:-synthetic:resnet34}" --iters 10

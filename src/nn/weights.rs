@@ -29,9 +29,10 @@ pub fn read_safetensors(path: &Path) -> Result<TensorMap> {
     })
 }
 
-/// The preprocessing a model file asks for in its metadata
-/// (`pairloc.resize`, `pairloc.crop`, written by `weights-tools/train.py`).
-pub fn preferred_preprocess(spec: &str) -> Option<super::preprocess::Preprocess> {
+/// The string metadata of a safetensors model file (`__metadata__`), read
+/// from its header only; `None` for synthetic weights or an unreadable file
+/// (loading the weights reports those errors).
+fn model_metadata(spec: &str) -> Option<serde_json::Map<String, serde_json::Value>> {
     if spec.starts_with(SYNTHETIC_PREFIX) {
         return None;
     }
@@ -42,9 +43,23 @@ pub fn preferred_preprocess(spec: &str) -> Option<super::preprocess::Preprocess>
     let mut header = vec![0u8; n];
     std::io::Read::read_exact(&mut f, &mut header).ok()?;
     let json: serde_json::Value = serde_json::from_slice(&header).ok()?;
-    let meta = &json["__metadata__"];
-    let get = |k: &str| meta[k].as_str()?.parse::<usize>().ok();
+    json.get("__metadata__")?.as_object().cloned()
+}
+
+/// The preprocessing a model file asks for in its metadata
+/// (`pairloc.resize`, `pairloc.crop`, written by `weights-tools/train.py`).
+pub fn preferred_preprocess(spec: &str) -> Option<super::preprocess::Preprocess> {
+    let meta = model_metadata(spec)?;
+    let get = |k: &str| meta.get(k)?.as_str()?.parse::<usize>().ok();
     Some(super::preprocess::Preprocess { resize: get("pairloc.resize")?, crop: get("pairloc.crop")? })
+}
+
+/// The scenes a model was trained on (`pairloc.train_scenes`, comma
+/// separated), when its file says; scenes outside it test generalisation.
+pub fn trained_scenes(spec: &str) -> Option<Vec<String>> {
+    let meta = model_metadata(spec)?;
+    let list = meta.get("pairloc.train_scenes")?.as_str()?;
+    Some(list.split(',').map(str::trim).filter(|s| !s.is_empty()).map(String::from).collect())
 }
 
 /// As [`read_safetensors`], from bytes in memory.

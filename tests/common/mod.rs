@@ -35,6 +35,16 @@ pub fn cosine(a: &[f32], b: &[f32]) -> f64 {
 
 /// Writes a state dict as safetensors in the given dtype (f32, f16, bf16).
 pub fn write_safetensors(map: &pairloc::nn::weights::TensorMap, dtype: safetensors::Dtype, path: &std::path::Path) {
+    write_safetensors_with_metadata(map, dtype, path, None);
+}
+
+/// As [`write_safetensors`], with `__metadata__` strings.
+pub fn write_safetensors_with_metadata(
+    map: &pairloc::nn::weights::TensorMap,
+    dtype: safetensors::Dtype,
+    path: &std::path::Path,
+    metadata: Option<std::collections::HashMap<String, String>>,
+) {
     let mut names: Vec<&String> = map.keys().collect();
     names.sort();
     let encoded: Vec<(String, Vec<usize>, Vec<u8>)> = names
@@ -54,7 +64,7 @@ pub fn write_safetensors(map: &pairloc::nn::weights::TensorMap, dtype: safetenso
         .iter()
         .map(|(n, s, b)| (n.clone(), safetensors::tensor::TensorView::new(dtype, s.clone(), b).unwrap()))
         .collect();
-    safetensors::serialize_to_file(views, &None, path).unwrap();
+    safetensors::serialize_to_file(views, &metadata, path).unwrap();
 }
 
 /// A fresh empty directory under the target dir.

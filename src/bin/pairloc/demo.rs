@@ -11,7 +11,7 @@ use pairloc::eval::{evaluate, table};
 use pairloc::localizer::{Localizer, LocalizerOptions};
 use pairloc::mapping::add_images;
 use pairloc::nn::resnet::Engine;
-use pairloc::nn::weights::{fingerprint, load_model, preferred_preprocess};
+use pairloc::nn::weights::{fingerprint, load_model, preferred_preprocess, trained_scenes};
 use pairloc::synth::{generate, SynthOptions};
 use pairloc::{Error, Result};
 use std::path::PathBuf;
@@ -86,6 +86,12 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
     let report = evaluate(&mut localizer, &test, &poses, 5, false, 8)?;
     print!("{}", table(&report));
+    if let Some(trained) = trained_scenes(&weights) {
+        let unseen: Vec<_> = report.scenes.iter().map(|s| s.scene.as_str()).filter(|s| !trained.iter().any(|t| t == s)).collect();
+        if !unseen.is_empty() {
+            println!("not in the model's training data (mapped only): {}", unseen.join(", "));
+        }
+    }
     let plot = args.plot.clone().unwrap_or_else(|| building.join("demo-curves.png"));
     pairloc::plot::cumulative_errors(&report, &plot)?;
     eprintln!("cumulative error curves: {}", plot.display());
