@@ -41,12 +41,6 @@ class RelPoseNet(torch.nn.Module):
         self.dropout = torch.nn.Dropout(dropout) if dropout > 0 else None
         self.fc_t = torch.nn.Linear(hidden, 3)
         self.fc_r = torch.nn.Linear(hidden, 4)
-        self.absolute = None  # the auxiliary absolute-pose layer, training only (never exported)
-
-    def enable_absolute(self):
-        """A linear layer from each descriptor to its camera's centre (3,
-        normalised) and rotation matrix (9): see absolute_loss."""
-        self.absolute = torch.nn.Linear(512, 12)
 
     def head(self, pair_features):
         h = self.fc_i(pair_features)
@@ -57,27 +51,15 @@ class RelPoseNet(torch.nn.Module):
             h = self.dropout(h)
         return self.fc_t(h), self.fc_r(h)
 
-    def forward(self, db, query, with_features=False):
+    def forward(self, db, query):
         features = self.backbone(torch.cat([db, query]))
         f_db, f_q = features.chunk(2)
-        t, r = self.head(torch.cat([f_db, f_q], dim=1))
-        return (t, r, features) if with_features else (t, r)
+        return self.head(torch.cat([f_db, f_q], dim=1))
 
 
 def paper_loss(t, q, t_gt, q_gt, beta=1.0):
     """|dt_gt - dt|_2 + beta |dq_gt - dq|_2, averaged over the batch (q not normalised)."""
     return (torch.linalg.norm(t_gt - t, dim=1) + beta * torch.linalg.norm(q_gt - q, dim=1)).mean()
-
-
-def absolute_loss(pred, poses, centre, scale):
-    """Auxiliary loss (not in the paper): |C_gt - C| + |R_gt - R|_F per image
-    from its descriptor, with centres normalised by the training set's mean
-    and spread and the rotation as its 9 matrix entries (continuous, unlike a
-    quaternion's sign). It makes each descriptor carry its camera's pose,
-    which a from-scratch network learns far sooner than relative poses."""
-    c = (poses[:, :3, 3] - centre) / scale
-    r = poses[:, :3, :3].reshape(-1, 9)
-    return (torch.linalg.norm(pred[:, :3] - c, dim=1) + torch.linalg.norm(pred[:, 3:] - r, dim=1)).mean()
 
 
 def swap(dq, dt):
@@ -98,8 +80,7 @@ class Pairs(torch.utils.data.Dataset):
             i, j = j, i  # the swapped pair's labels follow from its own poses: conj(dq), -dt
         dq, dt = relative(self.items[i][2], self.items[j][2])
         load = lambda idx: self.tf(Image.open(self.items[idx][0]).convert("RGB"))
-        pose = lambda idx: torch.tensor(self.items[idx][2], dtype=torch.float32)
-        return load(i), load(j), torch.tensor(dt, dtype=torch.float32), torch.tensor(dq, dtype=torch.float32), pose(i), pose(j)
+        return load(i), load(j), torch.tensor(dt, dtype=torch.float32), torch.tensor(dq, dtype=torch.float32)
 
 
 class Preloaded:
@@ -132,8 +113,7 @@ class Preloaded:
         return NORMALIZE(batch)
 
     def batches(self, pairs, batch, crop, jitter, swap_prob, shuffle):
-        """(db, query, dt, dq, db poses, query poses) batches of the pairs,
-        swap augmentation applied."""
+        """(db, query, dt, dq) batches of the pairs, swap augmentation applied."""
         order = list(range(len(pairs)))
         if shuffle:
             random.shuffle(order)
@@ -147,8 +127,7 @@ class Preloaded:
             dt = torch.tensor(np.array([l[1] for l in labels]), dtype=torch.float32)
             db = self.crops([i for i, _ in chunk], crop, shuffle, jitter)
             q = self.crops([j for _, j in chunk], crop, shuffle, jitter)
-            pose = lambda idx: torch.tensor(np.array([self.items[k][2] for k in idx]), dtype=torch.float32)
-            yield db, q, dt, dq, pose([i for i, _ in chunk]), pose([j for _, j in chunk])
+            yield db, q, dt, dq
 
 
 def colour_jitter(batch, strength):
@@ -213,7 +192,7 @@ def evaluate(model, loader, device):
     model.eval()
     t_err, r_err = [], []
     with torch.no_grad():
-        for db, q, dt, dq, *_ in loader:
+        for db, q, dt, dq in loader:
             t, r = model(db.to(device), q.to(device))
             t, r = t.cpu(), r.cpu()
             t = torch.nn.functional.normalize(t, dim=1)
@@ -242,8 +221,6 @@ def main():
     ap.add_argument("--momentum", type=float, default=0.9)
     ap.add_argument("--weight-decay", type=float, default=1e-5)
     ap.add_argument("--beta", type=float, default=1.0)
-    ap.add_argument("--absolute-weight", type=float, default=0.0,
-                    help="weight of an auxiliary absolute-pose loss on each descriptor (not in the paper; 0: off)")
     ap.add_argument("--hidden", type=int, default=1024)
     ap.add_argument("--no-head-bn", action="store_true")
     ap.add_argument("--dropout", type=float, default=0.0)
@@ -281,16 +258,11 @@ def main():
         val = Pairs(val_items, val_pairs, val_tf, 0.0)
         val_loader = lambda: torch.utils.data.DataLoader(val, batch_size=args.batch, num_workers=args.workers)
     model = RelPoseNet(args.arch, args.hidden, not args.no_head_bn, args.dropout)
-    centres = torch.tensor(np.array([pose[:3, 3] for _, _, pose in train_items]), dtype=torch.float32)
-    centre, scale = centres.mean(dim=0), centres.std(dim=0).norm().clamp(min=1e-6)
-    if args.absolute_weight > 0:
-        model.enable_absolute()
     if args.imagenet:
         state = torch.load(args.imagenet, map_location="cpu", weights_only=True)
         model.backbone.load_state_dict({k: v for k, v in state.items() if not k.startswith("fc.")}, strict=False)
     device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available() else ("cpu" if args.device == "auto" else args.device))
     model = model.to(device, memory_format=torch.channels_last)
-    centre, scale = centre.to(device), scale.to(device)
     if args.optimizer == "sgd":
         opt = torch.optim.SGD(model.parameters(), lr=args.lr, momentum=args.momentum, weight_decay=args.weight_decay)
     else:
@@ -315,13 +287,10 @@ def main():
             loader = torch.utils.data.DataLoader(Pairs(train_items, pairs, train_tf, args.swap), batch_size=args.batch,
                                                  shuffle=True, num_workers=args.workers, drop_last=len(pairs) > args.batch)
         losses = []
-        for db, q, dt, dq, pose_db, pose_q in loader:
+        for db, q, dt, dq in loader:
             to = lambda x: x.to(device, memory_format=torch.channels_last, non_blocking=True)
-            t, r, features = model(to(db), to(q), with_features=True)
+            t, r = model(to(db), to(q))
             loss = paper_loss(t, r, dt.to(device), dq.to(device), args.beta)
-            if model.absolute is not None:
-                poses = torch.cat([pose_db, pose_q]).to(device)
-                loss = loss + args.absolute_weight * absolute_loss(model.absolute(features), poses, centre, scale)
             opt.zero_grad()
             loss.backward()
             opt.step()

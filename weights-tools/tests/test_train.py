@@ -13,7 +13,7 @@ import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from pairs import angle_deg, build_pairs, conjugate, relative, rot_to_quat  # noqa: E402
-from train import Preloaded, RelPoseNet, absolute_loss, colour_jitter, export, paper_loss  # noqa: E402
+from train import Preloaded, RelPoseNet, colour_jitter, export, paper_loss  # noqa: E402
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 
@@ -68,18 +68,6 @@ def test_paper_loss():
     assert paper_loss(t, q, t_gt, q_gt, beta=2.0).item() == pytest.approx((1 + 5 + 2 * math.sqrt(2)) / 2)
 
 
-def test_absolute_loss_is_zero_at_the_truth_and_counts_both_terms():
-    rng = np.random.default_rng(6)
-    poses = torch.tensor(np.array([random_pose(rng) for _ in range(3)]), dtype=torch.float32)
-    centre, scale = torch.tensor([1.0, -2.0, 0.5]), torch.tensor(2.0)
-    truth = torch.cat([(poses[:, :3, 3] - centre) / scale, poses[:, :3, :3].reshape(-1, 9)], dim=1)
-    assert absolute_loss(truth, poses, centre, scale).item() == pytest.approx(0.0, abs=1e-6)
-    off = truth.clone()
-    off[:, 0] += 0.3  # 0.3 in normalised centre units
-    off[:, 3] += 0.4  # 0.4 in one rotation entry
-    assert absolute_loss(off, poses, centre, scale).item() == pytest.approx(0.7, abs=1e-5)
-
-
 def test_pair_builder_keeps_scenes_and_bands():
     rng = np.random.default_rng(2)
     items = [(f"{s}/{i}.png", s, random_pose(rng, 1.0)) for s in ["a", "b"] for i in range(30)]
@@ -124,13 +112,12 @@ def test_preloaded_batches_carry_the_swapped_labels(tmp_path):
     data = Preloaded(items, 36)
     pairs = [(0, 1), (2, 3), (1, 3)]
     for swap_prob, flip in [(0.0, False), (1.0, True)]:
-        (db, q, dt, dq, pose_db, pose_q), = list(data.batches(pairs, 8, 32, 0.0, swap_prob, shuffle=False))
+        (db, q, dt, dq), = list(data.batches(pairs, 8, 32, 0.0, swap_prob, shuffle=False))
         for k, (i, j) in enumerate(pairs):
             i, j = (j, i) if flip else (i, j)
             want_dq, want_dt = relative(items[i][2], items[j][2])
             assert np.allclose(dt[k].numpy(), want_dt, atol=1e-6) and np.allclose(dq[k].numpy(), want_dq, atol=1e-6)
             assert torch.equal(db[k], data.crops([i], 32, False, 0.0)[0]) and torch.equal(q[k], data.crops([j], 32, False, 0.0)[0])
-            assert np.allclose(pose_db[k].numpy(), items[i][2], atol=1e-6) and np.allclose(pose_q[k].numpy(), items[j][2], atol=1e-6)
 
 
 def test_colour_jitter_stays_in_range_and_zero_is_identity():
