@@ -51,15 +51,30 @@ class RelPoseNet(torch.nn.Module):
             h = self.dropout(h)
         return self.fc_t(h), self.fc_r(h)
 
-    def forward(self, db, query):
+    def forward(self, db, query, with_features=False):
         features = self.backbone(torch.cat([db, query]))
         f_db, f_q = features.chunk(2)
-        return self.head(torch.cat([f_db, f_q], dim=1))
+        t, r = self.head(torch.cat([f_db, f_q], dim=1))
+        return (t, r, f_db, f_q) if with_features else (t, r)
 
 
 def paper_loss(t, q, t_gt, q_gt, beta=1.0):
     """|dt_gt - dt|_2 + beta |dq_gt - dq|_2, averaged over the batch (q not normalised)."""
     return (torch.linalg.norm(t_gt - t, dim=1) + beta * torch.linalg.norm(q_gt - q, dim=1)).mean()
+
+
+def retrieval_loss(f_db, f_q, temperature=0.1):
+    """Auxiliary loss (not in the paper): InfoNCE over the batch's cosine
+    similarities, each pair's two images (overlapping views of one place,
+    usually under different lighting) the positives, every other image of the
+    batch a negative, both directions. The paper's loss alone does not make
+    the descriptors retrieve: trained from scratch they matched images by a
+    sequence's lighting, not by place (see the README's model card)."""
+    a = torch.nn.functional.normalize(f_db, dim=1)
+    b = torch.nn.functional.normalize(f_q, dim=1)
+    logits = a @ b.T / temperature
+    target = torch.arange(len(a), device=a.device)
+    return (torch.nn.functional.cross_entropy(logits, target) + torch.nn.functional.cross_entropy(logits.T, target)) / 2
 
 
 def swap(dq, dt):
@@ -221,6 +236,9 @@ def main():
     ap.add_argument("--momentum", type=float, default=0.9)
     ap.add_argument("--weight-decay", type=float, default=1e-5)
     ap.add_argument("--beta", type=float, default=1.0)
+    ap.add_argument("--retrieval-weight", type=float, default=0.0,
+                    help="weight of an auxiliary InfoNCE retrieval loss on the descriptors (not in the paper; 0: off)")
+    ap.add_argument("--temperature", type=float, default=0.1, help="of the retrieval loss")
     ap.add_argument("--hidden", type=int, default=1024)
     ap.add_argument("--no-head-bn", action="store_true")
     ap.add_argument("--dropout", type=float, default=0.0)
@@ -289,8 +307,10 @@ def main():
         losses = []
         for db, q, dt, dq in loader:
             to = lambda x: x.to(device, memory_format=torch.channels_last, non_blocking=True)
-            t, r = model(to(db), to(q))
+            t, r, f_db, f_q = model(to(db), to(q), with_features=True)
             loss = paper_loss(t, r, dt.to(device), dq.to(device), args.beta)
+            if args.retrieval_weight > 0:
+                loss = loss + args.retrieval_weight * retrieval_loss(f_db, f_q, args.temperature)
             opt.zero_grad()
             loss.backward()
             opt.step()

@@ -13,7 +13,7 @@ import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from pairs import angle_deg, build_pairs, conjugate, relative, rot_to_quat  # noqa: E402
-from train import Preloaded, RelPoseNet, colour_jitter, export, paper_loss  # noqa: E402
+from train import Preloaded, RelPoseNet, colour_jitter, export, paper_loss, retrieval_loss  # noqa: E402
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 
@@ -66,6 +66,18 @@ def test_paper_loss():
     q_gt = torch.tensor([[1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]])
     # |t| + beta |q - q_gt|: (1 + 0) and (5 + sqrt(2)), mean, beta = 2 on the second term.
     assert paper_loss(t, q, t_gt, q_gt, beta=2.0).item() == pytest.approx((1 + 5 + 2 * math.sqrt(2)) / 2)
+
+
+def test_retrieval_loss_rewards_matching_pairs_over_the_batch():
+    torch.manual_seed(1)
+    places = torch.nn.functional.normalize(torch.randn(6, 32), dim=1)
+    # Each pair's two images: one place, different scale (the loss is on cosines).
+    matched = retrieval_loss(places, 3 * places, temperature=0.1).item()
+    shuffled = retrieval_loss(places, places[torch.tensor([1, 2, 3, 4, 5, 0])], temperature=0.1).item()
+    assert matched < 0.05 < math.log(6) < shuffled
+    # Orthogonal descriptors for everything: every image as likely, log(batch).
+    eye = torch.eye(6, 32)
+    assert retrieval_loss(eye, torch.eye(6, 32)[torch.tensor([5, 4, 3, 2, 1, 0])], temperature=1e9).item() == pytest.approx(math.log(6), abs=1e-5)
 
 
 def test_pair_builder_keeps_scenes_and_bands():
