@@ -51,6 +51,15 @@ fn cache_dir(args: &DemoArgs) -> PathBuf {
     base.join("pairloc")
 }
 
+/// The default building, captured as a mapped place is: 16 walks of 100
+/// frames per room make the map (1600 images, the room seen from all
+/// around), one more walk is the test. The first walks are the same as
+/// `pairloc synth`'s defaults, so the bundled model's training walks (see the
+/// README's model card) never include the test walk (the 17th).
+fn demo_capture() -> SynthOptions {
+    SynthOptions { frames: 1700, train_sequences: 16, test_sequences: 1, ..SynthOptions::default() }
+}
+
 pub fn run(args: &DemoArgs) -> Result<()> {
     let weights = match &args.weights {
         Some(w) => w.clone(),
@@ -63,8 +72,11 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         }
     };
     let gpu = args.device.open()?;
-    let options = SynthOptions::default();
-    let building = cache_dir(args).join(format!("synth-{}rooms-{}frames-{}x{}-seed{}", options.rooms, options.frames, options.width, options.height, options.seed));
+    let options = demo_capture();
+    let building = cache_dir(args).join(format!(
+        "synth-{}rooms-{}frames-{}x{}-seed{}-{}train-{}test",
+        options.rooms, options.frames, options.width, options.height, options.seed, options.train_sequences, options.test_sequences
+    ));
     let marker = building.join(".complete");
     if !marker.exists() {
         eprintln!("rendering the demo building into {} (once)...", building.display());
