@@ -178,14 +178,15 @@ def export(model, path, dtype=torch.float16, resize=256, crop=224, train_scenes=
     save_file(tensors, path, metadata=metadata)
 
 
-def embed(model, images, device, batch=256):
-    """L2-normalised backbone descriptors of preprocessed images."""
+def embed(model, data, crop, device, batch=256):
+    """L2-normalised backbone descriptors of a preloaded set's centre crops,
+    cropped a batch at a time (the whole set as floats would not need to fit)."""
     model.eval()
     out = []
     with torch.no_grad():
-        for start in range(0, len(images), batch):
-            x = images[start:start + batch].to(device, memory_format=torch.channels_last)
-            out.append(torch.nn.functional.normalize(model.backbone(x).cpu(), dim=1))
+        for start in range(0, len(data.items), batch):
+            x = data.crops(range(start, min(start + batch, len(data.items))), crop, False, 0.0)
+            out.append(torch.nn.functional.normalize(model.backbone(x.to(device, memory_format=torch.channels_last)).cpu(), dim=1))
     model.train()
     return torch.cat(out)
 
@@ -195,8 +196,8 @@ def retrieval_check(model, db, queries, crop, device):
     images: (median distance to the retrieved camera in metres, share of
     queries that retrieved their own scene) -- the retrieval-only baseline's
     translation error, which the fused poses must beat."""
-    d_db = embed(model, db.crops(range(len(db.items)), crop, False, 0), device)
-    d_q = embed(model, queries.crops(range(len(queries.items)), crop, False, 0), device)
+    d_db = embed(model, db, crop, device)
+    d_q = embed(model, queries, crop, device)
     top = (d_q @ d_db.T).argmax(dim=1).tolist()
     dist = [float(np.linalg.norm(queries.items[k][2][:3, 3] - db.items[t][2][:3, 3])) for k, t in enumerate(top)]
     same = sum(queries.items[k][1] == db.items[t][1] for k, t in enumerate(top)) / len(top)
