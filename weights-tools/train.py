@@ -173,7 +173,7 @@ def export(model, path, dtype=torch.float16, resize=256, crop=224, train_scenes=
     # pairloc reads the preprocessing the model was trained with from here.
     metadata = {"format": "pairloc", "pairloc.resize": str(resize), "pairloc.crop": str(crop)}
     if train_scenes:
-        # pairloc demo / eval mark the scenes a model has never seen.
+        # pairloc demo names the scenes a model has never seen.
         metadata["pairloc.train_scenes"] = ",".join(sorted(train_scenes))
     save_file(tensors, path, metadata=metadata)
 
