@@ -89,7 +89,7 @@ fn localizer(c: &mut Criterion) {
         let pose = Pose::new(Rot::from_euler_angles(f(), f(), f()), Vec3::new(f(), f(), f()) * 5.0);
         map.entries.push(MapEntry { path: format!("{i}.png").into(), scene: "s".into(), pose, descriptor: random(512, i) });
     }
-    let mut loc = Localizer::new(gpu.clone(), &backbone, head.as_ref().unwrap(), &map, LocalizerOptions::default()).unwrap();
+    let mut loc = Localizer::new(gpu.clone(), &backbone, head.as_ref(), &map, LocalizerOptions::default()).unwrap();
     let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/images/coffee.png")).unwrap();
     let mut group = c.benchmark_group(format!("localizer per frame [{}]", gpu.info.name));
     group.sample_size(10).measurement_time(Duration::from_secs(10));

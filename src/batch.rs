@@ -2,6 +2,7 @@
 //! thread while the GPU works on the previous batch.
 
 use crate::error::{Error, Result};
+use crate::features::Gray;
 use crate::nn::preprocess::{self, Preprocess};
 use crate::nn::resnet::Engine;
 use std::path::{Path, PathBuf};
@@ -15,39 +16,56 @@ pub enum OnBadImage<'a> {
     Skip(&'a mut dyn FnMut(&Path, &Error)),
 }
 
+/// What the decoding thread prepares of each image.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Prepare {
+    /// The network's input only.
+    Tensor,
+    /// Also the full-size grey image (for local features).
+    TensorAndGray,
+}
+
 /// Calls `each` with batches of up to `batch` preprocessed images (NCHW,
-/// `prep.crop` square) and their paths, in input order. Stops early, between
-/// batches, once `stop` is set.
+/// `prep.crop` square), their paths and (with [`Prepare::TensorAndGray`])
+/// their grey images, in input order. Stops early, between batches, once
+/// `stop` is set.
 pub fn for_each_batch(
     paths: &[PathBuf],
     prep: Preprocess,
+    prepare: Prepare,
     batch: usize,
     mut on_bad: OnBadImage<'_>,
     stop: &AtomicBool,
-    mut each: impl FnMut(&[f32], &[PathBuf]) -> Result<()>,
+    mut each: impl FnMut(&[f32], &[PathBuf], &[Gray]) -> Result<()>,
 ) -> Result<()> {
     prep.validate()?;
     let batch = batch.max(1);
-    let (tx, rx) = std::sync::mpsc::sync_channel::<(PathBuf, Result<Vec<f32>>)>(2 * batch);
+    type Decoded = Result<(Vec<f32>, Option<Gray>)>;
+    let (tx, rx) = std::sync::mpsc::sync_channel::<(PathBuf, Decoded)>(2 * batch);
     std::thread::scope(|scope| {
         scope.spawn(move || {
             for path in paths {
-                let tensor = preprocess::load(path).and_then(|img| prep.tensor(&img));
-                if tx.send((path.clone(), tensor)).is_err() {
+                let decoded = preprocess::load(path).and_then(|img| {
+                    let gray = (prepare == Prepare::TensorAndGray).then(|| Gray::from_rgb(&img));
+                    Ok((prep.tensor(&img)?, gray))
+                });
+                if tx.send((path.clone(), decoded)).is_err() {
                     return;
                 }
             }
         });
-        let (mut pending, mut pending_paths) = (Vec::new(), Vec::new());
-        for (path, tensor) in rx {
-            match (tensor, &mut on_bad) {
-                (Ok(t), _) => {
+        let (mut pending, mut pending_paths, mut pending_grays) = (Vec::new(), Vec::new(), Vec::new());
+        for (path, decoded) in rx {
+            match (decoded, &mut on_bad) {
+                (Ok((t, gray)), _) => {
                     pending.extend(t);
                     pending_paths.push(path);
+                    pending_grays.extend(gray);
                     if pending_paths.len() == batch {
-                        each(&pending, &pending_paths)?;
+                        each(&pending, &pending_paths, &pending_grays)?;
                         pending.clear();
                         pending_paths.clear();
+                        pending_grays.clear();
                         if stop.load(Ordering::Relaxed) {
                             return Ok(());
                         }
@@ -58,7 +76,7 @@ pub fn for_each_batch(
             }
         }
         if !pending_paths.is_empty() {
-            each(&pending, &pending_paths)?;
+            each(&pending, &pending_paths, &pending_grays)?;
         }
         Ok(())
     })
@@ -75,7 +93,7 @@ pub fn embed_files(
 ) -> Result<(Vec<f32>, Vec<PathBuf>)> {
     let (mut rows, mut kept) = (Vec::new(), Vec::new());
     let side = prep.crop;
-    for_each_batch(paths, prep, batch, on_bad, &AtomicBool::new(false), |tensors, batch_paths| {
+    for_each_batch(paths, prep, Prepare::Tensor, batch, on_bad, &AtomicBool::new(false), |tensors, batch_paths, _| {
         rows.extend(engine.embed_nchw(tensors, batch_paths.len(), side, side)?);
         kept.extend_from_slice(batch_paths);
         Ok(())

@@ -5,11 +5,11 @@
 //! by the map images nearest to the true pose (camera-centre distance, ties
 //! by rotation angle), as in the paper's ideal-retrieval experiment.
 
-use crate::batch::{for_each_batch, OnBadImage};
+use crate::batch::{for_each_batch, OnBadImage, Prepare};
 use crate::data::poses::PosedImage;
 use crate::error::Result;
 use crate::geometry::{rotation_angle_deg, Pose};
-use crate::localizer::Localizer;
+use crate::localizer::{Localization, Localizer, PairSource};
 use crate::retrieval::Hit;
 use serde::Serialize;
 use std::collections::HashMap;
@@ -34,11 +34,43 @@ pub struct ErrorStats {
     pub recall: Vec<Recall>,
 }
 
+/// How the fused pairs of a scene's queries were made.
+#[derive(Clone, Copy, Debug, Default, Serialize, PartialEq)]
+pub struct PairCounts {
+    pub learned: usize,
+    pub geometric: usize,
+    pub rotation_only: usize,
+    pub retrieval: usize,
+    /// Median two-view inliers of the verified pairs (0 when none).
+    pub median_inliers: f64,
+}
+
+impl PairCounts {
+    fn of(results: &[&Localization]) -> Self {
+        let mut c = PairCounts::default();
+        let mut inliers = Vec::new();
+        for e in results.iter().flat_map(|l| &l.evidence) {
+            match e.source {
+                PairSource::Learned => c.learned += 1,
+                PairSource::Geometric => c.geometric += 1,
+                PairSource::RotationOnly => c.rotation_only += 1,
+                PairSource::Retrieval => c.retrieval += 1,
+            }
+            if e.inliers > 0 {
+                inliers.push(e.inliers as f64);
+            }
+        }
+        c.median_inliers = if inliers.is_empty() { 0.0 } else { median(inliers) };
+        c
+    }
+}
+
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct SceneReport {
     pub scene: String,
     pub pairloc: ErrorStats,
     pub retrieval_baseline: ErrorStats,
+    pub pairs: PairCounts,
     /// Per image: (translation m, rotation deg) of pairloc, for the curves.
     #[serde(skip)]
     pub errors: Vec<(f64, f64)>,
@@ -46,6 +78,8 @@ pub struct SceneReport {
 
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Report {
+    /// learned, geometric or hybrid.
+    pub relpose: String,
     pub oracle: bool,
     pub neighbours: usize,
     pub scenes: Vec<SceneReport>,
@@ -108,48 +142,56 @@ pub fn oracle_neighbours(map_poses: &[Pose], truth: &Pose, n: usize) -> Vec<Hit>
 pub fn evaluate(localizer: &mut Localizer, test: &[PosedImage], map_poses: &[Pose], neighbours: usize, oracle: bool, batch: usize) -> Result<Report> {
     let by_path: HashMap<&std::path::Path, &PosedImage> = test.iter().map(|t| (t.path.as_path(), t)).collect();
     let paths: Vec<PathBuf> = test.iter().map(|t| t.path.clone()).collect();
-    // Per scene: name, pairloc's errors, the top-1 baseline's errors.
-    let mut per_scene: Vec<(String, Vec<PoseError>, Vec<PoseError>)> = Vec::new();
+    // Per scene: name, pairloc's errors, the top-1 baseline's errors, the results.
+    let mut per_scene: Vec<(String, Vec<PoseError>, Vec<PoseError>, Vec<Localization>)> = Vec::new();
     let mut skipped = Vec::new();
     let mut report_bad = |p: &std::path::Path, _: &crate::Error| skipped.push(p.display().to_string());
-    for_each_batch(&paths, localizer.preprocess(), batch, OnBadImage::Skip(&mut report_bad), &AtomicBool::new(false), |tensors, batch_paths| {
+    let prepare = if localizer.needs_gray() { Prepare::TensorAndGray } else { Prepare::Tensor };
+    // The oracle hands over as many true neighbours as retrieval would.
+    let candidates = localizer.retrieved_count().max(neighbours);
+    for_each_batch(&paths, localizer.preprocess(), prepare, batch, OnBadImage::Skip(&mut report_bad), &AtomicBool::new(false), |tensors, batch_paths, grays| {
         let truths: Vec<&PosedImage> = batch_paths.iter().map(|p| by_path[p.as_path()]).collect();
         let results = if oracle {
             let descriptors = localizer.encode(tensors, batch_paths.len())?;
-            let hits = truths.iter().map(|t| oracle_neighbours(map_poses, &t.pose, neighbours)).collect();
-            localizer.localize_with_neighbours(&descriptors, hits)?
+            let hits = truths.iter().map(|t| oracle_neighbours(map_poses, &t.pose, candidates)).collect();
+            localizer.localize_with_neighbours(&descriptors, hits, grays)?
         } else {
-            localizer.localize_tensors(tensors, batch_paths.len())?
+            localizer.localize_frames(tensors, grays, batch_paths.len())?
         };
-        for (truth, loc) in truths.iter().zip(&results) {
+        for (truth, loc) in truths.iter().zip(results) {
             let ours = pose_error(&loc.pose, &truth.pose);
-            let top = loc.neighbours.first().map(|h| map_poses[h.index as usize]).unwrap_or(loc.pose);
+            // Retrieval-only: the top-1 retrieved image, before any re-ranking.
+            let top = loc.retrieved.first().map(|h| map_poses[h.index as usize]).unwrap_or(loc.pose);
             let base = pose_error(&top, &truth.pose);
             let slot = match per_scene.iter().position(|s| s.0 == truth.scene) {
                 Some(i) => i,
                 None => {
-                    per_scene.push((truth.scene.clone(), Vec::new(), Vec::new()));
+                    per_scene.push((truth.scene.clone(), Vec::new(), Vec::new(), Vec::new()));
                     per_scene.len() - 1
                 }
             };
             per_scene[slot].1.push(ours);
             per_scene[slot].2.push(base);
+            per_scene[slot].3.push(loc);
         }
         Ok(())
     })?;
-    let scene = |name: &str, ours: &[(f64, f64)], base: &[(f64, f64)]| SceneReport {
+    let scene = |name: &str, ours: &[(f64, f64)], base: &[(f64, f64)], results: &[&Localization]| SceneReport {
         scene: name.to_string(),
         pairloc: stats(ours),
         retrieval_baseline: stats(base),
+        pairs: PairCounts::of(results),
         errors: ours.to_vec(),
     };
     let all_ours: Vec<(f64, f64)> = per_scene.iter().flat_map(|s| s.1.iter().copied()).collect();
     let all_base: Vec<(f64, f64)> = per_scene.iter().flat_map(|s| s.2.iter().copied()).collect();
+    let all_results: Vec<&Localization> = per_scene.iter().flat_map(|s| s.3.iter()).collect();
     Ok(Report {
+        relpose: localizer.mode().name().to_string(),
         oracle,
         neighbours,
-        scenes: per_scene.iter().map(|(n, o, b)| scene(n, o, b)).collect(),
-        overall: scene("overall", &all_ours, &all_base),
+        scenes: per_scene.iter().map(|(n, o, b, r)| scene(n, o, b, &r.iter().collect::<Vec<_>>())).collect(),
+        overall: scene("overall", &all_ours, &all_base, &all_results),
         skipped,
     })
 }
@@ -157,20 +199,21 @@ pub fn evaluate(localizer: &mut Localizer, test: &[PosedImage], map_poses: &[Pos
 /// The per-scene table as text.
 pub fn table(report: &Report) -> String {
     let mut out = format!(
-        "{:<16} {:>6} | {:>17} {:>20} | {:>17}\n",
-        "scene", "images", "pairloc m / deg", "recall 5/25/50 cm", "top-1 m / deg"
+        "{:<16} {:>6} | {:>17} {:>20} | {:>17} | {:>17}\n",
+        "scene", "images", "pairloc m / deg", "recall 5/25/50 cm", "top-1 m / deg", "pairs geo/rot/lrn"
     );
     for s in report.scenes.iter().chain(std::iter::once(&report.overall)) {
         let r = |e: &ErrorStats| e.recall.iter().map(|r| format!("{:.0}%", r.fraction * 100.0)).collect::<Vec<_>>().join("/");
         out.push_str(&format!(
-            "{:<16} {:>6} | {:>8.3} / {:>6.2} {:>20} | {:>8.3} / {:>6.2}\n",
+            "{:<16} {:>6} | {:>8.3} / {:>6.2} {:>20} | {:>8.3} / {:>6.2} | {:>17}\n",
             s.scene,
             s.pairloc.images,
             s.pairloc.median_translation_m,
             s.pairloc.median_rotation_deg,
             r(&s.pairloc),
             s.retrieval_baseline.median_translation_m,
-            s.retrieval_baseline.median_rotation_deg
+            s.retrieval_baseline.median_rotation_deg,
+            format!("{}/{}/{}", s.pairs.geometric, s.pairs.rotation_only, s.pairs.learned + s.pairs.retrieval)
         ));
     }
     out

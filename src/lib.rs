@@ -44,13 +44,16 @@ pub mod batch;
 pub mod data;
 pub mod error;
 pub mod eval;
+pub mod features;
 pub mod fusion;
 pub mod geometry;
 pub mod gpu;
 pub mod localizer;
 pub mod mapping;
+pub mod matching;
 pub mod nn;
 pub mod plot;
+pub mod relpose;
 pub mod retrieval;
 pub mod synth;
 

@@ -1,10 +1,11 @@
-//! The real-time API: engine, map and head together. One call per frame:
-//! preprocess, encode, retrieve, predict relative poses, fuse.
+//! The real-time API: engine, map, head and the geometric verifier
+//! together. One call per frame: preprocess, encode, retrieve, relative
+//! poses (learned, geometric or both), fuse.
 //!
 //! ```no_run
 //! use pairloc::localizer::{Localizer, LocalizerOptions};
 //! # fn main() -> pairloc::Result<()> {
-//! let mut localizer = Localizer::open("weights/pairloc.safetensors", "office.map".as_ref(), None, LocalizerOptions::default())?;
+//! let mut localizer = Localizer::open("models/pairloc-synth-r18.safetensors", "office.map".as_ref(), None, LocalizerOptions::default())?;
 //! let frame = pairloc::nn::preprocess::load("frame.png".as_ref())?;
 //! let found = localizer.localize(&frame)?;
 //! println!("camera at {:?}, {} translation inliers", found.pose.center, found.fused.translation_inliers);
@@ -12,32 +13,69 @@
 //! # }
 //! ```
 
+use crate::data::feature_file::{self, FeatureFile};
 use crate::data::map_file::Map;
 use crate::error::{Error, Result};
+use crate::features::Gray;
 use crate::fusion::{fuse, Fused, FusionOptions, Neighbour};
-use crate::geometry::Pose;
+use crate::geometry::{Pose, Rot, Vec3};
 use crate::gpu::Gpu;
 use crate::nn::head::{Head, HeadWeights, RelativePose};
 use crate::nn::preprocess::{Preprocess, Rgb8};
 use crate::nn::resnet::Engine;
 use crate::nn::weights::{fingerprint, load_model, BackboneWeights};
+use crate::relpose::{select_spread, GeometryOptions, PairCheck, Verifier};
 use crate::retrieval::{Hit, MapIndex, Precision, Query};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// Where relative poses come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RelPoseMode {
+    /// The paper's regression head on the descriptor pair.
+    Learned,
+    /// Local features and a 5-point essential matrix only.
+    Geometric,
+    /// Geometric where a pair verifies, the head elsewhere.
+    Hybrid,
+}
+
+impl RelPoseMode {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "learned" => Some(RelPoseMode::Learned),
+            "geometric" => Some(RelPoseMode::Geometric),
+            "hybrid" => Some(RelPoseMode::Hybrid),
+            _ => None,
+        }
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            RelPoseMode::Learned => "learned",
+            RelPoseMode::Geometric => "geometric",
+            RelPoseMode::Hybrid => "hybrid",
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug)]
 pub struct LocalizerOptions {
-    /// Neighbours retrieved and fused (the paper's N).
+    /// Neighbours fused (the paper's N).
     pub top_n: usize,
     pub fusion: FusionOptions,
     /// How the map's descriptors are held on the device.
     pub precision: Precision,
+    /// `None`: hybrid when the map has local features and the model a
+    /// head, geometric with features but no head, learned otherwise.
+    pub relpose: Option<RelPoseMode>,
+    pub geometry: GeometryOptions,
 }
 
 impl Default for LocalizerOptions {
     fn default() -> Self {
-        LocalizerOptions { top_n: 5, fusion: FusionOptions::default(), precision: Precision::F32 }
+        LocalizerOptions { top_n: 5, fusion: FusionOptions::default(), precision: Precision::F32, relpose: None, geometry: GeometryOptions::default() }
     }
 }
 
@@ -49,7 +87,47 @@ pub struct StageTimes {
     pub encode: Duration,
     pub retrieve: Duration,
     pub head: Duration,
+    /// Local features of the query (geometric modes).
+    pub features: Duration,
+    /// Reading candidates' features and matching them on the GPU.
+    pub matching: Duration,
+    /// Two-view RANSAC and refinement.
+    pub ransac: Duration,
     pub fuse: Duration,
+}
+
+/// How the relative pose of one fused pair was made.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PairSource {
+    /// The head's prediction.
+    Learned,
+    /// Essential matrix: rotation and direction.
+    Geometric,
+    /// Homography or no parallax: rotation only.
+    RotationOnly,
+    /// Nothing verified in geometric mode: the retrieved image's pose as is.
+    Retrieval,
+}
+
+impl PairSource {
+    pub fn name(&self) -> &'static str {
+        match self {
+            PairSource::Learned => "learned",
+            PairSource::Geometric => "geometric",
+            PairSource::RotationOnly => "rotation_only",
+            PairSource::Retrieval => "retrieval",
+        }
+    }
+}
+
+/// One fused pair and its evidence.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairEvidence {
+    pub source: PairSource,
+    /// Mutual ratio-test matches (0 where not verified).
+    pub matches: usize,
+    /// Inliers of the two-view model (0 where not verified).
+    pub inliers: usize,
 }
 
 /// Where a frame was taken, and why pairloc thinks so.
@@ -57,44 +135,74 @@ pub struct StageTimes {
 pub struct Localization {
     pub pose: Pose,
     pub fused: Fused,
-    /// Retrieved map images, best first.
+    pub mode: RelPoseMode,
+    /// The fused map images, in fusion order.
     pub neighbours: Vec<Hit>,
+    /// Their relative poses (a rotation-only pair has a zero translation).
     pub predictions: Vec<RelativePose>,
+    pub evidence: Vec<PairEvidence>,
+    /// Retrieved map images, best first (the candidates of the geometric modes).
+    pub retrieved: Vec<Hit>,
     pub times: StageTimes,
 }
 
 pub struct Localizer {
     engine: Engine,
-    head: Head,
+    head: Option<Head>,
+    verifier: Option<Verifier>,
+    mode: RelPoseMode,
     index: MapIndex,
     map_poses: Vec<Pose>,
+    map_paths: Vec<PathBuf>,
     map_descriptors: Vec<f32>,
     preprocess: Preprocess,
     options: LocalizerOptions,
 }
 
 impl Localizer {
-    /// Loads weights (which must carry a head) and a map made with them.
+    /// Loads weights and a map made with them, and the map's feature file
+    /// (`office.map` -> `office.features`) where there is one.
     pub fn open(weights: &str, map_path: &Path, adapter: Option<&str>, options: LocalizerOptions) -> Result<Self> {
         let (backbone, head) = load_model(weights)?;
-        let head = head.ok_or_else(|| {
-            Error::Invalid(format!("{weights}: no relative-pose head (head.* tensors); localization needs one"))
-        })?;
         let map = Map::read(map_path)?;
-        map.check_weights(&fingerprint(&backbone, Some(&head)), map_path)?;
-        Self::new(Arc::new(Gpu::new(adapter)?), &backbone, &head, &map, options)
+        map.check_weights(&fingerprint(&backbone, head.as_ref()), map_path)?;
+        let features_path = feature_file::path_for_map(map_path);
+        let features = if features_path.is_file() { Some(FeatureFile::open(&features_path)?) } else { None };
+        let needs_features = matches!(options.relpose, Some(RelPoseMode::Geometric | RelPoseMode::Hybrid));
+        if needs_features && features.is_none() {
+            return Err(Error::Invalid(format!(
+                "{}: no feature file {}; geometric relative poses need the map's local features: run `pairloc map add --map {} --dataset ...` with the map's dataset to add them, or use --relpose learned",
+                map_path.display(),
+                features_path.display(),
+                map_path.display()
+            )));
+        }
+        if head.is_none() && !matches!(options.relpose, Some(RelPoseMode::Geometric)) && features.is_none() {
+            return Err(Error::Invalid(format!(
+                "{weights}: no relative-pose head (head.* tensors) and {} has no local features: nothing gives relative poses",
+                map_path.display()
+            )));
+        }
+        let gpu = Arc::new(Gpu::new(adapter)?);
+        let mut localizer = Self::new(gpu, &backbone, head.as_ref(), &map, options)?;
+        if let Some(file) = features {
+            localizer = localizer.with_features(file)?;
+        }
+        Ok(localizer)
     }
 
-    pub fn new(gpu: Arc<Gpu>, backbone: &BackboneWeights, head: &HeadWeights, map: &Map, options: LocalizerOptions) -> Result<Self> {
+    /// A localizer in learned mode (with a head) or waiting for
+    /// [`Localizer::with_features`].
+    pub fn new(gpu: Arc<Gpu>, backbone: &BackboneWeights, head: Option<&HeadWeights>, map: &Map, options: LocalizerOptions) -> Result<Self> {
         if map.entries.is_empty() {
             return Err(Error::Invalid("the map has no images".into()));
         }
-        if head.descriptor_len != map.descriptor_len || backbone.descriptor_len() != map.descriptor_len {
+        let head_len = head.map_or(map.descriptor_len, |h| h.descriptor_len);
+        if head_len != map.descriptor_len || backbone.descriptor_len() != map.descriptor_len {
             return Err(Error::Invalid(format!(
-                "descriptor lengths differ: map {}, backbone {}, head {}",
+                "descriptor lengths differ: map {}, backbone {}, head {head_len}",
                 map.descriptor_len,
                 backbone.descriptor_len(),
-                head.descriptor_len
             )));
         }
         let descriptors = map.descriptors();
@@ -103,12 +211,38 @@ impl Localizer {
         Ok(Localizer {
             index: MapIndex::new(gpu.clone(), &unit, map.descriptor_len, None, options.precision)?,
             engine: Engine::new(gpu.clone(), backbone)?,
-            head: Head::new(gpu, head)?,
+            head: head.map(|h| Head::new(gpu, h)).transpose()?,
+            verifier: None,
+            mode: RelPoseMode::Learned,
             map_poses: map.entries.iter().map(|e| e.pose).collect(),
+            map_paths: map.entries.iter().map(|e| e.path.clone()).collect(),
             map_descriptors: descriptors,
             preprocess: map.preprocess,
             options,
-        })
+        }
+        .with_mode())
+    }
+
+    /// Adds the map's local features: the geometric modes become available
+    /// (and hybrid the default where there is a head).
+    pub fn with_features(mut self, file: FeatureFile) -> Result<Self> {
+        let gpu = self.engine.gpu().clone();
+        self.verifier = Some(Verifier::new(gpu, file, self.options.geometry));
+        Ok(self.with_mode())
+    }
+
+    fn with_mode(mut self) -> Self {
+        self.mode = match (self.options.relpose, self.verifier.is_some(), self.head.is_some()) {
+            (Some(m), _, _) => m,
+            (None, true, true) => RelPoseMode::Hybrid,
+            (None, true, false) => RelPoseMode::Geometric,
+            (None, false, _) => RelPoseMode::Learned,
+        };
+        self
+    }
+
+    pub fn mode(&self) -> RelPoseMode {
+        self.mode
     }
 
     pub fn preprocess(&self) -> Preprocess {
@@ -119,20 +253,27 @@ impl Localizer {
         self.map_poses[index as usize]
     }
 
+    /// Do the frames of this mode need their grey images?
+    pub fn needs_gray(&self) -> bool {
+        self.mode != RelPoseMode::Learned
+    }
+
     /// Localizes one decoded frame.
     pub fn localize(&mut self, image: &Rgb8) -> Result<Localization> {
         let t = Instant::now();
         let tensor = self.preprocess.tensor(image)?;
+        let gray: Vec<Gray> = if self.needs_gray() { vec![Gray::from_rgb(image)] } else { Vec::new() };
         let prep = t.elapsed();
-        let mut out = self.localize_tensors(&tensor, 1)?;
+        let mut out = self.localize_frames(&tensor, &gray, 1)?;
         let mut one = out.pop().expect("one frame in, one out");
         one.times.preprocess = prep;
         Ok(one)
     }
 
-    /// Localizes `n` preprocessed frames (NCHW, the map's crop size): one
-    /// encode, one retrieval and one head submission for the batch.
-    pub fn localize_tensors(&mut self, tensors: &[f32], n: usize) -> Result<Vec<Localization>> {
+    /// Localizes `n` preprocessed frames (NCHW, the map's crop size) with
+    /// their grey images (geometric modes; empty in learned mode): one
+    /// encode, one retrieval, one head and one matching submission for the batch.
+    pub fn localize_frames(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> Result<Vec<Localization>> {
         let side = self.preprocess.crop;
         let t = Instant::now();
         let descriptors = self.engine.embed_nchw(tensors, n, side, side)?;
@@ -141,44 +282,141 @@ impl Localizer {
         let t = Instant::now();
         let unit = crate::retrieval::normalized(&descriptors, d);
         let queries: Vec<Query> = unit.chunks(d).map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
-        let hits = self.index.search(&queries, self.options.top_n)?;
+        let hits = self.index.search(&queries, self.retrieved_count())?;
         let retrieve = t.elapsed();
         let per = |x: Duration| x / n.max(1) as u32;
-        self.finish(&descriptors, hits, per(encode), per(retrieve))
+        self.finish(&descriptors, hits, grays, per(encode), per(retrieve))
     }
 
-    /// Head and fusion for given neighbours of each query descriptor (the
-    /// oracle experiment passes the true nearest map images).
-    pub fn localize_with_neighbours(&mut self, descriptors: &[f32], neighbours: Vec<Vec<Hit>>) -> Result<Vec<Localization>> {
-        self.finish(descriptors, neighbours, Duration::ZERO, Duration::ZERO)
+    /// Learned mode's batch path (no grey images).
+    pub fn localize_tensors(&mut self, tensors: &[f32], n: usize) -> Result<Vec<Localization>> {
+        self.localize_frames(tensors, &[], n)
     }
 
-    fn finish(&mut self, descriptors: &[f32], hits: Vec<Vec<Hit>>, encode: Duration, retrieve: Duration) -> Result<Vec<Localization>> {
-        let d = self.engine.descriptor_len();
-        // All pairs of the batch in one head submission.
+    /// Relative poses and fusion for given candidates of each query
+    /// descriptor (the oracle experiment passes the true nearest map images).
+    pub fn localize_with_neighbours(&mut self, descriptors: &[f32], neighbours: Vec<Vec<Hit>>, grays: &[Gray]) -> Result<Vec<Localization>> {
+        self.finish(descriptors, neighbours, grays, Duration::ZERO, Duration::ZERO)
+    }
+
+    /// Map images retrieved per query: N, or the geometric candidates.
+    pub fn retrieved_count(&self) -> usize {
+        match self.mode {
+            RelPoseMode::Learned => self.options.top_n,
+            _ => self.options.top_n.max(self.options.geometry.candidates),
+        }
+    }
+
+    fn finish(&mut self, descriptors: &[f32], hits: Vec<Vec<Hit>>, grays: &[Gray], encode: Duration, retrieve: Duration) -> Result<Vec<Localization>> {
+        if self.mode == RelPoseMode::Learned && self.head.is_none() {
+            return Err(Error::Invalid("learned relative poses need a model with a head (head.* tensors)".into()));
+        }
+        let n = hits.len().max(1) as u32;
         let t = Instant::now();
+        let learned = match (&self.head, self.mode) {
+            (Some(_), RelPoseMode::Learned | RelPoseMode::Hybrid) => self.predict(descriptors, &hits)?,
+            _ => hits.iter().map(|_| Vec::new()).collect(),
+        };
+        let head_time = t.elapsed() / n;
+        let (checks, geometry_times) = match (&mut self.verifier, self.mode) {
+            (_, RelPoseMode::Learned) => (Vec::new(), Default::default()),
+            (None, _) => return Err(Error::Invalid(format!("{} relative poses need the map's local features", self.mode.name()))),
+            (Some(v), _) => {
+                if grays.len() != hits.len() {
+                    return Err(Error::Invalid(format!("{} grey images for {} queries: geometric modes need each frame's", grays.len(), hits.len())));
+                }
+                let paths: Vec<Vec<PathBuf>> = hits.iter().map(|h| h.iter().map(|hit| self.map_paths[hit.index as usize].clone()).collect()).collect();
+                v.verify(grays, &paths)?
+            }
+        };
+        let mut out = Vec::with_capacity(hits.len());
+        for (q, retrieved) in hits.into_iter().enumerate() {
+            let t = Instant::now();
+            let pairs = self.choose_pairs(&retrieved, learned.get(q).map(Vec::as_slice).unwrap_or(&[]), checks.get(q).map(Vec::as_slice).unwrap_or(&[]));
+            let neighbours: Vec<Neighbour> = pairs.iter().map(|p| Neighbour::from_prediction(self.map_poses[p.hit.index as usize], &p.pose)).collect();
+            let fused = fuse(&neighbours, &self.options.fusion).map_err(|e| Error::Invalid(e.to_string()))?;
+            let times = StageTimes {
+                preprocess: Duration::ZERO,
+                encode,
+                retrieve,
+                head: head_time,
+                features: geometry_times.features / n,
+                matching: geometry_times.matching / n,
+                ransac: geometry_times.ransac / n,
+                fuse: t.elapsed(),
+            };
+            out.push(Localization {
+                pose: fused.pose,
+                fused,
+                mode: self.mode,
+                neighbours: pairs.iter().map(|p| p.hit).collect(),
+                predictions: pairs.iter().map(|p| p.pose).collect(),
+                evidence: pairs.iter().map(|p| p.evidence).collect(),
+                retrieved,
+                times,
+            });
+        }
+        Ok(out)
+    }
+
+    /// The head's predictions for every retrieved pair of the batch, in one submission.
+    fn predict(&mut self, descriptors: &[f32], hits: &[Vec<Hit>]) -> Result<Vec<Vec<RelativePose>>> {
+        let d = self.engine.descriptor_len();
         let mut rows = Vec::new();
-        for (q, h) in descriptors.chunks(d).zip(&hits) {
+        for (q, h) in descriptors.chunks(d).zip(hits) {
             for hit in h {
                 rows.extend_from_slice(&self.map_descriptors[hit.index as usize * d..][..d]);
                 rows.extend_from_slice(q);
             }
         }
         let pairs = rows.len() / (2 * d);
-        let raw = if pairs > 0 { self.head.predict_raw(&rows, pairs)? } else { Vec::new() };
-        let head_time = t.elapsed() / hits.len().max(1) as u32;
+        let head = self.head.as_mut().expect("predict runs with a head");
+        let raw = if pairs > 0 { head.predict_raw(&rows, pairs)? } else { Vec::new() };
         let mut predictions = raw.iter().map(RelativePose::from_raw);
-        let mut out = Vec::with_capacity(hits.len());
-        for h in hits {
-            let t = Instant::now();
-            let preds: Vec<RelativePose> = predictions.by_ref().take(h.len()).collect();
-            let neighbours: Vec<Neighbour> =
-                h.iter().zip(&preds).map(|(hit, p)| Neighbour::from_prediction(self.map_poses[hit.index as usize], p)).collect();
-            let fused = fuse(&neighbours, &self.options.fusion).map_err(|e| Error::Invalid(e.to_string()))?;
-            let times = StageTimes { preprocess: Duration::ZERO, encode, retrieve, head: head_time, fuse: t.elapsed() };
-            out.push(Localization { pose: fused.pose, fused, neighbours: h, predictions: preds, times });
+        Ok(hits.iter().map(|h| predictions.by_ref().take(h.len()).collect()).collect())
+    }
+
+    /// The N pairs to fuse, with their relative poses and evidence.
+    fn choose_pairs(&self, retrieved: &[Hit], learned: &[RelativePose], checks: &[PairCheck]) -> Vec<ChosenPair> {
+        let n = self.options.top_n;
+        let learned_pair = |i: usize| ChosenPair {
+            hit: retrieved[i],
+            pose: learned[i],
+            evidence: PairEvidence { source: PairSource::Learned, matches: checks.get(i).map_or(0, |c| c.matches), inliers: 0 },
+        };
+        if self.mode == RelPoseMode::Learned {
+            return (0..retrieved.len().min(n)).map(learned_pair).collect();
         }
-        Ok(out)
+        let ranked: Vec<(usize, Vec3)> =
+            checks.iter().zip(retrieved).map(|(c, h)| (c.inliers(), self.map_poses[h.index as usize].center)).collect();
+        let mut chosen: Vec<ChosenPair> = select_spread(&ranked, n, self.options.geometry.min_spacing_m)
+            .into_iter()
+            .map(|i| self.geometric_pair(retrieved[i], &checks[i]))
+            .collect();
+        if self.mode == RelPoseMode::Hybrid && !learned.is_empty() {
+            let unverified = (0..retrieved.len()).filter(|&i| checks[i].geometry.is_err());
+            chosen.extend(unverified.take(n.saturating_sub(chosen.len())).map(learned_pair));
+        }
+        if chosen.is_empty() {
+            if let Some(&top) = retrieved.first() {
+                // Nothing verified, no head to ask: the best retrieved image's pose.
+                let pose = RelativePose { rotation: Rot::identity(), translation: Vec3::zeros() };
+                chosen.push(ChosenPair { hit: top, pose, evidence: PairEvidence { source: PairSource::Retrieval, matches: 0, inliers: 0 } });
+            }
+        }
+        chosen
+    }
+
+    fn geometric_pair(&self, hit: Hit, check: &PairCheck) -> ChosenPair {
+        let g = check.geometry.as_ref().expect("select_spread picks verified pairs only");
+        let map = self.map_poses[hit.index as usize];
+        let direction = g.world_direction(&map);
+        let source = if direction.is_some() { PairSource::Geometric } else { PairSource::RotationOnly };
+        ChosenPair {
+            hit,
+            pose: RelativePose { rotation: g.rotation, translation: direction.unwrap_or_else(Vec3::zeros) },
+            evidence: PairEvidence { source, matches: check.matches, inliers: g.inliers },
+        }
     }
 
     /// Descriptors of preprocessed frames (for evaluation's oracle runs).
@@ -186,4 +424,10 @@ impl Localizer {
         let side = self.preprocess.crop;
         self.engine.embed_nchw(tensors, n, side, side)
     }
+}
+
+struct ChosenPair {
+    hit: Hit,
+    pose: RelativePose,
+    evidence: PairEvidence,
 }

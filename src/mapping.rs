@@ -1,10 +1,14 @@
 //! Building and extending maps: encode a dataset's images once and keep
-//! their descriptors with their poses.
+//! their descriptors with their poses, and their local features (for the
+//! geometric relative poses) with their cameras.
 
 use crate::batch::{embed_files, OnBadImage};
 use crate::data::map_file::{Map, MapEntry};
 use crate::data::poses::PosedImage;
-use crate::error::Result;
+use crate::data::feature_file::FeatureRecord;
+use crate::error::{Error, Result};
+use crate::features::{Extractor, FeatureOptions, Gray};
+use crate::geometry::camera::Camera;
 use crate::nn::resnet::Engine;
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -48,4 +52,51 @@ pub fn scene_counts(map: &Map) -> Vec<(String, usize)> {
         let n = map.entries.iter().filter(|e| e.scene == s).count();
         (s, n)
     }).collect()
+}
+
+/// Local features of the dataset images that are in `map` but not in
+/// `have` (stored paths), each with its camera: `camera` where given (it
+/// overrides the dataset's), else the dataset's. `progress(done, all)`.
+pub fn extract_features(
+    map: &Map,
+    images: &[PosedImage],
+    root: &Path,
+    camera: Option<Camera>,
+    options: FeatureOptions,
+    have: &dyn Fn(&Path) -> bool,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Vec<FeatureRecord>> {
+    let in_map: HashSet<&Path> = map.entries.iter().map(|e| e.path.as_path()).collect();
+    let todo: Vec<(&PosedImage, PathBuf)> = images
+        .iter()
+        .map(|i| (i, stored_path(&i.path, root)))
+        .filter(|(_, stored)| in_map.contains(stored.as_path()) && !have(stored))
+        .collect();
+    let mut extractor = Extractor::new(options);
+    let mut out = Vec::with_capacity(todo.len());
+    for (done, (image, stored)) in todo.iter().enumerate() {
+        let camera = camera.or(image.camera).ok_or_else(|| {
+            Error::Invalid(format!(
+                "{}: the dataset gives no camera intrinsics for it; pass --intrinsics fx,fy,cx,cy (or 7scenes), or --no-features",
+                image.path.display()
+            ))
+        })?;
+        out.push(features_of(&mut extractor, &image.path, stored, &camera)?);
+        progress(done + 1, todo.len());
+    }
+    Ok(out)
+}
+
+/// One image's record: SIFT on its grey image, keypoints undistorted.
+fn features_of(extractor: &mut Extractor, path: &Path, stored: &Path, camera: &Camera) -> Result<FeatureRecord> {
+    let rgb = crate::nn::preprocess::load(path)?;
+    let k = camera
+        .for_image(rgb.width as u32, rgb.height as u32)
+        .map_err(|reason| Error::Image { path: path.to_path_buf(), reason })?;
+    let mut features = extractor.extract(&Gray::from_rgb(&rgb))?;
+    for p in &mut features.keypoints {
+        let (x, y) = camera.undistort(&k, p[0] as f64, p[1] as f64);
+        *p = [x as f32, y as f32];
+    }
+    Ok(FeatureRecord { path: stored.to_path_buf(), camera: k, features })
 }

@@ -6,7 +6,7 @@ mod common;
 use common::*;
 use pairloc::data::dataset;
 use pairloc::data::map_file::Map;
-use pairloc::data::results::{complete_records, format_record, Record, ResultFormat};
+use pairloc::data::results::{NeighbourRecord, complete_records, format_record, Record, ResultFormat};
 use pairloc::data::seven_scenes::Split;
 use pairloc::eval::{evaluate, pose_error, stats};
 use pairloc::fusion::{fuse, FusionOptions, Neighbour};
@@ -34,7 +34,7 @@ fn evaluation_reports_what_the_fusion_gives() {
     assert_eq!(map.entries.len(), 6);
     let (backbone, head) = load_model(WEIGHTS).unwrap();
     let options = LocalizerOptions::default();
-    let mut localizer = Localizer::new(gpu(), &backbone, head.as_ref().unwrap(), &map, options).unwrap();
+    let mut localizer = Localizer::new(gpu(), &backbone, head.as_ref(), &map, options).unwrap();
     let test = dataset::load(&fixture("datasets/seven_scenes"), Split::Test, None, None).unwrap();
     let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
     let report = evaluate(&mut localizer, &test, &poses, 5, false, 3).unwrap();
@@ -119,7 +119,7 @@ fn localize_skips_a_corrupt_image_and_resumes_without_loss_or_duplicates() {
 #[test]
 fn result_records_read_back_as_the_same_pose() {
     let pose = pairloc::geometry::Pose::new(pairloc::geometry::Rot::from_euler_angles(0.3, -1.1, 2.0), pairloc::geometry::Vec3::new(1.5, -2.0, 0.25));
-    let record = Record { index: 0, image: "a b.png", pose, translation_inliers: 5, rotation_inliers: 4, neighbours: vec![("m/x.png".into(), 0.5)] };
+    let record = Record { index: 0, image: "a b.png", pose, translation_inliers: 5, rotation_inliers: 4, relpose: "hybrid", neighbours: vec![NeighbourRecord { path: "m/x.png".into(), score: 0.5, source: "geometric", inliers: 120 }] };
     let dir = temp_dir("records");
     let colmap = dir.join("images.txt");
     std::fs::write(&colmap, [ResultFormat::Colmap.header(), &format_record(ResultFormat::Colmap, &record)].concat()).unwrap();

@@ -27,7 +27,7 @@ pub fn read(path: &Path) -> Result<Vec<PosedImage>> {
         let v = floats(&fields[1..], path, i + 1)?;
         let q_w2c = quaternion(&v[3..7], path, i + 1)?;
         let pose = Pose::new(q_w2c.inverse(), Vec3::new(v[0], v[1], v[2]));
-        out.push(PosedImage { path: dir.join(fields[0]), pose, scene: scene.clone() });
+        out.push(PosedImage { path: dir.join(fields[0]), pose, scene: scene.clone(), camera: None });
     }
     Ok(out)
 }

@@ -1,11 +1,13 @@
 //! A plain CSV of posed images, one header line naming the columns:
 //! `path,qw,qx,qy,qz,x,y,z` is camera-to-world (x, y, z the camera centre);
 //! `path,qw,qx,qy,qz,tx,ty,tz` is world-to-camera (`x_cam = R x_world + t`).
-//! An optional `scene` column labels scenes. Relative paths are relative to
+//! An optional `scene` column labels scenes; optional `fx,fy,cx,cy` columns
+//! give each image's intrinsics (in its own pixels). Relative paths are relative to
 //! the CSV's folder.
 
 use super::poses::{floats, from_world_to_camera, quat_text, quaternion, read_text, to_world_to_camera, vec_text, PosedImage};
 use crate::error::{Error, Result};
+use crate::geometry::camera::{Camera, Intrinsics};
 use crate::geometry::{Pose, Vec3};
 use std::path::Path;
 
@@ -35,6 +37,7 @@ pub fn read(path: &Path, default_scene: &str) -> Result<Vec<PosedImage>> {
     let quat_cols = quat_names.iter().map(|n| need(n)).collect::<Result<Vec<_>>>()?;
     let xyz_cols = xyz_names.iter().map(|n| need(n)).collect::<Result<Vec<_>>>()?;
     let scene_col = column(&header, "scene");
+    let camera_cols: Option<Vec<usize>> = ["fx", "fy", "cx", "cy"].iter().map(|n| column(&header, n)).collect();
     let mut out = Vec::new();
     for (i, line) in lines {
         let fields: Vec<&str> = line.split(',').collect();
@@ -50,9 +53,19 @@ pub fn read(path: &Path, default_scene: &str) -> Result<Vec<PosedImage>> {
             Convention::WorldToCamera => from_world_to_camera(q, xyz),
         };
         let scene = scene_col.map_or(default_scene, |c| fields[c].trim()).to_string();
-        out.push(PosedImage { path: dir.join(fields[path_col].trim()), pose, scene });
+        let camera = match &camera_cols {
+            Some(cols) => Some(camera_of(&floats(&pick(cols), path, i + 1)?).ok_or_else(|| Error::parse(path, i + 1, "focal lengths must be positive"))?),
+            None => None,
+        };
+        out.push(PosedImage { path: dir.join(fields[path_col].trim()), pose, scene, camera });
     }
     Ok(out)
+}
+
+/// Intrinsics of `fx,fy,cx,cy` columns, in the pixels of the image as it is.
+fn camera_of(v: &[f64]) -> Option<Camera> {
+    let k = Intrinsics { fx: v[0], fy: v[1], cx: v[2], cy: v[3] };
+    k.is_valid().then(|| Camera::pinhole(k, None))
 }
 
 pub fn write(path: &Path, images: &[(String, Pose)], convention: Convention) -> Result<()> {

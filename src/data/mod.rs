@@ -5,6 +5,7 @@ pub mod cambridge;
 pub mod colmap;
 pub mod csv;
 pub mod dataset;
+pub mod feature_file;
 pub mod map_file;
 pub mod npy;
 pub mod poses;

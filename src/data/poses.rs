@@ -12,6 +12,9 @@ pub struct PosedImage {
     pub path: PathBuf,
     pub pose: Pose,
     pub scene: String,
+    /// The camera that took it, where the dataset says (7-Scenes layout's
+    /// `intrinsics.txt`, COLMAP's `cameras.txt`, CSV `fx,fy,cx,cy` columns).
+    pub camera: Option<crate::geometry::camera::Camera>,
 }
 
 /// Parses `count` floats from whitespace- or comma-separated fields.

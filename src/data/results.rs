@@ -9,8 +9,9 @@ use std::path::Path;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ResultFormat {
-    /// `image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,neighbours`
-    /// (camera-to-world; neighbours are map paths with scores, `;`-separated).
+    /// `image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,relpose,neighbours`
+    /// (camera-to-world; neighbours are the fused map images as
+    /// `path:score:source:inliers`, `;`-separated).
     Csv,
     /// One JSON object per line.
     Jsonl,
@@ -48,7 +49,7 @@ impl ResultFormat {
     /// Text at the top of a new file.
     pub fn header(&self) -> &'static str {
         match self {
-            ResultFormat::Csv => "image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,neighbours\n",
+            ResultFormat::Csv => "image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,relpose,neighbours\n",
             ResultFormat::Jsonl => "",
             ResultFormat::Tum => "# pairloc localize: timestamp tx ty tz qx qy qz qw (camera-to-world)\n",
             ResultFormat::Colmap => "# pairloc localize: IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME (world-to-camera)\n",
@@ -64,21 +65,36 @@ pub struct Record<'a> {
     pub pose: Pose,
     pub translation_inliers: usize,
     pub rotation_inliers: usize,
-    /// (map image path, score), best first.
-    pub neighbours: Vec<(String, f32)>,
+    /// learned, geometric or hybrid.
+    pub relpose: &'a str,
+    /// The fused map images, in fusion order.
+    pub neighbours: Vec<NeighbourRecord>,
+}
+
+/// A fused map image and how its relative pose was made.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NeighbourRecord {
+    pub path: String,
+    /// Retrieval score (cosine similarity).
+    pub score: f32,
+    /// learned, geometric, rotation_only or retrieval.
+    pub source: &'static str,
+    /// Two-view inliers (0 where not verified).
+    pub inliers: usize,
 }
 
 /// The record's text, ending in a newline, written in one piece.
 pub fn format_record(format: ResultFormat, r: &Record<'_>) -> String {
-    let neighbours = r.neighbours.iter().map(|(p, s)| format!("{p}:{s}")).collect::<Vec<_>>().join(";");
+    let neighbours = r.neighbours.iter().map(|n| format!("{}:{}:{}:{}", n.path, n.score, n.source, n.inliers)).collect::<Vec<_>>().join(";");
     match format {
         ResultFormat::Csv => format!(
-            "{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{}\n",
             r.image.replace(',', "%2C"),
             quat_text(&r.pose.rotation, ","),
             vec_text(&r.pose.center, ","),
             r.translation_inliers,
             r.rotation_inliers,
+            r.relpose,
             neighbours.replace(',', "%2C")
         ),
         ResultFormat::Jsonl => {
@@ -89,7 +105,8 @@ pub fn format_record(format: ResultFormat, r: &Record<'_>) -> String {
                 "position": [c.x, c.y, c.z],
                 "translation_inliers": r.translation_inliers,
                 "rotation_inliers": r.rotation_inliers,
-                "neighbours": r.neighbours.iter().map(|(p, s)| serde_json::json!({"path": p, "score": s})).collect::<Vec<_>>(),
+                "relpose": r.relpose,
+                "neighbours": r.neighbours.iter().map(|n| serde_json::json!({"path": n.path, "score": n.score, "source": n.source, "inliers": n.inliers})).collect::<Vec<_>>(),
             });
             format!("{v}\n")
         }
@@ -97,17 +114,18 @@ pub fn format_record(format: ResultFormat, r: &Record<'_>) -> String {
             let q = quat_to_wxyz(&r.pose.rotation);
             let c = r.pose.center;
             format!(
-                "# image {} translation_inliers {} rotation_inliers {} neighbours {}\n{} {} {} {} {} {} {} {}\n",
-                r.image, r.translation_inliers, r.rotation_inliers, neighbours, r.index, c.x, c.y, c.z, q[1], q[2], q[3], q[0]
+                "# image {} translation_inliers {} rotation_inliers {} relpose {} neighbours {}\n{} {} {} {} {} {} {} {}\n",
+                r.image, r.translation_inliers, r.rotation_inliers, r.relpose, neighbours, r.index, c.x, c.y, c.z, q[1], q[2], q[3], q[0]
             )
         }
         ResultFormat::Colmap => {
             let (q, t) = to_world_to_camera(&r.pose);
             format!(
-                "# image {} translation_inliers {} rotation_inliers {} neighbours {}\n{} {} {} 1 {}\n\n",
+                "# image {} translation_inliers {} rotation_inliers {} relpose {} neighbours {}\n{} {} {} 1 {}\n\n",
                 r.image,
                 r.translation_inliers,
                 r.rotation_inliers,
+                r.relpose,
                 neighbours,
                 r.index + 1,
                 quat_text(&q, " "),

@@ -6,6 +6,7 @@
 //! dataset of one scene.
 
 use super::poses::{from_matrix, read_text, to_matrix, PosedImage};
+use crate::geometry::camera::{read_intrinsics_txt, Camera};
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
 use nalgebra::Matrix4;
@@ -95,8 +96,10 @@ pub fn write_pose(path: &Path, pose: &Pose) -> Result<()> {
 /// naming it.
 pub fn read(root: &Path, split: Split) -> Result<Vec<PosedImage>> {
     let mut out = Vec::new();
+    let root_camera = read_camera(root)?;
     for scene_dir in scenes(root)? {
         let scene = scene_dir.file_name().map_or_else(|| "scene".to_string(), |n| n.to_string_lossy().into_owned());
+        let camera = read_camera(&scene_dir)?.or(root_camera);
         let split_file = scene_dir.join(split.file_name());
         if !split_file.is_file() {
             continue;
@@ -116,9 +119,20 @@ pub fn read(root: &Path, split: Split) -> Result<Vec<PosedImage>> {
                 if !pose_path.is_file() {
                     return Err(Error::Invalid(format!("{}: pose file {} is missing", color.display(), pose_path.display())));
                 }
-                out.push(PosedImage { path: color, pose: read_pose(&pose_path)?, scene: scene.clone() });
+                out.push(PosedImage { path: color, pose: read_pose(&pose_path)?, scene: scene.clone(), camera });
             }
         }
     }
     Ok(out)
+}
+
+/// `intrinsics.txt` of a scene folder or the dataset root, where there is one
+/// (the original 7-Scenes has none: pass `--intrinsics 7scenes`).
+fn read_camera(dir: &Path) -> Result<Option<Camera>> {
+    let path = dir.join("intrinsics.txt");
+    if path.is_file() {
+        read_intrinsics_txt(&path).map(Some)
+    } else {
+        Ok(None)
+    }
 }

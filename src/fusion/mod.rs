@@ -30,6 +30,8 @@ pub struct Neighbour {
     /// `dR = R_map^T R_query`.
     pub relative_rotation: Rot,
     /// `C_query - C_map` in the world frame; only its direction is used.
+    /// Zero where the pair gives a rotation only (a two-view pose without
+    /// baseline or of a plane): it then votes on rotation, not translation.
     pub relative_translation: Vec3,
 }
 
@@ -37,6 +39,16 @@ impl Neighbour {
     /// A retrieved map image with the head's prediction for the query.
     pub fn from_prediction(map_pose: Pose, prediction: &crate::nn::head::RelativePose) -> Self {
         Neighbour { pose: map_pose, relative_rotation: prediction.rotation, relative_translation: prediction.translation }
+    }
+
+    /// A map image whose pair gave the relative rotation only.
+    pub fn rotation_only(map_pose: Pose, relative_rotation: Rot) -> Self {
+        Neighbour { pose: map_pose, relative_rotation, relative_translation: Vec3::zeros() }
+    }
+
+    /// Does it carry a translation direction?
+    pub fn has_direction(&self) -> bool {
+        self.relative_translation.norm() > 1e-12
     }
 }
 
@@ -115,7 +127,8 @@ pub enum FusionError {
 }
 
 /// Fuses the first `options.neighbours` neighbours into the query's pose.
-/// Neighbours with a non-finite pose or prediction are left out; a stage that
+/// Neighbours with a non-finite pose or prediction are left out, those
+/// without a direction vote on rotation only; a stage that
 /// cannot vote falls back to the best-ranked usable neighbour (see
 /// [`Fallback`]).
 pub fn fuse(neighbours: &[Neighbour], options: &FusionOptions) -> Result<Fused, FusionError> {
@@ -141,7 +154,6 @@ fn is_finite(n: &Neighbour) -> bool {
     let dq = n.relative_rotation.quaternion();
     n.pose.center.iter().all(|v| v.is_finite())
         && n.relative_translation.iter().all(|v| v.is_finite())
-        && n.relative_translation.norm() > 1e-12
         && q.coords.iter().all(|v| v.is_finite())
         && dq.coords.iter().all(|v| v.is_finite())
 }

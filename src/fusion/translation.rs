@@ -52,9 +52,11 @@ fn votes(ray: &Ray, x: &Vec3, options: &FusionOptions) -> bool {
 pub fn fuse(neighbours: &[&Neighbour], options: &FusionOptions) -> TranslationEstimate {
     let rays: Vec<Ray> = neighbours
         .iter()
+        .filter(|n| n.has_direction())
         .map(|n| Ray { origin: n.pose.center, direction: n.relative_translation.normalize() })
         .collect();
-    let fallback = |why| TranslationEstimate { center: rays[0].origin, inliers: 0, spread: 0.0, fallback: Some(why) };
+    // The best-ranked usable neighbour, with a direction or not.
+    let fallback = |why| TranslationEstimate { center: neighbours[0].pose.center, inliers: 0, spread: 0.0, fallback: Some(why) };
     if rays.len() < 2 {
         return fallback(Fallback::TooFewNeighbours);
     }

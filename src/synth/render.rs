@@ -7,28 +7,7 @@ use crate::gpu::Gpu;
 use crate::nn::synthetic::SplitMix64;
 use wgpu::util::DeviceExt;
 
-/// Pinhole intrinsics, OpenCV convention (centre of pixel (0, 0) at (0, 0)).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Intrinsics {
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-}
-
-impl Intrinsics {
-    /// 7-Scenes' focal length (525 px at 640 x 480), scaled to the size.
-    pub fn default_for(width: u32, height: u32) -> Self {
-        let f = 525.0 * width as f64 / 640.0;
-        Intrinsics { fx: f, fy: f, cx: (width as f64 - 1.0) / 2.0, cy: (height as f64 - 1.0) / 2.0 }
-    }
-
-    /// Pixel of a world point seen from `pose`, with its depth; `None` behind.
-    pub fn project(&self, pose: &Pose, point: &crate::geometry::Vec3) -> Option<(f64, f64, f64)> {
-        let cam = pose.rotation.inverse() * (point - pose.center);
-        (cam.z > 1e-6).then(|| (self.fx * cam.x / cam.z + self.cx, self.fy * cam.y / cam.z + self.cy, cam.z))
-    }
-}
+pub use crate::geometry::camera::Intrinsics;
 
 /// Lights of one sequence: the room's, each scaled and tinted by the seed.
 #[derive(Clone, Debug)]

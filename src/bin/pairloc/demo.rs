@@ -94,7 +94,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let mut engine = Engine::new(gpu.clone(), &backbone)?;
     add_images(&mut map, &mut engine, &train, &building, 8, OnBadImage::Fail)?;
     drop(engine);
-    let mut localizer = Localizer::new(gpu, &backbone, &head, &map, LocalizerOptions::default())?;
+    let mut localizer = Localizer::new(gpu, &backbone, Some(&head), &map, LocalizerOptions::default())?;
     let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
     let report = evaluate(&mut localizer, &test, &poses, 5, false, 8)?;
     print!("{}", table(&report));

@@ -1,7 +1,7 @@
 //! `pairloc eval`: localize a dataset's test split against a map and
 //! compare with its poses.
 
-use crate::{DeviceArgs, FusionArgs};
+use crate::{DeviceArgs, FusionArgs, RelPoseArgs};
 use clap::Args;
 use pairloc::data::dataset;
 use pairloc::data::map_file::Map;
@@ -37,6 +37,8 @@ pub struct EvalArgs {
     pub plot: Option<PathBuf>,
     #[command(flatten)]
     pub fusion: FusionArgs,
+    #[command(flatten)]
+    pub relpose: RelPoseArgs,
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
     #[command(flatten)]
@@ -46,8 +48,9 @@ pub struct EvalArgs {
 pub fn run(args: &EvalArgs) -> Result<()> {
     let (split, format) = (crate::parse_split(&args.split)?, crate::parse_format(args.format.as_deref())?);
     let test = dataset::load(&args.dataset, split, format, args.images.as_deref())?;
-    let options = args.fusion.options();
+    let options = args.relpose.apply(args.fusion.options())?;
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
+    eprintln!("relative poses: {}", localizer.mode().name());
     let map_poses: Vec<_> = Map::read(&args.map)?.entries.iter().map(|e| e.pose).collect();
     let report = evaluate(&mut localizer, &test, &map_poses, args.fusion.top, args.oracle, args.batch)?;
     for s in &report.skipped {
@@ -56,7 +59,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     print!("{}", table(&report));
     if let Some(path) = &args.report {
         let json = serde_json::to_string_pretty(&report).map_err(|e| Error::Invalid(e.to_string()))?;
-        std::fs::write(path, json).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+        std::fs::write(path, json).map_err(|e| Error::io(path, e))?;
     }
     if let Some(path) = &args.plot {
         pairloc::plot::cumulative_errors(&report, path)?;

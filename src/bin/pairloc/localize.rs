@@ -1,10 +1,10 @@
 //! `pairloc localize`: folders of photos against a map, results as computed.
 
-use crate::{DeviceArgs, FusionArgs};
+use crate::{DeviceArgs, FusionArgs, RelPoseArgs};
 use clap::Args;
-use pairloc::batch::{for_each_batch, OnBadImage};
+use pairloc::batch::{for_each_batch, OnBadImage, Prepare};
 use pairloc::data::map_file::Map;
-use pairloc::data::results::{complete_records, format_record, Record, ResultFormat};
+use pairloc::data::results::{complete_records, format_record, NeighbourRecord, Record, ResultFormat};
 use pairloc::localizer::Localizer;
 use pairloc::{Error, Result};
 use std::io::{IsTerminal, Write};
@@ -37,6 +37,8 @@ pub struct LocalizeArgs {
     pub resume: bool,
     #[command(flatten)]
     pub fusion: FusionArgs,
+    #[command(flatten)]
+    pub relpose: RelPoseArgs,
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
     #[command(flatten)]
@@ -91,7 +93,7 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
     let all = inputs(&args.images, args.dir.as_deref(), args.list.as_deref())?;
     let (mut file, done) = open_output(&args.out, format, args.resume)?;
     let todo: Vec<(usize, PathBuf)> = all.iter().cloned().enumerate().filter(|(_, p)| !done.contains(&p.display().to_string())).collect();
-    let options = args.fusion.options();
+    let options = args.relpose.apply(args.fusion.options())?;
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
     let map_paths: Vec<String> = Map::read(&args.map)?.entries.iter().map(|e| e.path.display().to_string()).collect();
 
@@ -103,8 +105,10 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
         skipped += 1;
         bar.suspend(|| eprintln!("skipped {}: {e}", p.display()));
     };
-    for_each_batch(&paths, localizer.preprocess(), args.batch, OnBadImage::Skip(&mut report), &stop, |tensors, batch| {
-        let results = localizer.localize_tensors(tensors, batch.len())?;
+    let prepare = if localizer.needs_gray() { Prepare::TensorAndGray } else { Prepare::Tensor };
+    let relpose = localizer.mode().name();
+    for_each_batch(&paths, localizer.preprocess(), prepare, args.batch, OnBadImage::Skip(&mut report), &stop, |tensors, batch, grays| {
+        let results = localizer.localize_frames(tensors, grays, batch.len())?;
         let mut text = String::new();
         for (path, loc) in batch.iter().zip(&results) {
             let name = path.display().to_string();
@@ -114,7 +118,13 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
                 pose: loc.pose,
                 translation_inliers: loc.fused.translation_inliers,
                 rotation_inliers: loc.fused.rotation_inliers,
-                neighbours: loc.neighbours.iter().map(|h| (map_paths[h.index as usize].clone(), h.score)).collect(),
+                relpose,
+                neighbours: loc
+                    .neighbours
+                    .iter()
+                    .zip(&loc.evidence)
+                    .map(|(h, e)| NeighbourRecord { path: map_paths[h.index as usize].clone(), score: h.score, source: e.source.name(), inliers: e.inliers })
+                    .collect(),
             };
             text.push_str(&format_record(format, &record));
         }
@@ -149,7 +159,7 @@ fn open_output(path: &Path, format: ResultFormat, resume: bool) -> Result<(std::
     Ok((file, Default::default()))
 }
 
-fn progress_bar(len: usize) -> indicatif::ProgressBar {
+pub fn progress_bar(len: usize) -> indicatif::ProgressBar {
     if !std::io::stderr().is_terminal() {
         return indicatif::ProgressBar::hidden();
     }

@@ -84,6 +84,41 @@ impl FusionArgs {
     }
 }
 
+/// Where relative poses come from, and the geometric path's settings.
+#[derive(Args, Clone)]
+pub struct RelPoseArgs {
+    /// learned (the paper's head), geometric (local features, 5-point
+    /// RANSAC) or hybrid (geometric where a pair verifies, the head
+    /// elsewhere). Default: hybrid when the map has features, else learned.
+    #[arg(long)]
+    pub relpose: Option<String>,
+    /// The query camera: fx,fy,cx,cy (the photos' pixels),
+    /// fx,fy,cx,cy,width,height, the preset 7scenes, or an intrinsics.txt.
+    /// Default: the map's camera, when it holds one at the photo's size.
+    #[arg(long)]
+    pub intrinsics: Option<String>,
+    /// Map images retrieved and verified per query in the geometric modes;
+    /// the --top fused are those with most inliers, spread apart.
+    #[arg(long, default_value_t = pairloc::relpose::GeometryOptions::default().candidates)]
+    pub candidates: usize,
+}
+
+impl RelPoseArgs {
+    pub fn apply(&self, mut options: pairloc::localizer::LocalizerOptions) -> pairloc::Result<pairloc::localizer::LocalizerOptions> {
+        if let Some(m) = &self.relpose {
+            let mode = pairloc::localizer::RelPoseMode::parse(m)
+                .ok_or_else(|| pairloc::Error::Invalid(format!("--relpose must be learned, geometric or hybrid, not {m:?}")))?;
+            options.relpose = Some(mode);
+        }
+        options.geometry.query_camera = self.intrinsics.as_deref().map(pairloc::geometry::camera::Camera::parse_arg).transpose()?;
+        if self.candidates == 0 {
+            return Err(pairloc::Error::Invalid("--candidates must be at least 1".into()));
+        }
+        options.geometry.candidates = self.candidates;
+        Ok(options)
+    }
+}
+
 /// `--split` and `--format` values.
 pub fn parse_split(s: &str) -> pairloc::Result<pairloc::data::seven_scenes::Split> {
     pairloc::data::seven_scenes::Split::parse(s).ok_or_else(|| pairloc::Error::Invalid(format!("--split must be train or test, not {s:?}")))

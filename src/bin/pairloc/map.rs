@@ -4,8 +4,12 @@ use crate::DeviceArgs;
 use clap::{Args, Subcommand};
 use pairloc::batch::OnBadImage;
 use pairloc::data::dataset;
+use pairloc::data::feature_file::{self, FeatureFile, BYTES_PER_KEYPOINT};
 use pairloc::data::map_file::Map;
-use pairloc::mapping::{add_images, scene_counts};
+use pairloc::data::poses::PosedImage;
+use pairloc::features::FeatureOptions;
+use pairloc::geometry::camera::Camera;
+use pairloc::mapping::{add_images, extract_features, scene_counts};
 use pairloc::nn::preprocess::Preprocess;
 use pairloc::nn::resnet::Engine;
 use pairloc::nn::weights::{fingerprint, load_model, preferred_preprocess};
@@ -53,10 +57,29 @@ pub struct DatasetArgs {
     pub device: DeviceArgs,
 }
 
+/// Local features for geometric relative poses, kept in `<map>.features`.
+#[derive(Args)]
+pub struct FeatureArgs {
+    /// Do not compute local features (the map then serves learned relative poses only).
+    #[arg(long)]
+    pub no_features: bool,
+    /// The map images' camera: fx,fy,cx,cy (in the images' pixels),
+    /// fx,fy,cx,cy,width,height, the preset 7scenes (f 525, c (320, 240) at
+    /// 640x480), or an intrinsics.txt; overrides the dataset's
+    /// (intrinsics.txt, COLMAP cameras.txt, CSV fx,fy,cx,cy columns).
+    #[arg(long)]
+    pub intrinsics: Option<String>,
+    /// SIFT keypoints kept per image, strongest first (0: all).
+    #[arg(long, default_value_t = FeatureOptions::default().max_keypoints)]
+    pub max_keypoints: usize,
+}
+
 #[derive(Args)]
 pub struct BuildArgs {
     #[command(flatten)]
     pub data: DatasetArgs,
+    #[command(flatten)]
+    pub features: FeatureArgs,
     /// The map file to write (atomically).
     #[arg(long)]
     pub out: PathBuf,
@@ -72,6 +95,10 @@ pub struct BuildArgs {
 pub struct AddArgs {
     #[command(flatten)]
     pub data: DatasetArgs,
+    /// Features are computed for every map image of the dataset that has
+    /// none yet, so `map add` also gives an older map its features.
+    #[command(flatten)]
+    pub features: FeatureArgs,
     /// The map file to extend (rewritten atomically).
     #[arg(long)]
     pub map: PathBuf,
@@ -83,16 +110,24 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
             let preferred = preferred_preprocess(&a.data.weights).unwrap_or_default();
             let prep = Preprocess { resize: a.resize.unwrap_or(preferred.resize), crop: a.crop.unwrap_or(preferred.crop) };
             let mut map = Map::new(0, "", prep);
-            let added = encode_into(&mut map, &a.data, None)?;
+            let camera = a.features.camera()?;
+            let (added, images) = encode_into(&mut map, &a.data, None)?;
             map.write(&a.out)?;
             eprintln!("wrote {} ({added} images)", a.out.display());
+            if !a.features.no_features {
+                add_features(&map, &a.out, &images, &a.data.dataset, camera, &a.features, false)?;
+            }
             Ok(())
         }
         MapCommand::Add(a) => {
             let mut map = Map::read(&a.map)?;
-            let added = encode_into(&mut map, &a.data, Some(&a.map))?;
+            let camera = a.features.camera()?;
+            let (added, images) = encode_into(&mut map, &a.data, Some(&a.map))?;
             map.write(&a.map)?;
             eprintln!("added {added} images to {} ({} in all)", a.map.display(), map.entries.len());
+            if !a.features.no_features {
+                add_features(&map, &a.map, &images, &a.data.dataset, camera, &a.features, true)?;
+            }
             Ok(())
         }
         MapCommand::Info { map } => info(map),
@@ -104,7 +139,33 @@ fn root_of(dataset: &Path) -> PathBuf {
     if dataset.is_dir() { dataset.to_path_buf() } else { dataset.parent().map(Path::to_path_buf).unwrap_or_default() }
 }
 
-fn encode_into(map: &mut Map, a: &DatasetArgs, existing: Option<&Path>) -> Result<usize> {
+impl FeatureArgs {
+    fn camera(&self) -> Result<Option<Camera>> {
+        self.intrinsics.as_deref().map(Camera::parse_arg).transpose()
+    }
+}
+
+/// Computes the features the map's feature file lacks and rewrites it
+/// (atomically; with `keep`, its records are kept).
+fn add_features(map: &Map, map_path: &Path, images: &[PosedImage], dataset: &Path, camera: Option<Camera>, args: &FeatureArgs, keep: bool) -> Result<()> {
+    let path = feature_file::path_for_map(map_path);
+    let existing = if keep && path.is_file() { Some(FeatureFile::open(&path)?) } else { None };
+    let have = |p: &Path| existing.as_ref().is_some_and(|f| f.contains(p));
+    let options = FeatureOptions { max_keypoints: args.max_keypoints, ..FeatureOptions::default() };
+    let bar = crate::localize::progress_bar(0);
+    let mut progress = |done: usize, all: usize| {
+        bar.set_length(all as u64);
+        bar.set_position(done as u64);
+    };
+    let fresh = extract_features(map, images, &root_of(dataset), camera, options, &have, &mut progress)?;
+    bar.finish_and_clear();
+    feature_file::write(&path, existing.as_ref().map(|_| path.as_path()), &fresh)?;
+    let keypoints: usize = fresh.iter().map(|r| r.features.len()).sum();
+    eprintln!("wrote features of {} images to {} ({:.0} keypoints per image)", fresh.len(), path.display(), keypoints as f64 / fresh.len().max(1) as f64);
+    Ok(())
+}
+
+fn encode_into(map: &mut Map, a: &DatasetArgs, existing: Option<&Path>) -> Result<(usize, Vec<PosedImage>)> {
     let (split, format) = (crate::parse_split(&a.split)?, crate::parse_format(a.format.as_deref())?);
     let images = dataset::load(&a.dataset, split, format, a.images.as_deref())?;
     let (backbone, head) = load_model(&a.weights)?;
@@ -119,7 +180,8 @@ fn encode_into(map: &mut Map, a: &DatasetArgs, existing: Option<&Path>) -> Resul
     let mut engine = Engine::new(a.device.open()?, &backbone)?;
     let mut report = |path: &Path, e: &Error| eprintln!("skipped {}: {e}", path.display());
     let on_bad = if a.skip_bad { OnBadImage::Skip(&mut report) } else { OnBadImage::Fail };
-    add_images(map, &mut engine, &images, &root_of(&a.dataset), a.batch, on_bad)
+    let added = add_images(map, &mut engine, &images, &root_of(&a.dataset), a.batch, on_bad)?;
+    Ok((added, images))
 }
 
 fn info(path: &Path) -> Result<()> {
@@ -131,6 +193,15 @@ fn info(path: &Path) -> Result<()> {
     println!("weights:        {}", map.weights_fingerprint);
     println!("preprocessing:  resize {}, crop {}", map.preprocess.resize, map.preprocess.crop);
     println!("size:           {:.2} MiB", size as f64 / (1 << 20) as f64);
+    let features_path = feature_file::path_for_map(path);
+    if features_path.is_file() {
+        let file = FeatureFile::open(&features_path)?;
+        let bytes = std::fs::metadata(&features_path).map_err(|e| Error::io(&features_path, e))?.len();
+        let per_image = bytes as f64 / file.images().max(1) as f64;
+        println!("features:       {} of {} images, {:.0} keypoints and {:.1} KiB per image ({} bytes a keypoint), {}", file.images(), map.entries.len(), file.keypoints() as f64 / file.images().max(1) as f64, per_image / 1024.0, BYTES_PER_KEYPOINT, features_path.display());
+    } else {
+        println!("features:       none (learned relative poses only; `pairloc map add --map {} --dataset ...` adds them)", path.display());
+    }
     for (scene, n) in scene_counts(&map) {
         println!("scene {scene}: {n} images");
     }

@@ -6,6 +6,9 @@
 //! - the relative pose of a (map, query) pair is `dR = R_map^T R_query` and
 //!   `dt = C_query - C_map` in the WORLD frame (used as a direction only).
 
+pub mod camera;
+pub mod twoview;
+
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 pub type Vec3 = Vector3<f64>;

@@ -1,0 +1,205 @@
+//! Relative pose of a (map image, query) pair from matched keypoints.
+//!
+//! ```text
+//! matches (pixels, undistorted) ─┬─ 5-point essential matrix in RANSAC (Nistér, kornia-3d)
+//!                                └─ 4-point homography in RANSAC (model selection)
+//!   ─→ E wins unless H explains > 0.8 of its inliers (plane or pure rotation)
+//!   ─→ cheirality vote of E's four decompositions, LM refinement on Sampson errors
+//!   ─→ x_query = R x_map + t (unit t)
+//!   ─→ pairloc's conventions: dR = R^T; direction of C_query - C_map = R_map (-R^T t)
+//! ```
+//!
+//! What the data supports decides what comes out: enough inliers of an
+//! essential matrix with parallax give a rotation and a direction; a
+//! homography (planar scene, or no baseline) or parallax under
+//! `min_parallax_deg` gives a rotation only; too few matches or inliers,
+//! or an ambiguous decomposition, give nothing.
+
+use super::camera::Intrinsics;
+use super::{Pose, Rot, Vec3};
+use kornia_3d::pose::{EssentialNister5ptSolver, RansacParams, TwoViewError, TwoViewEstimator, TwoViewModel};
+use kornia_algebra::{Mat3F64, Vec2F64};
+use nalgebra::{Matrix3, Rotation3};
+
+/// RANSAC and acceptance settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TwoViewOptions {
+    /// Sampson error threshold, pixels (kornia's and OpenCV's 1 px default:
+    /// SIFT keypoints are sub-pixel; a 2 px threshold let repeated textures
+    /// in).
+    pub threshold_px: f64,
+    /// RANSAC iterations at most (adaptive below it; kornia's default).
+    pub max_iterations: usize,
+    /// Inliers an accepted model needs. 15 (kornia's default): five
+    /// correspondences fix E, the rest must agree to trust it.
+    pub min_inliers: usize,
+    /// Median angle between inlier bearings under which the baseline is
+    /// too short for a direction: 1 degree (kornia's triangulation default).
+    pub min_parallax_deg: f64,
+    /// RANSAC's seed: the same inputs always give the same pose.
+    pub seed: u64,
+}
+
+impl Default for TwoViewOptions {
+    fn default() -> Self {
+        TwoViewOptions { threshold_px: 1.0, max_iterations: 2000, min_inliers: 15, min_parallax_deg: 1.0, seed: 0 }
+    }
+}
+
+/// A verified relative pose in pairloc's conventions.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RelativeGeometry {
+    /// `dR = R_map^T R_query`.
+    pub rotation: Rot,
+    /// Unit direction of `C_query - C_map` in the MAP CAMERA's frame;
+    /// `None` where the data gives a rotation only.
+    pub direction_in_map: Option<Vec3>,
+    /// Inliers of the selected model.
+    pub inliers: usize,
+    /// Median angle between inlier bearings, degrees.
+    pub parallax_deg: f64,
+    /// Which model won: an essential matrix or a homography.
+    pub model: Model,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Model {
+    Essential,
+    Homography,
+}
+
+impl RelativeGeometry {
+    /// `C_query - C_map` direction in the world frame, given the map image's pose.
+    pub fn world_direction(&self, map: &Pose) -> Option<Vec3> {
+        self.direction_in_map.map(|d| map.rotation * d)
+    }
+}
+
+/// Why a pair gave no pose.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Rejection {
+    /// Fewer matches than `min_inliers`.
+    TooFewMatches,
+    /// No model with `min_inliers` inliers.
+    NoModel,
+    /// Two decompositions of E are almost equally supported.
+    Ambiguous,
+    /// Non-finite input or a failed decomposition.
+    Numerical,
+}
+
+impl Rejection {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Rejection::TooFewMatches => "too_few_matches",
+            Rejection::NoModel => "no_model",
+            Rejection::Ambiguous => "ambiguous",
+            Rejection::Numerical => "numerical",
+        }
+    }
+}
+
+/// A reusable estimator (kornia's builder, configured once).
+pub struct TwoView {
+    options: TwoViewOptions,
+    estimator: TwoViewEstimator,
+}
+
+impl TwoView {
+    pub fn new(options: TwoViewOptions) -> Self {
+        let ransac = RansacParams {
+            max_iterations: options.max_iterations,
+            threshold: options.threshold_px,
+            min_inliers: options.min_inliers,
+            random_seed: Some(options.seed),
+            refit: false,
+        };
+        let estimator = TwoViewEstimator::builder()
+            .epipolar_solver(EssentialNister5ptSolver { ransac })
+            // The homography only competes in model selection; kornia fails
+            // the whole estimate when its RANSAC falls short of min_inliers,
+            // so it takes its minimal sample (4) and loses the vote instead.
+            .homography_ransac(RansacParams { refit: true, min_inliers: 4, ..ransac })
+            .build();
+        TwoView { options, estimator }
+    }
+
+    pub fn options(&self) -> TwoViewOptions {
+        self.options
+    }
+
+    /// The pose of the query (view 2) relative to the map image (view 1)
+    /// from matched pixel positions (undistorted).
+    pub fn estimate(
+        &self,
+        map_points: &[[f64; 2]],
+        query_points: &[[f64; 2]],
+        map_camera: &Intrinsics,
+        query_camera: &Intrinsics,
+    ) -> Result<RelativeGeometry, Rejection> {
+        if map_points.len() != query_points.len() || map_points.len() < self.options.min_inliers.max(5) {
+            return Err(Rejection::TooFewMatches);
+        }
+        let all_finite = map_points.iter().chain(query_points).flatten().all(|v| v.is_finite());
+        if !all_finite || !map_camera.is_valid() || !query_camera.is_valid() {
+            return Err(Rejection::Numerical);
+        }
+        let x1: Vec<Vec2F64> = map_points.iter().map(|p| Vec2F64::new(p[0], p[1])).collect();
+        let x2: Vec<Vec2F64> = query_points.iter().map(|p| Vec2F64::new(p[0], p[1])).collect();
+        let (k1, k2) = (kornia_k(map_camera), kornia_k(query_camera));
+        let found = self.estimator.estimate(&x1, &x2, &k1, &k2).map_err(|e| match e {
+            TwoViewError::InvalidInput { .. } => Rejection::TooFewMatches,
+            TwoViewError::RansacFailure => Rejection::NoModel,
+            TwoViewError::AmbiguousCheirality { .. } => Rejection::Ambiguous,
+            _ => Rejection::Numerical,
+        })?;
+        let inliers = found.inliers.iter().filter(|&&b| b).count();
+        if inliers < self.options.min_inliers {
+            return Err(Rejection::NoModel);
+        }
+        let r = to_nalgebra(&found.rotation);
+        let parallax_deg = median_parallax_deg(&x1, &x2, &found.inliers, map_camera, query_camera, &r);
+        let rotation = Rot::from_rotation_matrix(&Rotation3::from_matrix(&r.transpose()));
+        let t = Vec3::new(found.translation.x, found.translation.y, found.translation.z);
+        let model = match found.model {
+            TwoViewModel::Homography(_) => Model::Homography,
+            _ => Model::Essential,
+        };
+        let supports_direction = model == Model::Essential && parallax_deg >= self.options.min_parallax_deg && t.norm() > 1e-12;
+        let direction_in_map = supports_direction.then(|| (-(r.transpose() * t)).normalize());
+        if !rotation.coords.iter().all(|v| v.is_finite()) {
+            return Err(Rejection::Numerical);
+        }
+        Ok(RelativeGeometry { rotation, direction_in_map, inliers, parallax_deg, model })
+    }
+}
+
+fn kornia_k(k: &Intrinsics) -> Mat3F64 {
+    // Column-major.
+    Mat3F64::from_cols_array(&[k.fx, 0.0, 0.0, 0.0, k.fy, 0.0, k.cx, k.cy, 1.0])
+}
+
+fn to_nalgebra(m: &Mat3F64) -> Matrix3<f64> {
+    let c = m.to_cols_array();
+    Matrix3::from_column_slice(&c)
+}
+
+/// Median angle between the two bearings of each inlier, the map's rotated
+/// into the query's frame (`R b_map` against `b_query`): what is left is
+/// the baseline's parallax alone (a pure rotation gives 0).
+fn median_parallax_deg(x1: &[Vec2F64], x2: &[Vec2F64], inliers: &[bool], k1: &Intrinsics, k2: &Intrinsics, r: &Matrix3<f64>) -> f64 {
+    let bearing = |p: &Vec2F64, k: &Intrinsics| Vec3::new((p.x - k.cx) / k.fx, (p.y - k.cy) / k.fy, 1.0).normalize();
+    let mut angles: Vec<f64> = x1
+        .iter()
+        .zip(x2)
+        .zip(inliers)
+        .filter(|(_, &inl)| inl)
+        .map(|((a, b), _)| (r * bearing(a, k1)).dot(&bearing(b, k2)).clamp(-1.0, 1.0).acos().to_degrees())
+        .collect();
+    if angles.is_empty() {
+        return 0.0;
+    }
+    let mid = angles.len() / 2;
+    angles.select_nth_unstable_by(mid, f64::total_cmp);
+    angles[mid]
+}

@@ -1,0 +1,235 @@
+//! Feature matching on the GPU (`shaders/match.wgsl`): for every keypoint
+//! of one image, its two nearest descriptors in another, both directions,
+//! every pair of a batch in one submission; then Lowe's ratio test and the
+//! mutual check on the host.
+//!
+//! Scores are integer dot products of the u8 RootSIFT descriptors (exact in
+//! f32, see the shader), so [`nearest_two_cpu`] is a reference the GPU
+//! equals exactly. A score `s` is the cosine `s / 255^2` of the dequantised
+//! descriptors; distances for the ratio test are `sqrt(2 - 2 cos)` (RootSIFT
+//! vectors have unit length).
+
+use crate::error::{Error, Result};
+use crate::features::{Features, DESCRIPTOR_LEN};
+use crate::gpu::{bind_buffers, split_blocks, submit, Dispatch, Gpu};
+use std::sync::Arc;
+use wgpu::util::DeviceExt;
+
+/// u32 words per descriptor.
+const D4: usize = DESCRIPTOR_LEN / 4;
+/// Rows of A per workgroup (one invocation each).
+const WORKGROUP: usize = 64;
+/// B rows staged in workgroup memory at a time: 32 x 128 floats = 16 KiB,
+/// half of the 32 KiB a workgroup may hold on every adapter wgpu targets.
+const TILE_ROWS: usize = 32;
+/// Largest score: 128 products of bytes.
+const FULL_SCORE: f32 = 255.0 * 255.0;
+
+/// The WGSL as the matcher compiles it: the shared constants, then the kernel.
+pub fn shader_source() -> String {
+    format!(
+        "const D4: u32 = {D4}u;\nconst TILE_ROWS: u32 = {TILE_ROWS}u;\nconst WORKGROUP: u32 = {WORKGROUP}u;\n{}",
+        include_str!("../../shaders/match.wgsl")
+    )
+}
+
+/// The two best scores of one descriptor against a set.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NearestTwo {
+    /// Row of the best score in the other set; `u32::MAX` when it is empty.
+    pub index: u32,
+    /// Integer dot products of the bytes (see the module docs).
+    pub best: f32,
+    /// -1 when the other set has a single row.
+    pub second: f32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Task {
+    a_first: u32,
+    a_rows: u32,
+    b_first: u32,
+    b_rows: u32,
+    out_first: u32,
+    _pad: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    tasks: u32,
+    _pad: [u32; 3],
+}
+
+/// Matching rules.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MatchOptions {
+    /// Lowe's ratio: keep a match when its distance is under `ratio` times
+    /// the second best's. 0.8, Lowe's (IJCV 2004) value.
+    pub ratio: f32,
+    /// Keep only matches that are each other's best in both directions.
+    pub mutual: bool,
+}
+
+impl Default for MatchOptions {
+    fn default() -> Self {
+        MatchOptions { ratio: 0.8, mutual: true }
+    }
+}
+
+/// Matches of one pair: `(keypoint in a, keypoint in b)`.
+pub type Matches = Vec<(u32, u32)>;
+
+/// Two nearest neighbours of every row of `a` in `b`, on the CPU (the
+/// reference of the GPU kernel: same scores, ties to the lower index).
+pub fn nearest_two_cpu(a: &Features, b: &Features) -> Vec<NearestTwo> {
+    (0..a.len())
+        .map(|i| {
+            let (mut best, mut second, mut index) = (-1.0f32, -1.0f32, u32::MAX);
+            for j in 0..b.len() {
+                let s = a.descriptor(i).iter().zip(b.descriptor(j)).map(|(&x, &y)| x as u32 * y as u32).sum::<u32>() as f32;
+                if s > best {
+                    second = best;
+                    best = s;
+                    index = j as u32;
+                } else if s > second {
+                    second = s;
+                }
+            }
+            NearestTwo { index, best, second }
+        })
+        .collect()
+}
+
+/// Does the best score pass the ratio test against the second?
+fn passes_ratio(n: &NearestTwo, ratio: f32) -> bool {
+    if n.index == u32::MAX {
+        return false;
+    }
+    if n.second < 0.0 {
+        return true;
+    }
+    let distance_sq = |s: f32| (2.0 - 2.0 * s / FULL_SCORE).max(0.0);
+    distance_sq(n.best) < ratio * ratio * distance_sq(n.second)
+}
+
+/// Matches of `a` to `b` from both directions' nearest neighbours.
+pub fn select_matches(forward: &[NearestTwo], backward: &[NearestTwo], options: &MatchOptions) -> Matches {
+    forward
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| passes_ratio(n, options.ratio))
+        .filter(|(i, n)| !options.mutual || backward.get(n.index as usize).is_some_and(|b| b.index == *i as u32))
+        .map(|(i, n)| (i as u32, n.index))
+        .collect()
+}
+
+/// The GPU matcher: one pipeline, built once.
+pub struct Matcher {
+    gpu: Arc<Gpu>,
+    pipeline: wgpu::ComputePipeline,
+}
+
+impl Matcher {
+    pub fn new(gpu: Arc<Gpu>) -> Self {
+        let module = gpu.shader("match", &shader_source());
+        let pipeline = gpu.pipeline(&module, "nearest_two");
+        Matcher { gpu, pipeline }
+    }
+
+    /// Matches of every pair `(a, b)` of indices into `sets`, in one submission.
+    pub fn match_pairs(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
+        let directed: Vec<(usize, usize)> = pairs.iter().flat_map(|&(a, b)| [(a, b), (b, a)]).collect();
+        let nearest = self.nearest_two(sets, &directed)?;
+        Ok(nearest.chunks(2).map(|fb| select_matches(&fb[0], &fb[1], options)).collect())
+    }
+
+    /// Two nearest neighbours for each directed pair `(a, b)`: every row of
+    /// `sets[a]` against `sets[b]`.
+    pub fn nearest_two(&self, sets: &[&Features], pairs: &[(usize, usize)]) -> Result<Vec<Vec<NearestTwo>>> {
+        if let Some(&(a, b)) = pairs.iter().find(|&&(a, b)| a >= sets.len() || b >= sets.len()) {
+            return Err(Error::Invalid(format!("pair ({a}, {b}) names a set beyond the {} given", sets.len())));
+        }
+        let mut first_row = Vec::with_capacity(sets.len());
+        let mut words: Vec<u32> = Vec::new();
+        for s in sets {
+            first_row.push((words.len() / D4) as u32);
+            words.extend(s.descriptors.chunks_exact(4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])));
+        }
+        let (tasks, outputs) = plan_tasks(sets, pairs, &first_row);
+        if tasks.is_empty() {
+            return Ok(pairs.iter().map(|&(a, _)| vec![empty_nearest(); sets[a].len()]).collect());
+        }
+        let nearest = self.run(&words, &tasks, outputs)?;
+        let mut offset = 0usize;
+        Ok(pairs
+            .iter()
+            .map(|&(a, b)| {
+                let n = sets[a].len();
+                if sets[b].is_empty() {
+                    return vec![empty_nearest(); n];
+                }
+                let rows = nearest[offset..offset + n].to_vec();
+                offset += n;
+                rows
+            })
+            .collect())
+    }
+
+    fn run(&self, words: &[u32], tasks: &[Task], outputs: usize) -> Result<Vec<NearestTwo>> {
+        let gpu = &self.gpu;
+        let descriptor_bytes = bytemuck::cast_slice::<u32, f32>(words);
+        let descriptors = gpu.storage_init("match descriptors", descriptor_bytes)?;
+        let task_buffer = gpu.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("match tasks"),
+            contents: bytemuck::cast_slice(tasks),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        let out_bytes = (outputs * 16) as u64;
+        let out = gpu.storage("match nearest", out_bytes)?;
+        let params = gpu.uniform("match params", &Params { tasks: tasks.len() as u32, _pad: [0; 3] });
+        let (y, z) = split_blocks(tasks.len() as u32);
+        let dispatch = Dispatch {
+            bind_group: bind_buffers(gpu, &self.pipeline, &[&descriptors, &task_buffer, &out, &params]),
+            pipeline: self.pipeline.clone(),
+            workgroups: [1, y, z],
+        };
+        let staging = gpu.readback_buffer(out_bytes);
+        submit(gpu, &[dispatch], |encoder| encoder.copy_buffer_to_buffer(&out, 0, &staging, 0, out_bytes.next_multiple_of(16).min(out.size())));
+        let raw = gpu.read_f32(&staging, outputs * 4)?;
+        Ok(raw
+            .chunks_exact(4)
+            .map(|r| NearestTwo { index: r[0].to_bits(), best: r[1], second: r[2] })
+            .collect())
+    }
+}
+
+fn empty_nearest() -> NearestTwo {
+    NearestTwo { index: u32::MAX, best: -1.0, second: -1.0 }
+}
+
+/// One task per WORKGROUP rows of A, for every directed pair with both sets
+/// non-empty; results laid out pair after pair.
+fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32]) -> (Vec<Task>, usize) {
+    let mut tasks = Vec::new();
+    let mut out_first = 0usize;
+    for &(a, b) in pairs {
+        let (rows_a, rows_b) = (sets[a].len(), sets[b].len());
+        if rows_b == 0 {
+            continue;
+        }
+        for start in (0..rows_a).step_by(WORKGROUP) {
+            tasks.push(Task {
+                a_first: first_row[a] + start as u32,
+                a_rows: (rows_a - start).min(WORKGROUP) as u32,
+                b_first: first_row[b],
+                b_rows: rows_b as u32,
+                out_first: (out_first + start) as u32,
+                _pad: [0; 3],
+            });
+        }
+        out_first += rows_a;
+    }
+    (tasks, out_first)
+}
