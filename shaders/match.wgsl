@@ -62,9 +62,9 @@ fn nearest_two(
         return;
     }
     let task = tasks[task_id];
-    let active = lane < task.a_rows;
+    let has_row = lane < task.a_rows;
     var a: array<vec4<f32>, D4>;
-    if (active) {
+    if (has_row) {
         for (var k = 0u; k < D4; k++) {
             a[k] = bytes(descriptors[(task.a_first + lane) * D4 + k]);
         }
@@ -83,7 +83,7 @@ fn nearest_two(
             tile[e] = v;
         }
         workgroupBarrier();
-        if (active) {
+        if (has_row) {
             for (var r = 0u; r < rows; r++) {
                 var acc = vec4<f32>(0.0);
                 for (var k = 0u; k < D4; k++) {
@@ -101,7 +101,7 @@ fn nearest_two(
         }
         workgroupBarrier();
     }
-    if (active) {
+    if (has_row) {
         nearest[task.out_first + lane] = Nearest(best_index, best, second, 0u);
     }
 }

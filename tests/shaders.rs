@@ -17,4 +17,5 @@ fn all_shaders_validate() {
     validate("winograd.wgsl", include_str!("../shaders/winograd.wgsl"));
     validate("topk.wgsl", include_str!("../shaders/topk.wgsl"));
     validate("synth.wgsl", include_str!("../shaders/synth.wgsl"));
+    validate("match.wgsl", &pairloc::matching::shader_source());
 }

@@ -1,0 +1,91 @@
+//! The GPU matcher against the CPU reference: nearest-two scores and
+//! indices equal exactly (integer dot products, see shaders/match.wgsl),
+//! on sets whose sizes are not multiples of the workgroup (64) or the tile
+//! (32), empty and one-row sets, duplicated rows (ties to the lower index),
+//! and many pairs in one submission; ratio test and mutual check on top.
+
+mod common;
+
+use pairloc::features::{root_sift_u8, Features, DESCRIPTOR_LEN};
+use pairloc::matching::{nearest_two_cpu, select_matches, MatchOptions, Matcher};
+use pairloc::nn::synthetic::SplitMix64;
+
+/// Random RootSIFT-like descriptors: sparse non-negative histograms.
+fn random_features(rng: &mut SplitMix64, n: usize) -> Features {
+    let mut descriptors = Vec::with_capacity(n * DESCRIPTOR_LEN);
+    for _ in 0..n {
+        let raw: Vec<f32> = (0..DESCRIPTOR_LEN).map(|_| if rng.next_u64() % 3 == 0 { (rng.next_u64() % 1000) as f32 } else { 0.0 }).collect();
+        descriptors.extend(root_sift_u8(&raw));
+    }
+    let keypoints = (0..n).map(|i| [i as f32, 0.0]).collect();
+    Features { width: 640, height: 480, keypoints, descriptors }
+}
+
+/// `b` holds noisy copies of the first `shared` rows of `a`, then others.
+fn related(rng: &mut SplitMix64, a: &Features, shared: usize, extra: usize) -> Features {
+    let mut b = random_features(rng, shared + extra);
+    for i in 0..shared.min(a.len()) {
+        for k in 0..DESCRIPTOR_LEN {
+            let v = a.descriptors[i * DESCRIPTOR_LEN + k] as i32 + (rng.next_u64() % 7) as i32 - 3;
+            b.descriptors[i * DESCRIPTOR_LEN + k] = v.clamp(0, 255) as u8;
+        }
+    }
+    b
+}
+
+#[test]
+fn gpu_nearest_two_equals_cpu_reference() {
+    let mut rng = SplitMix64(3);
+    let mut sets: Vec<Features> = [0, 1, 31, 33, 64, 65, 100, 333].iter().map(|&n| random_features(&mut rng, n)).collect();
+    // Ties: a set holding one row twice (at 5 and 40).
+    let mut dup = random_features(&mut rng, 70);
+    let row: Vec<u8> = dup.descriptor(5).to_vec();
+    dup.descriptors[40 * DESCRIPTOR_LEN..41 * DESCRIPTOR_LEN].copy_from_slice(&row);
+    sets.push(dup);
+    let refs: Vec<&Features> = sets.iter().collect();
+    let mut pairs = Vec::new();
+    for a in 0..sets.len() {
+        for b in 0..sets.len() {
+            pairs.push((a, b));
+        }
+    }
+    let matcher = Matcher::new(common::gpu());
+    let gpu = matcher.nearest_two(&refs, &pairs).unwrap();
+    let mut compared = 0;
+    for (&(a, b), got) in pairs.iter().zip(&gpu) {
+        let want = nearest_two_cpu(&sets[a], &sets[b]);
+        assert_eq!(got, &want, "pair ({a}, {b}): {} x {} rows", sets[a].len(), sets[b].len());
+        compared += want.len();
+    }
+    assert_eq!(compared, 697 * 9, "every row of every pair compared");
+    // The duplicated row of set 8 matched against itself: index 5 (the lower), best == second.
+    let self_pair = pairs.iter().position(|&p| p == (8, 8)).unwrap();
+    assert_eq!(gpu[self_pair][40].index, 5);
+    assert_eq!(gpu[self_pair][40].best, gpu[self_pair][40].second);
+}
+
+#[test]
+fn ratio_and_mutual_check_keep_true_matches() {
+    let mut rng = SplitMix64(4);
+    let query = random_features(&mut rng, 150);
+    let map = related(&mut rng, &query, 90, 77);
+    let matcher = Matcher::new(common::gpu());
+    let options = MatchOptions::default();
+    let got = matcher.match_pairs(&[&map, &query], &[(0, 1)], &options).unwrap();
+    let want = select_matches(&nearest_two_cpu(&map, &query), &nearest_two_cpu(&query, &map), &options);
+    assert_eq!(got[0], want);
+    // The 90 shared rows (map i <-> query i) survive; nothing else does.
+    assert_eq!(want.len(), 90, "{want:?}");
+    assert!(want.iter().all(|&(a, b)| a == b && a < 90));
+    // Without the mutual check, a ratio of 1 keeps one match per map row.
+    let loose = MatchOptions { ratio: 1.0, mutual: false };
+    assert_eq!(matcher.match_pairs(&[&map, &query], &[(0, 1)], &loose).unwrap()[0].len(), map.len());
+}
+
+#[test]
+fn bad_pair_indices_are_an_error() {
+    let mut rng = SplitMix64(5);
+    let a = random_features(&mut rng, 3);
+    let matcher = Matcher::new(common::gpu());
+    assert!(matcher.nearest_two(&[&a], &[(0, 1)]).is_err());
+}
