@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! RGB image ─→ grey (ITU-R 601, 0..255 f32, as OpenCV)
-//!           ─→ SIFT (kornia-imgproc, OpenCV-compatible; 2x upsampled first octave)
+//!           ─→ SIFT (kornia-imgproc, OpenCV-compatible; small images upsampled 2x first)
 //!           ─→ strongest `max_keypoints` by response
 //!           ─→ RootSIFT (L1-normalise, square root: unit L2) ─→ u8 (x 255, rounded)
 //! ```
@@ -74,18 +74,26 @@ pub struct FeatureOptions {
     /// overlapping pair) while matching stays a few ms per pair on the GPU;
     /// 0 keeps all.
     pub max_keypoints: usize,
-    /// DoG contrast threshold, OpenCV's 0.04 (kornia divides it by the
-    /// number of layers as OpenCV does).
+    /// DoG contrast threshold in OpenCV's units (kornia divides it by the
+    /// layers per octave as OpenCV does). 0.001, a fortieth of OpenCV's
+    /// 0.04: measured on 640x480 renders of `pairloc synth` (pairs 12
+    /// frames apart, tests/geometric_pairs.rs), 0.04 / 0.01 / 0.0025 / 0.001
+    /// gave 81 / 628 / 404 / 542 keypoints (upsampled / upsampled / native
+    /// / native) and median direction errors of 53 / 4.2 / 0.80 / 0.65 deg.
+    /// On textured photos the cap, not the threshold, decides what is kept:
+    /// the strongest responses.
     pub contrast_threshold: f64,
-    /// Upsample 2x before the pyramid (OpenCV, COLMAP and VLFeat do): about
-    /// twice the keypoints of a native first octave at ~3.6x the time;
-    /// small images (320x240) need it.
-    pub upsample: bool,
+    /// Images whose short side is under this are upsampled 2x before the
+    /// pyramid (OpenCV's, COLMAP's and VLFeat's first octave -1). 480:
+    /// 320x240 renders gave 142 keypoints natively and 523 upsampled
+    /// (median direction error 7.5 -> 1.7 deg, 35 -> 123 ms); at 640x480 the
+    /// native octave already gives ~540 in 140 ms.
+    pub upsample_below: usize,
 }
 
 impl Default for FeatureOptions {
     fn default() -> Self {
-        FeatureOptions { max_keypoints: 1024, contrast_threshold: 0.04, upsample: true }
+        FeatureOptions { max_keypoints: 1024, contrast_threshold: 0.001, upsample_below: 480 }
     }
 }
 
@@ -112,7 +120,8 @@ impl Extractor {
             contrast_threshold: self.options.contrast_threshold,
             ..SiftConfig::default()
         };
-        let first = if self.options.upsample { FirstOctave::Double } else { FirstOctave::Native };
+        let short_side = image.width.min(image.height);
+        let first = if short_side < self.options.upsample_below { FirstOctave::Double } else { FirstOctave::Native };
         let found = sift_detect_and_compute(&mut self.workspace, &image.pixels, image.width, image.height, &config, first, usize::MAX, false)
             .map_err(|e| Error::Invalid(format!("SIFT on a {}x{} image: {e}", image.width, image.height)))?;
         let mut descriptors = Vec::with_capacity(found.len() * DESCRIPTOR_LEN);

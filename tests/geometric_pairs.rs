@@ -1,0 +1,63 @@
+//! The whole geometric path on rendered images against their true poses:
+//! SIFT on 640x480 renders of `pairloc synth`, GPU matching, 5-point RANSAC,
+//! conversion to pairloc's conventions. Pairs are frames 12 apart on one
+//! hand-held walk (baselines 8-35 cm, textures of low contrast).
+//! Measured (defaults): ~540 keypoints per image, 23 of 23 pairs verified,
+//! 19 with a direction; median rotation 0.04 deg, direction 0.65 deg.
+//! Tolerances ~5x above: a systematic error of a convention (a transposed
+//! rotation, a frame mix-up) costs tens of degrees.
+
+mod common;
+
+use pairloc::data::seven_scenes::{self, Split};
+use pairloc::features::{Extractor, FeatureOptions, Gray};
+use pairloc::geometry::camera::Intrinsics;
+use pairloc::geometry::twoview::{TwoView, TwoViewOptions};
+use pairloc::geometry::{rotation_angle_deg, vector_angle_deg};
+use pairloc::matching::{MatchOptions, Matcher};
+use pairloc::synth::{generate, SynthOptions};
+
+#[test]
+fn rendered_pairs_give_their_true_relative_poses() {
+    let gpu = common::gpu();
+    let dir = std::env::temp_dir().join(format!("pairloc-geometric-pairs-{}", std::process::id()));
+    let options = SynthOptions { rooms: 1, frames: 80, width: 640, height: 480, train_sequences: 1, test_sequences: 0, ..Default::default() };
+    generate(&gpu, &dir, &options, |_, _| {}).unwrap();
+    let frames = seven_scenes::read(&dir, Split::Train).unwrap();
+    let k = Intrinsics::default_for(640, 480);
+    let mut extractor = Extractor::new(FeatureOptions::default());
+    let features: Vec<_> = frames.iter().map(|f| extractor.extract(&Gray::from_rgb(&pairloc::nn::preprocess::load(&f.path).unwrap())).unwrap()).collect();
+    let matcher = Matcher::new(gpu);
+    let solver = TwoView::new(TwoViewOptions::default());
+    let pairs: Vec<(usize, usize)> = (0..frames.len() - 12).step_by(3).map(|i| (i, i + 12)).collect();
+    let sets: Vec<_> = features.iter().collect();
+    let matches = matcher.match_pairs(&sets, &pairs, &MatchOptions::default()).unwrap();
+    let (mut rotation, mut direction, mut verified) = (Vec::new(), Vec::new(), 0);
+    for (&(a, b), m) in pairs.iter().zip(&matches) {
+        let pa: Vec<[f64; 2]> = m.iter().map(|&(i, _)| features[a].keypoints[i as usize].map(f64::from)).collect();
+        let pb: Vec<[f64; 2]> = m.iter().map(|&(_, j)| features[b].keypoints[j as usize].map(f64::from)).collect();
+        let Ok(g) = solver.estimate(&pa, &pb, &k, &k) else { continue };
+        verified += 1;
+        let (dr, dt) = frames[a].pose.relative_to(&frames[b].pose);
+        rotation.push(rotation_angle_deg(&g.rotation, &dr));
+        if let Some(d) = g.world_direction(&frames[a].pose) {
+            direction.push(vector_angle_deg(&d, &dt).unwrap());
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    let keypoints = features.iter().map(|f| f.len()).sum::<usize>() / features.len();
+    let (r, d) = (median(rotation.clone()), median(direction.clone()));
+    eprintln!(
+        "{keypoints} keypoints per image; {verified} of {} pairs verified, {} with a direction; median rotation {r:.3} deg, direction {d:.2} deg",
+        pairs.len(),
+        direction.len()
+    );
+    assert!(verified * 10 >= pairs.len() * 8, "{verified} of {} pairs verified", pairs.len());
+    assert!(r < 0.2, "median rotation error {r} deg");
+    assert!(d < 3.0, "median direction error {d} deg");
+    assert!(direction.len() * 10 >= pairs.len() * 6, "{} of {} pairs with a direction", direction.len(), pairs.len());
+}
