@@ -245,6 +245,21 @@ impl Localizer {
         self.mode
     }
 
+    /// Switches the source of relative poses; an error where this
+    /// localizer lacks what the mode needs (a head, the map's features).
+    pub fn set_mode(&mut self, mode: RelPoseMode) -> Result<()> {
+        match mode {
+            RelPoseMode::Learned if self.head.is_none() => Err(Error::Invalid("learned relative poses need a model with a head".into())),
+            RelPoseMode::Geometric | RelPoseMode::Hybrid if self.verifier.is_none() => {
+                Err(Error::Invalid(format!("{} relative poses need the map's local features", mode.name())))
+            }
+            _ => {
+                self.mode = mode;
+                Ok(())
+            }
+        }
+    }
+
     pub fn preprocess(&self) -> Preprocess {
         self.preprocess
     }

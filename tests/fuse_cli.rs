@@ -88,3 +88,35 @@ fn a_malformed_line_is_named_and_the_others_answered() {
     assert_eq!(lines[3]["line"], 4);
     assert!(lines[2]["position"].is_array());
 }
+
+#[test]
+fn sources_are_counted_and_rotation_only_neighbours_vote_on_rotation() {
+    let truth = Pose::new(Rot::from_euler_angles(0.2, -0.3, 0.9), Vec3::new(0.5, -1.0, 2.0));
+    let mut q = parse(&query_line(&truth, None));
+    let neighbours = q["neighbours"].as_array_mut().unwrap();
+    for n in neighbours.iter_mut().take(3) {
+        n["source"] = "geometric".into();
+    }
+    // The fourth: rotation only, its translation absent; the fifth: a wrong direction but rotation only.
+    neighbours[3]["source"] = "rotation_only".into();
+    neighbours[3].as_object_mut().unwrap().remove("relative_translation");
+    neighbours[4]["source"] = "rotation_only".into();
+    neighbours[4]["relative_translation"] = serde_json::json!([0.0, 0.0, -1.0]);
+    let (ok, stdout, stderr) = run_fuse(&format!("{q}\n"), &[]);
+    assert!(ok, "{stderr}");
+    let v = parse(stdout.lines().next().unwrap());
+    assert_eq!(v["sources"], serde_json::json!({"geometric": 3, "rotation_only": 2}));
+    // Three rays vote on translation; all five rotations agree (a consensus
+    // set counts the others: 4).
+    assert_eq!((v["translation_inliers"].as_u64(), v["rotation_inliers"].as_u64()), (Some(3), Some(4)));
+    let p: Vec<f64> = v["position"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    assert!((Vec3::new(p[0], p[1], p[2]) - truth.center).norm() < 1e-9);
+
+    neighbours_source(&mut q, "magic");
+    let (ok, _, stderr) = run_fuse(&format!("{q}\n"), &[]);
+    assert!(!ok && stderr.contains("line 1") && stderr.contains("\"magic\""), "{stderr}");
+}
+
+fn neighbours_source(q: &mut serde_json::Value, source: &str) {
+    q["neighbours"][0]["source"] = source.into();
+}

@@ -1,23 +1,32 @@
 //! `pairloc demo`: render the default synthetic building (cached), map its
-//! training sequences with the bundled model, localize its test sequences,
-//! print the per-room table beside the retrieval-only baseline, plot.
+//! training walks with the bundled model (descriptors and local features),
+//! localize its test walk with learned and with geometric (default hybrid)
+//! relative poses, print both tables beside the retrieval-only baseline, plot.
 
 use crate::DeviceArgs;
 use clap::Args;
 use pairloc::batch::OnBadImage;
+use pairloc::data::feature_file::{self, FeatureFile};
 use pairloc::data::map_file::Map;
+use pairloc::data::poses::PosedImage;
 use pairloc::data::seven_scenes::{self, Split};
-use pairloc::eval::{evaluate, table};
-use pairloc::localizer::{Localizer, LocalizerOptions};
-use pairloc::mapping::add_images;
+use pairloc::eval::{evaluate, table, Report};
+use pairloc::features::FeatureOptions;
+use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode};
+use pairloc::mapping::{add_images, extract_features};
 use pairloc::nn::resnet::Engine;
 use pairloc::nn::weights::{fingerprint, load_model, preferred_preprocess, trained_scenes};
 use pairloc::synth::{generate, SynthOptions};
 use pairloc::{Error, Result};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-/// The model trained on `pairloc synth` data (see the README's model card).
+/// The model trained on `pairloc synth` data (see docs/model-card.md).
 pub const BUNDLED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors");
+
+/// Every this many frames of a mapping walk go into the demo's map: 400
+/// images per room (frames ~0.1 m apart), so that SIFT on the map (about
+/// 120 ms an image at 320x240) stays a few minutes on two cores.
+pub const MAP_STRIDE: usize = 4;
 
 #[derive(Args)]
 pub struct DemoArgs {
@@ -30,6 +39,12 @@ pub struct DemoArgs {
     /// Cumulative error curves (default: demo-curves.png in the cache).
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Write both reports as JSON: {"learned": ..., "<relpose>": ...}.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Relative poses set beside the learned ones: geometric or hybrid.
+    #[arg(long, default_value = "hybrid")]
+    pub relpose: String,
     /// Short side after resizing (default: the model's, else 256).
     #[arg(long)]
     pub resize: Option<usize>,
@@ -52,24 +67,30 @@ fn cache_dir(args: &DemoArgs) -> PathBuf {
 }
 
 /// The default building, captured as a mapped place is: 16 walks of 100
-/// frames per room make the map (1600 images, the room seen from all
-/// around), one more walk is the test. The first walks are the same as
-/// `pairloc synth`'s defaults, so the bundled model's training walks (see the
-/// README's model card) never include the test walk (the 17th).
+/// frames per room make the map (the room seen from all around), one more
+/// walk is the test. The first walks are the same as `pairloc synth`'s
+/// defaults, so the bundled model's training walks (see its model card)
+/// never include the test walk (the 17th).
 fn demo_capture() -> SynthOptions {
     SynthOptions { frames: 1700, train_sequences: 16, test_sequences: 1, ..SynthOptions::default() }
 }
 
+fn weights_of(args: &DemoArgs) -> Result<String> {
+    match &args.weights {
+        Some(w) => Ok(w.clone()),
+        None if Path::new(BUNDLED_MODEL).is_file() => Ok(BUNDLED_MODEL.to_string()),
+        None => Err(Error::Invalid(format!(
+            "no bundled model in this build ({BUNDLED_MODEL}); pass --weights: a model from weights-tools/train.py, \
+             or synthetic:resnet18 to see the pipeline run (its poses are meaningless)"
+        ))),
+    }
+}
+
 pub fn run(args: &DemoArgs) -> Result<()> {
-    let weights = match &args.weights {
-        Some(w) => w.clone(),
-        None if std::path::Path::new(BUNDLED_MODEL).is_file() => BUNDLED_MODEL.to_string(),
-        None => {
-            return Err(Error::Invalid(format!(
-                "no bundled model in this build ({BUNDLED_MODEL}); pass --weights: a model from weights-tools/train.py, \
-                 or synthetic:resnet18 to see the pipeline run (its poses are meaningless)"
-            )))
-        }
+    let weights = weights_of(args)?;
+    let mode = match RelPoseMode::parse(&args.relpose) {
+        Some(m @ (RelPoseMode::Geometric | RelPoseMode::Hybrid)) => m,
+        _ => return Err(Error::Invalid(format!("--relpose must be geometric or hybrid (learned always runs), not {:?}", args.relpose))),
     };
     let gpu = args.device.open()?;
     let options = demo_capture();
@@ -81,31 +102,80 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     if !marker.exists() {
         eprintln!("rendering the demo building into {} (once)...", building.display());
         generate(&gpu, &building, &options, |_, _| {})?;
-        std::fs::write(&marker, "").map_err(|e| Error::Invalid(format!("{}: {e}", marker.display())))?;
+        std::fs::write(&marker, "").map_err(|e| Error::io(&marker, e))?;
     }
     let (backbone, head) = load_model(&weights)?;
     let head = head.ok_or_else(|| Error::Invalid(format!("{weights}: no relative-pose head")))?;
     let preferred = preferred_preprocess(&weights).unwrap_or_default();
     let prep = pairloc::nn::preprocess::Preprocess { resize: args.resize.unwrap_or(preferred.resize), crop: args.crop.unwrap_or(preferred.crop) };
-    let train = seven_scenes::read(&building, Split::Train)?;
+    let train: Vec<PosedImage> = every_nth_frame(seven_scenes::read(&building, Split::Train)?, MAP_STRIDE);
     let test = seven_scenes::read(&building, Split::Test)?;
     eprintln!("mapping {} training frames, localizing {} test frames on {}", train.len(), test.len(), gpu.info.name);
     let mut map = Map::new(backbone.descriptor_len(), &fingerprint(&backbone, Some(&head)), prep);
     let mut engine = Engine::new(gpu.clone(), &backbone)?;
     add_images(&mut map, &mut engine, &train, &building, 8, OnBadImage::Fail)?;
     drop(engine);
-    let mut localizer = Localizer::new(gpu, &backbone, Some(&head), &map, LocalizerOptions::default())?;
+    let features = cached_features(&map, &train, &building)?;
+    let mut localizer = Localizer::new(gpu, &backbone, Some(&head), &map, LocalizerOptions::default())?.with_features(features)?;
     let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
-    let report = evaluate(&mut localizer, &test, &poses, 5, false, 8)?;
-    print!("{}", table(&report));
+    let mut reports = Vec::new();
+    for m in [RelPoseMode::Learned, mode] {
+        localizer.set_mode(m)?;
+        let report = evaluate(&mut localizer, &test, &poses, 5, false, 8)?;
+        println!("relative poses: {}", m.name());
+        print!("{}", table(&report));
+        reports.push(report);
+    }
     if let Some(trained) = trained_scenes(&weights) {
-        let unseen: Vec<_> = report.scenes.iter().map(|s| s.scene.as_str()).filter(|s| !trained.iter().any(|t| t == s)).collect();
+        let unseen: Vec<_> = reports[0].scenes.iter().map(|s| s.scene.as_str()).filter(|s| !trained.iter().any(|t| t == s)).collect();
         if !unseen.is_empty() {
             println!("not in the model's training data (mapped only): {}", unseen.join(", "));
         }
     }
+    write_outputs(args, &building, &reports)
+}
+
+/// Frames 0, n, 2n, ... of each walk (the reader lists them in order).
+fn every_nth_frame(images: Vec<PosedImage>, n: usize) -> Vec<PosedImage> {
+    let mut seen = std::collections::HashMap::<PathBuf, usize>::new();
+    images
+        .into_iter()
+        .filter(|i| {
+            let walk = i.path.parent().map(Path::to_path_buf).unwrap_or_default();
+            let k = seen.entry(walk).or_insert(0);
+            *k += 1;
+            (*k - 1) % n == 0
+        })
+        .collect()
+}
+
+/// The map's features, computed once per feature settings and kept in the cache.
+fn cached_features(map: &Map, train: &[PosedImage], building: &Path) -> Result<FeatureFile> {
+    let o = FeatureOptions::default();
+    let path = building.join(format!("demo-stride{MAP_STRIDE}-sift{}-c{}-u{}.features", o.max_keypoints, o.contrast_threshold, o.upsample_below));
+    if path.is_file() {
+        let file = FeatureFile::open(&path)?;
+        if map.entries.iter().all(|e| file.contains(&e.path)) {
+            return Ok(file);
+        }
+    }
+    eprintln!("local features of the {} map images (once)...", map.entries.len());
+    let records = extract_features(map, train, building, None, o, &|_| false, &mut |_, _| {})?;
+    feature_file::write(&path, None, &records)?;
+    FeatureFile::open(&path)
+}
+
+fn write_outputs(args: &DemoArgs, building: &Path, reports: &[Report]) -> Result<()> {
+    if let Some(path) = &args.report {
+        let both: serde_json::Map<String, serde_json::Value> = reports
+            .iter()
+            .map(|r| Ok((r.relpose.clone(), serde_json::to_value(r).map_err(|e| Error::Invalid(e.to_string()))?)))
+            .collect::<Result<_>>()?;
+        let text = serde_json::to_string_pretty(&both).map_err(|e| Error::Invalid(e.to_string()))?;
+        std::fs::write(path, text).map_err(|e| Error::io(path, e))?;
+    }
     let plot = args.plot.clone().unwrap_or_else(|| building.join("demo-curves.png"));
-    pairloc::plot::cumulative_errors(&report, &plot)?;
-    eprintln!("cumulative error curves: {}", plot.display());
+    pairloc::plot::cumulative_errors(reports.last().expect("two reports"), &plot)?;
+    eprintln!("cumulative error curves ({}): {}", reports.last().expect("two reports").relpose, plot.display());
     Ok(())
 }
