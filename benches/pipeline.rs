@@ -1,6 +1,8 @@
 //! Benchmarks of the stages after the backbone: retrieval at M = 10k, 100k
-//! and 1M (queries/s and GB/s of map read), the head (per pair) and the
-//! fusion (per query, CPU). The adapter is named in each group.
+//! and 1M (queries/s and GB/s of map read), the head (per pair), feature
+//! matching (per pair, GPU beside kornia's CPU matcher in the same run),
+//! SIFT and two-view RANSAC (per image / pair, CPU) and the fusion (per
+//! query, CPU). The adapter is named in each group.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use pairloc::fusion::{fuse, FusionOptions, Neighbour};
@@ -123,5 +125,75 @@ fn localizer(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, retrieval, head, fusion, localizer);
+/// `n` random RootSIFT-like descriptors (sparse histograms, as u8).
+fn random_features(n: usize, seed: u64) -> pairloc::features::Features {
+    let mut rng = SplitMix64(seed);
+    let mut descriptors = Vec::with_capacity(n * 128);
+    for _ in 0..n {
+        let raw: Vec<f32> = (0..128).map(|_| if rng.next_u64() % 3 == 0 { (rng.next_u64() % 1000) as f32 } else { 0.0 }).collect();
+        descriptors.extend(pairloc::features::root_sift_u8(&raw));
+    }
+    pairloc::features::Features { width: 640, height: 480, keypoints: vec![[0.0, 0.0]; n], descriptors }
+}
+
+fn matching(c: &mut Criterion) {
+    use pairloc::matching::{MatchOptions, Matcher};
+    let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
+    let matcher = Matcher::new(gpu.clone());
+    let mut group = c.benchmark_group(format!("matching, mutual + ratio 0.8 [{}; CPU: kornia, 2 threads]", gpu.info.name));
+    group.sample_size(10).measurement_time(Duration::from_secs(5)).warm_up_time(Duration::from_millis(500));
+    for keypoints in [512usize, 1024, 2048] {
+        let query = random_features(keypoints, 1);
+        let maps: Vec<_> = (0..5).map(|i| random_features(keypoints, 10 + i)).collect();
+        let mut sets = vec![&query];
+        sets.extend(maps.iter());
+        for pairs in [1usize, 5] {
+            let list: Vec<(usize, usize)> = (1..=pairs).map(|m| (m, 0)).collect();
+            group.throughput(Throughput::Elements(pairs as u64));
+            group.bench_function(format!("GPU {keypoints} kp, {pairs} pairs per submission"), |b| {
+                b.iter(|| matcher.match_pairs(&sets, &list, &MatchOptions::default()).unwrap())
+            });
+        }
+        // kornia's brute-force f32 matcher on the dequantised descriptors.
+        let f32s = |f: &pairloc::features::Features| f.descriptors.iter().map(|&v| pairloc::features::dequantize(v)).collect::<Vec<f32>>();
+        let (q, m) = (f32s(&query), f32s(&maps[0]));
+        group.throughput(Throughput::Elements(1));
+        group.bench_function(format!("CPU {keypoints} kp, 1 pair"), |b| {
+            b.iter(|| kornia_imgproc::features::sift_match_descriptors(&m, keypoints, &q, keypoints, 0.8, true))
+        });
+    }
+    group.finish();
+}
+
+fn sift_and_ransac(c: &mut Criterion) {
+    use pairloc::features::{Extractor, FeatureOptions, Gray};
+    use pairloc::geometry::camera::Intrinsics;
+    use pairloc::geometry::twoview::{TwoView, TwoViewOptions};
+    // A photo at 640x480 (the fixture resized), the size of 7-Scenes frames.
+    let photo = image::open(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/images/coffee.png")).unwrap().to_rgb8();
+    let photo = image::imageops::resize(&photo, 640, 480, image::imageops::FilterType::Triangle);
+    let gray = Gray::from_rgb(&pairloc::nn::preprocess::Rgb8 { width: 640, height: 480, pixels: photo.into_raw() });
+    let mut group = c.benchmark_group("SIFT and two-view RANSAC [CPU, 2 threads]");
+    group.sample_size(10).measurement_time(Duration::from_secs(5));
+    let mut extractor = Extractor::new(FeatureOptions::default());
+    group.bench_function(format!("SIFT {}x{}, cap 1024", gray.width, gray.height), |b| b.iter(|| extractor.extract(&gray).unwrap()));
+    // 300 exact correspondences of a random scene, a fifth of them wrong.
+    let k = Intrinsics { fx: 525.0, fy: 525.0, cx: 319.5, cy: 239.5 };
+    let mut rng = SplitMix64(5);
+    let mut u = || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+    let (map, query) = (Pose::new(Rot::identity(), Vec3::zeros()), Pose::new(Rot::from_euler_angles(0.05, 0.2, -0.1), Vec3::new(0.4, 0.05, 0.1)));
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    while a.len() < 300 {
+        let x = Vec3::new((u() - 0.5) * 4.0, (u() - 0.5) * 3.0, 2.0 + 4.0 * u());
+        if let (Some(p), Some(q)) = (k.project(&map, &x), k.project(&query, &x)) {
+            a.push([p.0, p.1]);
+            b.push(if a.len() % 5 == 0 { [640.0 * u(), 480.0 * u()] } else { [q.0, q.1] });
+        }
+    }
+    let solver = TwoView::new(TwoViewOptions::default());
+    group.bench_function("5-point RANSAC + LM, 300 matches (20 % wrong)", |bench| bench.iter(|| solver.estimate(&a, &b, &k, &k).unwrap()));
+    group.finish();
+}
+
+criterion_group!(benches, retrieval, head, matching, sift_and_ransac, fusion, localizer);
 criterion_main!(benches);

@@ -24,7 +24,7 @@ use crate::nn::head::{Head, HeadWeights, RelativePose};
 use crate::nn::preprocess::{Preprocess, Rgb8};
 use crate::nn::resnet::Engine;
 use crate::nn::weights::{fingerprint, load_model, BackboneWeights};
-use crate::relpose::{select_spread, GeometryOptions, PairCheck, Verifier};
+use crate::relpose::{keep_rotation_consensus, select_spread, Candidate, GeometryOptions, PairCheck, Verifier};
 use crate::retrieval::{Hit, MapIndex, Precision, Query};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -402,9 +402,21 @@ impl Localizer {
         if self.mode == RelPoseMode::Learned {
             return (0..retrieved.len().min(n)).map(learned_pair).collect();
         }
-        let ranked: Vec<(usize, Vec3)> =
-            checks.iter().zip(retrieved).map(|(c, h)| (c.inliers(), self.map_poses[h.index as usize].center)).collect();
-        let mut chosen: Vec<ChosenPair> = select_spread(&ranked, n, self.options.geometry.min_spacing_m)
+        let mut ranked: Vec<Candidate> = checks
+            .iter()
+            .zip(retrieved)
+            .map(|(c, h)| {
+                let map = self.map_poses[h.index as usize];
+                let g = c.geometry.as_ref().ok();
+                Candidate {
+                    inliers: c.inliers(),
+                    direction: g.and_then(|g| g.world_direction(&map)),
+                    rotation: g.map_or(map.rotation, |g| map.rotation * g.rotation),
+                }
+            })
+            .collect();
+        keep_rotation_consensus(&mut ranked, self.options.fusion.rotation_threshold_deg);
+        let mut chosen: Vec<ChosenPair> = select_spread(&ranked, n, self.options.geometry.min_ray_angle_deg)
             .into_iter()
             .map(|i| self.geometric_pair(retrieved[i], &checks[i]))
             .collect();

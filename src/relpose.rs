@@ -12,15 +12,16 @@
 //! ```
 //!
 //! [`select_spread`] then keeps the N verified candidates with the most
-//! inliers whose centres lie apart: triangulation needs baselines, and the
-//! top retrieved images are often consecutive frames of one walk.
+//! inliers whose rays to the query cross at wide angles: triangulation
+//! needs them, and the top retrieved images are often consecutive frames
+//! of one walk.
 
 use crate::data::feature_file::FeatureFile;
 use crate::error::{Error, Result};
 use crate::features::{Extractor, FeatureOptions, Features, Gray};
 use crate::geometry::camera::{Camera, Intrinsics};
 use crate::geometry::twoview::{Rejection, RelativeGeometry, TwoView, TwoViewOptions};
-use crate::geometry::Vec3;
+use crate::geometry::{Rot, Vec3};
 use crate::gpu::Gpu;
 use crate::matching::{MatchOptions, Matcher};
 use std::path::PathBuf;
@@ -33,9 +34,13 @@ pub struct GeometryOptions {
     /// Map images retrieved and verified per query (hloc's re-ranking):
     /// the N fused are chosen among them by inliers and spread.
     pub candidates: usize,
-    /// Kept neighbours' centres are at least this far apart (metres) while
-    /// enough verified candidates remain; closer ones fill in after.
-    pub min_spacing_m: f64,
+    /// Kept neighbours' rays (map centre, direction to the query) differ
+    /// by at least this angle while enough verified candidates remain;
+    /// the others fill in after. Triangulation error grows as 1 / sin of
+    /// the angle between rays: consecutive frames of one walk 3 m away,
+    /// a few centimetres apart, gave rays 1-2 degrees apart and metres of
+    /// error from 1-degree directions. Scale-free, unlike a spacing in metres.
+    pub min_ray_angle_deg: f64,
     pub features: FeatureOptions,
     pub matching: MatchOptions,
     pub twoview: TwoViewOptions,
@@ -48,7 +53,7 @@ impl Default for GeometryOptions {
     fn default() -> Self {
         GeometryOptions {
             candidates: 10,
-            min_spacing_m: 0.25,
+            min_ray_angle_deg: 10.0,
             features: FeatureOptions::default(),
             matching: MatchOptions::default(),
             twoview: TwoViewOptions::default(),
@@ -193,27 +198,87 @@ pub fn undistorted(features: &Features, camera: &Camera, k: &Intrinsics) -> Vec<
         .collect()
 }
 
-/// Indices of up to `n` candidates to fuse. `candidates[i]` is
-/// `(inliers, centre)` (0 inliers: unverified, never picked). Most inliers
-/// first (ties to the better retrieved); a candidate within `min_spacing`
-/// of one already kept waits, and the waiting fill in, in the same order,
-/// when fewer than `n` are spread apart.
-pub fn select_spread(candidates: &[(usize, Vec3)], n: usize, min_spacing: f64) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..candidates.len()).filter(|&i| candidates[i].0 > 0).collect();
-    order.sort_by(|&a, &b| candidates[b].0.cmp(&candidates[a].0).then(a.cmp(&b)));
-    let mut kept: Vec<usize> = Vec::new();
-    let mut waiting = Vec::new();
-    for i in order {
-        if kept.len() == n {
-            break;
+/// A verified candidate as the selection sees it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Candidate {
+    /// Two-view inliers; 0: not verified, never picked.
+    pub inliers: usize,
+    /// World direction from the map image to the query; `None`: rotation only.
+    pub direction: Option<Vec3>,
+    /// The query's rotation this pair implies, `R_map dR`.
+    pub rotation: Rot,
+}
+
+/// Drops (sets to 0 inliers) the verified candidates whose implied query
+/// rotation is more than `threshold_deg` from the consensus: the candidate
+/// whose agreeing set (itself included) holds the most inliers. Repeated
+/// textures verify wrong pairs with a few tens of inliers; they disagree
+/// with the true ones by tens of degrees.
+pub fn keep_rotation_consensus(candidates: &mut [Candidate], threshold_deg: f64) {
+    let agrees = |a: &Candidate, b: &Candidate| a.rotation.angle_to(&b.rotation).to_degrees() <= threshold_deg;
+    let support = |c: &Candidate| candidates.iter().filter(|o| o.inliers > 0 && agrees(c, o)).map(|o| o.inliers).sum::<usize>();
+    let best = (0..candidates.len()).filter(|&i| candidates[i].inliers > 0).max_by_key(|&i| (support(&candidates[i]), std::cmp::Reverse(i)));
+    let Some(best) = best else { return };
+    let anchor = candidates[best];
+    for c in candidates.iter_mut() {
+        if c.inliers > 0 && !agrees(&anchor, c) {
+            c.inliers = 0;
         }
-        let near = kept.iter().any(|&k| (candidates[k].1 - candidates[i].1).norm() < min_spacing);
-        if near {
+    }
+}
+
+/// Indices of up to `n` candidates to fuse. Candidates with a direction
+/// come first, most inliers first (ties to the better retrieved); one whose
+/// direction is within `min_angle_deg` of a kept one's waits. Then the
+/// waiting, then the rotation-only ones, in the same order, fill up to `n`.
+pub fn select_spread(candidates: &[Candidate], n: usize, min_angle_deg: f64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..candidates.len()).filter(|&i| candidates[i].inliers > 0).collect();
+    order.sort_by(|&a, &b| candidates[b].inliers.cmp(&candidates[a].inliers).then(a.cmp(&b)));
+    let min_cos = min_angle_deg.to_radians().cos();
+    let (mut kept, mut waiting, mut rotation_only) = (Vec::new(), Vec::new(), Vec::new());
+    for i in order {
+        let Some(d) = candidates[i].direction else {
+            rotation_only.push(i);
+            continue;
+        };
+        let parallel = kept.iter().any(|&k: &usize| candidates[k].direction.is_some_and(|e| e.dot(&d) > min_cos));
+        if parallel || kept.len() == n {
             waiting.push(i);
         } else {
             kept.push(i);
         }
     }
-    kept.extend(waiting.into_iter().take(n.saturating_sub(kept.len())));
+    let room = n.saturating_sub(kept.len());
+    kept.extend(waiting.into_iter().chain(rotation_only).take(room));
     kept
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ray(inliers: usize, deg: f64) -> Candidate {
+        let d = Vec3::new(deg.to_radians().cos(), deg.to_radians().sin(), 0.0);
+        Candidate { inliers, direction: Some(d), rotation: Rot::identity() }
+    }
+
+    #[test]
+    fn selection_prefers_inliers_and_wide_ray_angles() {
+        // 0 and 1 nearly parallel (2 deg), 2 unverified, 3 at 30 deg, 4 rotation only.
+        let mut c = vec![ray(100, 0.0), ray(90, 2.0), ray(0, 60.0), ray(40, 30.0), ray(50, 0.0)];
+        c[4].direction = None;
+        assert_eq!(select_spread(&c, 2, 10.0), vec![0, 3]);
+        // Room left over: the parallel one, then the rotation-only one; never the unverified.
+        assert_eq!(select_spread(&c, 5, 10.0), vec![0, 3, 1, 4]);
+        assert!(select_spread(&[ray(0, 0.0)], 5, 10.0).is_empty());
+    }
+
+    #[test]
+    fn rotation_consensus_drops_the_disagreeing() {
+        let turned = |inliers, deg: f64| Candidate { rotation: Rot::from_euler_angles(0.0, 0.0, deg.to_radians()), ..ray(inliers, 0.0) };
+        // Two agreeing (80 + 60 inliers) against one with more inliers alone (100).
+        let mut c = vec![turned(100, 45.0), turned(80, 0.0), turned(60, 5.0), turned(0, 90.0)];
+        keep_rotation_consensus(&mut c, 20.0);
+        assert_eq!(c.iter().map(|x| x.inliers).collect::<Vec<_>>(), vec![0, 80, 60, 0]);
+    }
 }

@@ -111,8 +111,8 @@ impl RelPoseArgs {
             options.relpose = Some(mode);
         }
         options.geometry.query_camera = self.intrinsics.as_deref().map(pairloc::geometry::camera::Camera::parse_arg).transpose()?;
-        if self.candidates == 0 {
-            return Err(pairloc::Error::Invalid("--candidates must be at least 1".into()));
+        if !(1..=pairloc::retrieval::MAX_TOP).contains(&self.candidates) {
+            return Err(pairloc::Error::Invalid(format!("--candidates must be 1..={}, got {}", pairloc::retrieval::MAX_TOP, self.candidates)));
         }
         options.geometry.candidates = self.candidates;
         Ok(options)

@@ -60,7 +60,9 @@ pub struct DatasetArgs {
 /// Local features for geometric relative poses, kept in `<map>.features`.
 #[derive(Args)]
 pub struct FeatureArgs {
-    /// Do not compute local features (the map then serves learned relative poses only).
+    /// Do not compute local features (the map then serves learned relative
+    /// poses only). Without intrinsics from the dataset or --intrinsics,
+    /// features are left out with a message.
     #[arg(long)]
     pub no_features: bool,
     /// The map images' camera: fx,fy,cx,cy (in the images' pixels),
@@ -149,6 +151,15 @@ impl FeatureArgs {
 /// (atomically; with `keep`, its records are kept).
 fn add_features(map: &Map, map_path: &Path, images: &[PosedImage], dataset: &Path, camera: Option<Camera>, args: &FeatureArgs, keep: bool) -> Result<()> {
     let path = feature_file::path_for_map(map_path);
+    if camera.is_none() && images.iter().all(|i| i.camera.is_none()) {
+        eprintln!(
+            "no local features: {} gives no camera intrinsics, so {} serves learned relative poses only; \
+             pass --intrinsics fx,fy,cx,cy (or 7scenes for the original 7-Scenes) to add them",
+            dataset.display(),
+            map_path.display()
+        );
+        return Ok(());
+    }
     let existing = if keep && path.is_file() { Some(FeatureFile::open(&path)?) } else { None };
     let have = |p: &Path| existing.as_ref().is_some_and(|f| f.contains(p));
     let options = FeatureOptions { max_keypoints: args.max_keypoints, ..FeatureOptions::default() };

@@ -1,0 +1,131 @@
+//! Geometric relative poses end to end through the CLI, checked against
+//! the renderer's true poses (computed independently of pairloc's
+//! localization): `map build` stores features, `localize --relpose
+//! geometric` gives poses within centimetres and says how each was made;
+//! bad inputs give clear errors or stated fallbacks.
+
+mod common;
+
+use common::*;
+use pairloc::data::seven_scenes::{self, Split};
+use pairloc::eval::pose_error;
+use pairloc::synth::{generate, SynthOptions};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const WEIGHTS: &str = "synthetic:resnet18";
+
+fn run(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_pairloc"))
+        .args(args)
+        .env("XDG_RUNTIME_DIR", std::env::var("XDG_RUNTIME_DIR").unwrap_or_else(|_| "/tmp".into()))
+        .output()
+        .unwrap();
+    (out.status.success(), String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+/// One room at 640x480: walks 1-8 mapped (15 frames each, the room seen
+/// from around), walk 9 queried.
+fn render(dir: &Path) {
+    let options = SynthOptions { rooms: 1, frames: 135, width: 640, height: 480, train_sequences: 8, test_sequences: 1, ..Default::default() };
+    generate(&gpu(), dir, &options, |_, _| {}).unwrap();
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn geometric_localization_end_to_end() {
+    let dir = temp_dir("geometric_localize");
+    let data = dir.join("data");
+    render(&data);
+    let map = dir.join("m.map");
+    let (ok, _, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", s(&data), "--out", s(&map)]);
+    assert!(ok, "{err}");
+    assert!(dir.join("m.features").is_file(), "{err}");
+    let (ok, info, _) = run(&["map", "info", "--map", s(&map)]);
+    assert!(ok && info.contains("features:       120 of 120 images"), "{info}");
+
+    // Most map images candidates (32, the most retrieval returns): the
+    // geometry picks the neighbours (the synthetic weights' retrieval means
+    // little).
+    let queries = data.join("room0/seq-09");
+    let out = dir.join("r.jsonl");
+    let (ok, _, err) = run(&["localize", "--relpose", "geometric", "--candidates", "32", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&queries), "--out", s(&out)]);
+    assert!(ok, "{err}");
+    let truth: std::collections::HashMap<PathBuf, _> = seven_scenes::read(&data, Split::Test).unwrap().into_iter().map(|i| (i.path, i.pose)).collect();
+    let mut errors = Vec::new();
+    let mut geometric = 0;
+    for line in std::fs::read_to_string(&out).unwrap().lines() {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert_eq!(v["relpose"], "geometric");
+        let p: Vec<f64> = v["position"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        let q: Vec<f64> = v["rotation"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        let pose = pairloc::geometry::Pose::new(pairloc::geometry::quat_from_wxyz([q[0], q[1], q[2], q[3]]).unwrap(), pairloc::geometry::Vec3::new(p[0], p[1], p[2]));
+        let image = PathBuf::from(v["image"].as_str().unwrap());
+        errors.push(pose_error(&pose, &truth[&image]));
+        for n in v["neighbours"].as_array().unwrap() {
+            let source = n["source"].as_str().unwrap();
+            assert!(["geometric", "rotation_only", "retrieval"].contains(&source), "{n}");
+            if source == "geometric" {
+                geometric += 1;
+                assert!(n["inliers"].as_u64().unwrap() >= 15, "{n}");
+            }
+        }
+    }
+    assert_eq!(errors.len(), 15);
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (t, r) = (median(errors.iter().map(|e| e.0).collect()), median(errors.iter().map(|e| e.1).collect()));
+    eprintln!("geometric, 15 queries: median {t:.3} m / {r:.3} deg; {geometric} geometric pairs of 75");
+    assert!(t < 0.10 && r < 1.0, "median {t} m / {r} deg");
+    assert!(geometric >= 50, "{geometric} geometric pairs of 75");
+
+    // The query camera disagreeing with the photos' size is named.
+    let (ok, _, err) = run(&["localize", "--relpose", "geometric", "--intrinsics", "525,525,319.5,239.5,640,360", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&queries), "--out", s(&dir.join("x.csv"))]);
+    assert!(!ok && err.contains("640x480") && err.contains("640x360"), "{err}");
+
+    // A photo with no texture: no features, a stated fallback (the best
+    // retrieved image's pose, source "retrieval"), not an error.
+    let flat = dir.join("flat");
+    std::fs::create_dir_all(&flat).unwrap();
+    image::RgbImage::from_pixel(640, 480, image::Rgb([128, 128, 128])).save(flat.join("grey.png")).unwrap();
+    let out = dir.join("flat.jsonl");
+    let (ok, _, err) = run(&["localize", "--relpose", "geometric", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&flat), "--out", s(&out)]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(std::fs::read_to_string(&out).unwrap().lines().next().unwrap()).unwrap();
+    assert_eq!(v["neighbours"][0]["source"], "retrieval", "{v}");
+}
+
+#[test]
+fn a_map_without_features_serves_learned_poses_until_map_add_gives_it_features() {
+    let dir = temp_dir("geometric_no_features");
+    let data = dir.join("data");
+    let options = SynthOptions { rooms: 1, frames: 12, width: 640, height: 480, train_sequences: 1, test_sequences: 1, ..Default::default() };
+    generate(&gpu(), &data, &options, |_, _| {}).unwrap();
+    let map = dir.join("m.map");
+    let (ok, _, err) = run(&["map", "build", "--no-features", "--weights", WEIGHTS, "--dataset", s(&data), "--out", s(&map)]);
+    assert!(ok, "{err}");
+    let queries = data.join("room0/seq-02");
+    let out = dir.join("r.csv");
+    let (ok, _, err) = run(&["localize", "--relpose", "geometric", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&queries), "--out", s(&out)]);
+    assert!(!ok && err.contains("m.features") && err.contains("pairloc map add"), "{err}");
+    // The default for a map without features is learned.
+    let (ok, _, err) = run(&["localize", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&queries), "--out", s(&out)]);
+    assert!(ok, "{err}");
+    assert!(std::fs::read_to_string(&out).unwrap().lines().nth(1).unwrap().contains(",learned,"));
+    // map add on the same dataset adds the features; hybrid becomes the default.
+    let (ok, _, err) = run(&["map", "add", "--weights", WEIGHTS, "--dataset", s(&data), "--map", s(&map)]);
+    assert!(ok && dir.join("m.features").is_file(), "{err}");
+    let (ok, _, err) = run(&["localize", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&queries), "--out", s(&out)]);
+    assert!(ok, "{err}");
+    assert!(std::fs::read_to_string(&out).unwrap().lines().nth(1).unwrap().contains(",hybrid,"));
+    // A dataset without intrinsics: the map is built, without features, and says so.
+    std::fs::remove_file(data.join("intrinsics.txt")).unwrap();
+    let (ok, _, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", s(&data), "--out", s(&dir.join("n.map"))]);
+    assert!(ok && err.contains("no local features") && err.contains("--intrinsics"), "{err}");
+    assert!(!dir.join("n.features").exists());
+}
