@@ -3,9 +3,13 @@
 // mutual check happen on the host from these).
 //
 // Descriptors are RootSIFT quantised to bytes, packed four to a u32. Scores
-// are computed on the bytes as integers held in f32: a product is at most
-// 255^2 and 128 of them sum to under 2^24, so every partial sum is exact and
-// the result equals the CPU reference bit for bit, in any order of summation.
+// are integer dot products of the bytes (`dot4U8Packed`, four products a
+// word): at most 128 * 255^2 < 2^24, so they are exact in the f32 written
+// out and equal the CPU reference bit for bit. Loading packed words instead
+// of vec4<f32> moves a quarter of the bytes: llvmpipe turns every
+// workgroup-memory load of the inner loop into per-lane scalar loads, so
+// that is where its time goes (measured: 2.6x faster than unpacking to f32
+// in workgroup memory).
 //
 // One workgroup serves one task: WORKGROUP rows of A against all of B, B
 // streamed through workgroup memory TILE_ROWS rows at a time (each row
@@ -45,10 +49,19 @@ struct Params {
 @group(0) @binding(2) var<storage, read_write> nearest: array<Nearest>;
 @group(0) @binding(3) var<uniform> params: Params;
 
-var<workgroup> tile: array<vec4<f32>, TILE_ROWS * D4>;
+// Four packed words (16 bytes) a vec4; a descriptor is 8 of them. Kept
+// in named registers (not an array indexed in a loop: llvmpipe turns such
+// an index into per-lane memory gathers).
+const V4: u32 = 8u;
+var<workgroup> tile: array<vec4<u32>, TILE_ROWS * V4>;
 
-fn bytes(word: u32) -> vec4<f32> {
-    return vec4<f32>(vec4<u32>(word & 0xffu, (word >> 8u) & 0xffu, (word >> 16u) & 0xffu, word >> 24u));
+fn dot16(a: vec4<u32>, b: vec4<u32>) -> u32 {
+    return dot4U8Packed(a.x, b.x) + dot4U8Packed(a.y, b.y) + dot4U8Packed(a.z, b.z) + dot4U8Packed(a.w, b.w);
+}
+
+fn row_word4(row: u32, j: u32) -> vec4<u32> {
+    let w = row * D4 + 4u * j;
+    return vec4<u32>(descriptors[w], descriptors[w + 1u], descriptors[w + 2u], descriptors[w + 3u]);
 }
 
 @compute @workgroup_size(WORKGROUP)
@@ -63,33 +76,36 @@ fn nearest_two(
     }
     let task = tasks[task_id];
     let has_row = lane < task.a_rows;
-    var a: array<vec4<f32>, D4>;
-    if (has_row) {
-        for (var k = 0u; k < D4; k++) {
-            a[k] = bytes(descriptors[(task.a_first + lane) * D4 + k]);
-        }
-    }
-    var best = -1.0;
-    var second = -1.0;
+    let row = min(task.a_first + lane, task.a_first + task.a_rows - 1u);
+    let a0 = row_word4(row, 0u);
+    let a1 = row_word4(row, 1u);
+    let a2 = row_word4(row, 2u);
+    let a3 = row_word4(row, 3u);
+    let a4 = row_word4(row, 4u);
+    let a5 = row_word4(row, 5u);
+    let a6 = row_word4(row, 6u);
+    let a7 = row_word4(row, 7u);
+    // Scores as i32 so that -1 marks "none yet" below any real score.
+    var best = -1;
+    var second = -1;
     var best_index = NO_INDEX;
     for (var start = 0u; start < task.b_rows; start += TILE_ROWS) {
         let rows = min(TILE_ROWS, task.b_rows - start);
-        for (var e = lane; e < TILE_ROWS * D4; e += WORKGROUP) {
-            let r = e / D4;
-            var v = vec4<f32>(0.0);
+        for (var e = lane; e < TILE_ROWS * V4; e += WORKGROUP) {
+            let r = e / V4;
+            var v = vec4<u32>(0u);
             if (r < rows) {
-                v = bytes(descriptors[(task.b_first + start + r) * D4 + e % D4]);
+                v = row_word4(task.b_first + start + r, e % V4);
             }
             tile[e] = v;
         }
         workgroupBarrier();
         if (has_row) {
             for (var r = 0u; r < rows; r++) {
-                var acc = vec4<f32>(0.0);
-                for (var k = 0u; k < D4; k++) {
-                    acc += a[k] * tile[r * D4 + k];
-                }
-                let s = (acc.x + acc.y) + (acc.z + acc.w);
+                let t = r * V4;
+                let acc = dot16(a0, tile[t]) + dot16(a1, tile[t + 1u]) + dot16(a2, tile[t + 2u]) + dot16(a3, tile[t + 3u])
+                    + dot16(a4, tile[t + 4u]) + dot16(a5, tile[t + 5u]) + dot16(a6, tile[t + 6u]) + dot16(a7, tile[t + 7u]);
+                let s = i32(acc);
                 if (s > best) {
                     second = best;
                     best = s;
@@ -102,6 +118,6 @@ fn nearest_two(
         workgroupBarrier();
     }
     if (has_row) {
-        nearest[task.out_first + lane] = Nearest(best_index, best, second, 0u);
+        nearest[task.out_first + lane] = Nearest(best_index, f32(best), f32(second), 0u);
     }
 }

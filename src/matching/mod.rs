@@ -15,13 +15,14 @@ use crate::gpu::{bind_buffers, split_blocks, submit, Dispatch, Gpu};
 use std::sync::Arc;
 use wgpu::util::DeviceExt;
 
-/// u32 words per descriptor.
+/// u32 words per descriptor; the kernel holds a row in 8 vec4<u32> registers.
 const D4: usize = DESCRIPTOR_LEN / 4;
+const _: () = assert!(D4 == 32, "shaders/match.wgsl unrolls a descriptor as 8 x vec4<u32>");
 /// Rows of A per workgroup (one invocation each).
 const WORKGROUP: usize = 64;
-/// B rows staged in workgroup memory at a time: 32 x 128 floats = 16 KiB,
-/// half of the 32 KiB a workgroup may hold on every adapter wgpu targets.
-const TILE_ROWS: usize = 32;
+/// B rows staged in workgroup memory at a time: 64 x 128 bytes = 8 KiB,
+/// a quarter of the 32 KiB a workgroup may hold on every adapter wgpu targets.
+const TILE_ROWS: usize = 64;
 /// Largest score: 128 products of bytes.
 const FULL_SCORE: f32 = 255.0 * 255.0;
 
