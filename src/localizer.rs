@@ -37,7 +37,8 @@ pub enum RelPoseMode {
     Learned,
     /// Local features and a 5-point essential matrix only.
     Geometric,
-    /// Geometric where a pair verifies, the head elsewhere.
+    /// Geometric where a query's pairs verify (two rays or more), the head
+    /// filling in where they do not.
     Hybrid,
 }
 
@@ -415,12 +416,17 @@ impl Localizer {
                 }
             })
             .collect();
-        keep_rotation_consensus(&mut ranked, self.options.fusion.rotation_threshold_deg);
+        keep_rotation_consensus(&mut ranked, self.options.geometry.rotation_consensus_deg);
         let mut chosen: Vec<ChosenPair> = select_spread(&ranked, n, self.options.geometry.min_ray_angle_deg)
             .into_iter()
             .map(|i| self.geometric_pair(retrieved[i], &checks[i]))
             .collect();
-        if self.mode == RelPoseMode::Hybrid && !learned.is_empty() {
+        // Hybrid: the head only for a query whose verified pairs cannot
+        // triangulate (fewer than two rays). Its near-chance directions
+        // beside verified ones cost more than they add (demo, room4: 3.39 m
+        // with them filling every free slot, 1.01 m with geometry alone).
+        let rays = chosen.iter().filter(|c| c.evidence.source == PairSource::Geometric).count();
+        if self.mode == RelPoseMode::Hybrid && !learned.is_empty() && rays < 2 {
             let unverified = (0..retrieved.len()).filter(|&i| checks[i].geometry.is_err());
             chosen.extend(unverified.take(n.saturating_sub(chosen.len())).map(learned_pair));
         }

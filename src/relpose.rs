@@ -44,6 +44,12 @@ pub struct GeometryOptions {
     pub features: FeatureOptions,
     pub matching: MatchOptions,
     pub twoview: TwoViewOptions,
+    /// Verified pairs whose implied query rotation is further than this
+    /// from the consensus are dropped before selection (degrees). True
+    /// pairs agree within ~1 degree; pairs verified on repeated textures
+    /// of another room were 7-24 degrees off in the demo building, inside
+    /// the fusion's 20-degree vote.
+    pub rotation_consensus_deg: f64,
     /// The query camera; `None`: the map's, where it holds exactly one
     /// camera at the query's image size.
     pub query_camera: Option<Camera>,
@@ -54,6 +60,7 @@ impl Default for GeometryOptions {
         GeometryOptions {
             candidates: 10,
             min_ray_angle_deg: 10.0,
+            rotation_consensus_deg: 5.0,
             features: FeatureOptions::default(),
             matching: MatchOptions::default(),
             twoview: TwoViewOptions::default(),

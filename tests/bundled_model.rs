@@ -43,31 +43,43 @@ fn bundled_model_loads_with_its_head_and_preprocessing() {
     assert!(!scenes.iter().any(|s| s == "room4"), "room4 is the held-out room: {scenes:?}");
 }
 
-/// (pairloc median m, deg, top-1 median m, deg) of a row of the demo's table.
-fn medians(row: &str) -> (f64, f64, f64, f64) {
-    let cells: Vec<&str> = row.split('|').collect();
-    let pair = |cell: &str| {
-        let v: Vec<f64> = cell.split_whitespace().filter_map(|w| w.parse().ok()).collect();
-        (v[0], v[1])
-    };
-    let (t, r) = pair(cells[1]);
-    let (bt, br) = pair(cells[2]);
-    (t, r, bt, br)
+/// (median m, median deg) of a scene's pairloc or retrieval-only errors.
+fn medians(stats: &serde_json::Value) -> (f64, f64) {
+    (stats["median_translation_m"].as_f64().unwrap(), stats["median_rotation_deg"].as_f64().unwrap())
 }
 
+/// `pairloc demo` with the bundled model (README, "Demo"): on every room,
+/// the one never trained on included, hybrid relative poses beat both the
+/// learned ones and the retrieval-only baseline on both medians; overall
+/// within the goal of 0.10 m / 2 deg; learned beats retrieval overall.
 #[test]
-fn demo_beats_the_retrieval_baseline() {
+fn demo_hybrid_beats_learned_and_retrieval_on_every_room() {
     let dir = temp_dir("demo");
+    let report_path = dir.join("report.json");
     let out = Command::new(env!("CARGO_BIN_EXE_pairloc"))
         .args(["demo", "--cache"])
         .arg(&dir)
+        .arg("--report")
+        .arg(&report_path)
         .env("XDG_RUNTIME_DIR", std::env::var("XDG_RUNTIME_DIR").unwrap_or_else(|_| "/tmp".into()))
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    let overall = stdout.lines().find(|l| l.starts_with("overall")).unwrap_or_else(|| panic!("no overall row:\n{stdout}"));
-    let (t, r, bt, br) = medians(overall);
-    assert!(t < bt && r < br, "pairloc {t} m / {r} deg vs top-1 retrieval {bt} m / {br} deg:\n{stdout}");
     assert!(stdout.contains("not in the model's training data (mapped only): room4"), "{stdout}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report_path).unwrap()).unwrap();
+    let (learned, hybrid) = (&report["learned"], &report["hybrid"]);
+    let scenes = |r: &serde_json::Value| r["scenes"].as_array().unwrap().iter().chain([&r["overall"]]).cloned().collect::<Vec<_>>();
+    for (l, h) in scenes(learned).iter().zip(scenes(hybrid)) {
+        assert_eq!(l["scene"], h["scene"]);
+        let (ht, hr) = medians(&h["pairloc"]);
+        let (lt, lr) = medians(&l["pairloc"]);
+        let (bt, br) = medians(&h["retrieval_baseline"]);
+        assert!(ht < lt && hr < lr && ht < bt && hr < br, "{}: hybrid {ht} m / {hr} deg, learned {lt} / {lr}, top-1 {bt} / {br}:\n{stdout}", h["scene"]);
+    }
+    let (t, r) = medians(&hybrid["overall"]["pairloc"]);
+    assert!(t <= 0.10 && r <= 2.0, "overall hybrid {t} m / {r} deg:\n{stdout}");
+    let (lt, lr) = medians(&learned["overall"]["pairloc"]);
+    let (bt, br) = medians(&learned["overall"]["retrieval_baseline"]);
+    assert!(lt < bt && lr < br, "learned {lt} m / {lr} deg vs top-1 retrieval {bt} m / {br} deg:\n{stdout}");
 }

@@ -24,10 +24,11 @@ fn run(args: &[&str]) -> (bool, String, String) {
     (out.status.success(), String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
 }
 
-/// One room at 640x480: walks 1-8 mapped (15 frames each, the room seen
-/// from around), walk 9 queried.
+/// One room at 640x480: walks 1-16 mapped (10 frames each, from all
+/// around the room: triangulation needs map images at different places
+/// seeing what the query sees), walk 17 queried.
 fn render(dir: &Path) {
-    let options = SynthOptions { rooms: 1, frames: 135, width: 640, height: 480, train_sequences: 8, test_sequences: 1, ..Default::default() };
+    let options = SynthOptions { rooms: 1, frames: 170, width: 640, height: 480, train_sequences: 16, test_sequences: 1, ..Default::default() };
     generate(&gpu(), dir, &options, |_, _| {}).unwrap();
 }
 
@@ -45,12 +46,12 @@ fn geometric_localization_end_to_end() {
     assert!(ok, "{err}");
     assert!(dir.join("m.features").is_file(), "{err}");
     let (ok, info, _) = run(&["map", "info", "--map", s(&map)]);
-    assert!(ok && info.contains("features:       120 of 120 images"), "{info}");
+    assert!(ok && info.contains("features:       160 of 160 images"), "{info}");
 
     // Most map images candidates (32, the most retrieval returns): the
     // geometry picks the neighbours (the synthetic weights' retrieval means
     // little).
-    let queries = data.join("room0/seq-09");
+    let queries = data.join("room0/seq-17");
     let out = dir.join("r.jsonl");
     let (ok, _, err) = run(&["localize", "--relpose", "geometric", "--candidates", "32", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&queries), "--out", s(&out)]);
     assert!(ok, "{err}");
@@ -74,15 +75,15 @@ fn geometric_localization_end_to_end() {
             }
         }
     }
-    assert_eq!(errors.len(), 15);
+    assert_eq!(errors.len(), 10);
     let median = |mut v: Vec<f64>| {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
     let (t, r) = (median(errors.iter().map(|e| e.0).collect()), median(errors.iter().map(|e| e.1).collect()));
-    eprintln!("geometric, 15 queries: median {t:.3} m / {r:.3} deg; {geometric} geometric pairs of 75");
+    eprintln!("geometric, 10 queries: median {t:.3} m / {r:.3} deg; {geometric} geometric pairs of 50");
     assert!(t < 0.10 && r < 1.0, "median {t} m / {r} deg");
-    assert!(geometric >= 50, "{geometric} geometric pairs of 75");
+    assert!(geometric >= 35, "{geometric} geometric pairs of 50");
 
     // The query camera disagreeing with the photos' size is named.
     let (ok, _, err) = run(&["localize", "--relpose", "geometric", "--intrinsics", "525,525,319.5,239.5,640,360", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&queries), "--out", s(&dir.join("x.csv"))]);
