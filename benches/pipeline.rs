@@ -195,5 +195,89 @@ fn sift_and_ransac(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, retrieval, head, matching, sift_and_ransac, fusion, localizer);
+/// The `Localizer` per 640x480 frame in hybrid mode, per stage: one
+/// rendered room (`pairloc synth`, 16 walks x 6 frames mapped with their
+/// features, one walk of 6 queried), the bundled model, 5 neighbours fused
+/// of `candidates` verified.
+fn geometric_localizer(c: &mut Criterion) {
+    use pairloc::data::feature_file::{self, FeatureFile};
+    use pairloc::data::map_file::Map;
+    use pairloc::data::seven_scenes::{self, Split};
+    use pairloc::localizer::{Localizer, LocalizerOptions, StageTimes};
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors");
+    let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
+    let dir = std::env::temp_dir().join(format!("pairloc-bench-geometric-{}", std::process::id()));
+    let synth = pairloc::synth::SynthOptions { rooms: 1, frames: 102, width: 640, height: 480, train_sequences: 16, test_sequences: 1, ..Default::default() };
+    pairloc::synth::generate(&gpu, &dir, &synth, |_, _| {}).unwrap();
+    let (backbone, head) = pairloc::nn::weights::load_model(model).unwrap();
+    let prep = pairloc::nn::weights::preferred_preprocess(model).unwrap_or_default();
+    let train = seven_scenes::read(&dir, Split::Train).unwrap();
+    let mut map = Map::new(512, &pairloc::nn::weights::fingerprint(&backbone, head.as_ref()), prep);
+    let mut engine = pairloc::nn::resnet::Engine::new(gpu.clone(), &backbone).unwrap();
+    let t = std::time::Instant::now();
+    pairloc::mapping::add_images(&mut map, &mut engine, &train, &dir, 8, pairloc::batch::OnBadImage::Fail).unwrap();
+    let encode = t.elapsed();
+    let t = std::time::Instant::now();
+    let records = pairloc::mapping::extract_features(&map, &train, &dir, None, Default::default(), &|_| false, &mut |_, _| {}).unwrap();
+    let features = t.elapsed();
+    let path = dir.join("m.features");
+    feature_file::write(&path, None, &records).unwrap();
+    eprintln!(
+        "map build of {} 640x480 images: encode {:.1} images/s, features {:.1} images/s",
+        train.len(),
+        train.len() as f64 / encode.as_secs_f64(),
+        train.len() as f64 / features.as_secs_f64()
+    );
+    let queries: Vec<_> = seven_scenes::read(&dir, Split::Test).unwrap().iter().map(|q| std::fs::read(&q.path).unwrap()).collect();
+    for candidates in [5usize, 10] {
+        let mut options = LocalizerOptions::default();
+        options.geometry.candidates = candidates;
+        let file = FeatureFile::open(&path).unwrap();
+        let mut loc = Localizer::new(gpu.clone(), &backbone, head.as_ref(), &map, options).unwrap().with_features(file).unwrap();
+        let mut group = c.benchmark_group(format!("hybrid localizer per 640x480 frame [{}; SIFT, RANSAC on CPU]", gpu.info.name));
+        group.sample_size(10).measurement_time(Duration::from_secs(20));
+        let mut totals = StageTimes::default();
+        let (mut decode, mut frames, mut next) = (Duration::ZERO, 0u32, 0usize);
+        group.bench_function(format!("decode + localize, {candidates} candidates"), |b| {
+            b.iter(|| {
+                let t = std::time::Instant::now();
+                let image = pairloc::nn::preprocess::decode(&queries[next % queries.len()]).unwrap();
+                decode += t.elapsed();
+                next += 1;
+                let r = loc.localize(&image).unwrap();
+                for (sum, d) in [
+                    (&mut totals.preprocess, r.times.preprocess),
+                    (&mut totals.encode, r.times.encode),
+                    (&mut totals.retrieve, r.times.retrieve),
+                    (&mut totals.head, r.times.head),
+                    (&mut totals.features, r.times.features),
+                    (&mut totals.matching, r.times.matching),
+                    (&mut totals.ransac, r.times.ransac),
+                    (&mut totals.fuse, r.times.fuse),
+                ] {
+                    *sum += d;
+                }
+                frames += 1;
+            })
+        });
+        group.finish();
+        let ms = |d: Duration| d.as_secs_f64() * 1e3 / frames.max(1) as f64;
+        eprintln!(
+            "hybrid, {candidates} candidates, on {} (ms per frame, mean of {frames}): decode {:.1}, preprocess {:.1}, encode {:.1}, retrieve {:.1}, head {:.1}, features {:.1}, matching {:.1}, ransac {:.1}, fuse {:.2}",
+            gpu.info.name,
+            ms(decode),
+            ms(totals.preprocess),
+            ms(totals.encode),
+            ms(totals.retrieve),
+            ms(totals.head),
+            ms(totals.features),
+            ms(totals.matching),
+            ms(totals.ransac),
+            ms(totals.fuse)
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+criterion_group!(benches, retrieval, head, matching, sift_and_ransac, fusion, localizer, geometric_localizer);
 criterion_main!(benches);

@@ -50,7 +50,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let test = dataset::load(&args.dataset, split, format, args.images.as_deref())?;
     let options = args.relpose.apply(args.fusion.options())?;
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
-    eprintln!("relative poses: {}", localizer.mode().name());
+    crate::report_mode(&localizer, &args.map);
     let map_poses: Vec<_> = Map::read(&args.map)?.entries.iter().map(|e| e.pose).collect();
     let report = evaluate(&mut localizer, &test, &map_poses, args.fusion.top, args.oracle, args.batch)?;
     for s in &report.skipped {

@@ -95,6 +95,7 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
     let todo: Vec<(usize, PathBuf)> = all.iter().cloned().enumerate().filter(|(_, p)| !done.contains(&p.display().to_string())).collect();
     let options = args.relpose.apply(args.fusion.options())?;
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
+    crate::report_mode(&localizer, &args.map);
     let map_paths: Vec<String> = Map::read(&args.map)?.entries.iter().map(|e| e.path.display().to_string()).collect();
 
     let bar = progress_bar(todo.len());

@@ -119,6 +119,22 @@ impl RelPoseArgs {
     }
 }
 
+/// Says which relative poses a run uses, and how to get geometric ones
+/// when the map has no features.
+pub fn report_mode(localizer: &pairloc::localizer::Localizer, map: &std::path::Path) {
+    let features = pairloc::data::feature_file::path_for_map(map);
+    if localizer.mode() == pairloc::localizer::RelPoseMode::Learned && !features.is_file() {
+        eprintln!(
+            "relative poses: learned ({} has no local features {}; `pairloc map add --map {} --dataset ...` adds them for geometric poses)",
+            map.display(),
+            features.display(),
+            map.display()
+        );
+    } else {
+        eprintln!("relative poses: {}", localizer.mode().name());
+    }
+}
+
 /// `--split` and `--format` values.
 pub fn parse_split(s: &str) -> pairloc::Result<pairloc::data::seven_scenes::Split> {
     pairloc::data::seven_scenes::Split::parse(s).ok_or_else(|| pairloc::Error::Invalid(format!("--split must be train or test, not {s:?}")))
