@@ -6,28 +6,15 @@
 use pairloc::geometry::camera::Intrinsics;
 use pairloc::geometry::twoview::{Model, Rejection, TwoView, TwoViewOptions};
 use pairloc::geometry::{rotation_angle_deg, vector_angle_deg, Pose, Rot, Vec3};
-use pairloc::nn::synthetic::SplitMix64;
+mod common;
+
+use common::Rng;
 
 /// Exact correspondences: rotation and direction back to this (radians).
 /// Measured worst over 20 scenes: rotation 7e-13 rad, direction 2.1e-8 rad
 /// (kornia's LM refinement stops at its step tolerance, and the direction
 /// is the least constrained part).
 const EXACT_TOLERANCE_RAD: f64 = 1e-6;
-
-struct Rng(SplitMix64);
-
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        (self.0.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform().max(1e-300), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    }
-    fn vec(&mut self, scale: f64) -> Vec3 {
-        Vec3::new(self.normal(), self.normal(), self.normal()) * scale
-    }
-}
 
 fn camera() -> Intrinsics {
     Intrinsics { fx: 525.0, fy: 525.0, cx: 319.5, cy: 239.5 }
@@ -73,7 +60,7 @@ fn errors(s: &Scene, solver: &TwoView) -> (f64, Option<f64>) {
 
 #[test]
 fn exact_correspondences_give_the_exact_relative_pose() {
-    let mut rng = Rng(SplitMix64(7));
+    let mut rng = Rng::new(7);
     let solver = TwoView::new(TwoViewOptions::default());
     let mut worst = (0.0f64, 0.0f64);
     for _ in 0..20 {
@@ -90,7 +77,7 @@ fn exact_correspondences_give_the_exact_relative_pose() {
 
 #[test]
 fn results_are_deterministic_and_report_inliers() {
-    let mut rng = Rng(SplitMix64(8));
+    let mut rng = Rng::new(8);
     let mut s = scene(&mut rng, 150, false, 0.8);
     // A fifth of the matches wrong.
     for i in (0..s.query_px.len()).step_by(5) {
@@ -111,7 +98,7 @@ fn pixel_noise_degrades_smoothly() {
     let solver = TwoView::new(TwoViewOptions { threshold_px: 3.0, ..Default::default() });
     let mut table = Vec::new();
     for sigma in [0.0, 0.25, 0.5, 1.0, 2.0] {
-        let mut rng = Rng(SplitMix64(11));
+        let mut rng = Rng::new(11);
         let (mut rot, mut dir) = (Vec::new(), Vec::new());
         for _ in 0..40 {
             let baseline = 0.3 + rng.uniform();
@@ -143,7 +130,7 @@ fn pixel_noise_degrades_smoothly() {
 
 #[test]
 fn no_baseline_gives_a_rotation_only() {
-    let mut rng = Rng(SplitMix64(12));
+    let mut rng = Rng::new(12);
     let s = scene(&mut rng, 200, false, 0.0);
     let solver = TwoView::new(TwoViewOptions::default());
     match solver.estimate(&s.map_px, &s.query_px, &camera(), &camera()) {
@@ -158,7 +145,7 @@ fn no_baseline_gives_a_rotation_only() {
 
 #[test]
 fn a_plane_gives_a_rotation_only() {
-    let mut rng = Rng(SplitMix64(13));
+    let mut rng = Rng::new(13);
     let s = scene(&mut rng, 200, true, 0.6);
     let g = TwoView::new(TwoViewOptions::default()).estimate(&s.map_px, &s.query_px, &camera(), &camera()).unwrap();
     assert_eq!(g.model, Model::Homography);
@@ -167,7 +154,7 @@ fn a_plane_gives_a_rotation_only() {
 
 #[test]
 fn too_few_or_random_matches_give_nothing() {
-    let mut rng = Rng(SplitMix64(14));
+    let mut rng = Rng::new(14);
     let s = scene(&mut rng, 10, false, 0.6);
     let solver = TwoView::new(TwoViewOptions::default());
     assert_eq!(solver.estimate(&s.map_px, &s.query_px, &camera(), &camera()), Err(Rejection::TooFewMatches));

@@ -74,3 +74,24 @@ pub fn temp_dir(name: &str) -> PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+/// Uniform and Gaussian draws from the project's splitmix64 (tests only).
+pub struct Rng(pub pairloc::nn::synthetic::SplitMix64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Self {
+        Rng(pairloc::nn::synthetic::SplitMix64(seed))
+    }
+    /// In [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        (self.0.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Box-Muller.
+    pub fn normal(&mut self) -> f64 {
+        let (u, v) = (self.uniform().max(1e-300), self.uniform());
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+    pub fn vec(&mut self, scale: f64) -> pairloc::geometry::Vec3 {
+        pairloc::geometry::Vec3::new(self.normal(), self.normal(), self.normal()) * scale
+    }
+}
