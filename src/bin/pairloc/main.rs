@@ -88,8 +88,9 @@ impl FusionArgs {
 #[derive(Args, Clone)]
 pub struct RelPoseArgs {
     /// learned (the paper's head), geometric (local features, 5-point
-    /// RANSAC) or hybrid (geometric where a pair verifies, the head
-    /// elsewhere). Default: hybrid when the map has features, else learned.
+    /// RANSAC) or hybrid (geometric where a query's pairs verify, two rays
+    /// or more; the head fills in otherwise). Default: hybrid when the map
+    /// has features, else learned.
     #[arg(long)]
     pub relpose: Option<String>,
     /// The query camera: fx,fy,cx,cy (the photos' pixels),
@@ -98,7 +99,8 @@ pub struct RelPoseArgs {
     #[arg(long)]
     pub intrinsics: Option<String>,
     /// Map images retrieved and verified per query in the geometric modes;
-    /// the --top fused are those with most inliers, spread apart.
+    /// the --top fused are those with most inliers whose rays cross at
+    /// 10 degrees or more.
     #[arg(long, default_value_t = pairloc::relpose::GeometryOptions::default().candidates)]
     pub candidates: usize,
 }
