@@ -173,6 +173,10 @@ pub fn read_intrinsics_txt(path: &Path) -> Result<Camera> {
     if fields.len() != 4 && fields.len() != 6 {
         return Err(Error::parse(path, line_no + 1, format!("{} fields; expected `fx fy cx cy width height`", fields.len())));
     }
-    let values = crate::data::poses::floats(&fields, path, line_no + 1)?;
+    // Parsed here, not with data::poses: geometry stays below the data formats.
+    let values = fields
+        .iter()
+        .map(|f| f.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| Error::parse(path, line_no + 1, format!("{f:?} is not a finite number"))))
+        .collect::<Result<Vec<f64>>>()?;
     camera_from_values(&values).map_err(|why| Error::parse(path, line_no + 1, why))
 }
