@@ -130,7 +130,7 @@ fn random_features(n: usize, seed: u64) -> pairloc::features::Features {
     let mut rng = SplitMix64(seed);
     let mut descriptors = Vec::with_capacity(n * 128);
     for _ in 0..n {
-        let raw: Vec<f32> = (0..128).map(|_| if rng.next_u64() % 3 == 0 { (rng.next_u64() % 1000) as f32 } else { 0.0 }).collect();
+        let raw: Vec<f32> = (0..128).map(|_| if rng.next_u64().is_multiple_of(3) { (rng.next_u64() % 1000) as f32 } else { 0.0 }).collect();
         descriptors.extend(pairloc::features::root_sift_u8(&raw));
     }
     pairloc::features::Features { width: 640, height: 480, keypoints: vec![[0.0, 0.0]; n], descriptors }

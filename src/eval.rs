@@ -138,12 +138,15 @@ pub fn oracle_neighbours(map_poses: &[Pose], truth: &Pose, n: usize) -> Vec<Hit>
     order.into_iter().take(n).map(|(_, _, i)| Hit { index: i as u32, score: 0.0 }).collect()
 }
 
+/// A scene's name, pairloc's errors, the top-1 baseline's errors, the results.
+type SceneResults = (String, Vec<PoseError>, Vec<PoseError>, Vec<Localization>);
+
 /// Localizes every test image and compares with its pose.
 pub fn evaluate(localizer: &mut Localizer, test: &[PosedImage], map_poses: &[Pose], neighbours: usize, oracle: bool, batch: usize) -> Result<Report> {
     let by_path: HashMap<&std::path::Path, &PosedImage> = test.iter().map(|t| (t.path.as_path(), t)).collect();
     let paths: Vec<PathBuf> = test.iter().map(|t| t.path.clone()).collect();
     // Per scene: name, pairloc's errors, the top-1 baseline's errors, the results.
-    let mut per_scene: Vec<(String, Vec<PoseError>, Vec<PoseError>, Vec<Localization>)> = Vec::new();
+    let mut per_scene: Vec<SceneResults> = Vec::new();
     let mut skipped = Vec::new();
     let mut report_bad = |p: &std::path::Path, _: &crate::Error| skipped.push(p.display().to_string());
     let prepare = if localizer.needs_gray() { Prepare::TensorAndGray } else { Prepare::Tensor };

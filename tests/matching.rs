@@ -14,7 +14,7 @@ use pairloc::nn::synthetic::SplitMix64;
 fn random_features(rng: &mut SplitMix64, n: usize) -> Features {
     let mut descriptors = Vec::with_capacity(n * DESCRIPTOR_LEN);
     for _ in 0..n {
-        let raw: Vec<f32> = (0..DESCRIPTOR_LEN).map(|_| if rng.next_u64() % 3 == 0 { (rng.next_u64() % 1000) as f32 } else { 0.0 }).collect();
+        let raw: Vec<f32> = (0..DESCRIPTOR_LEN).map(|_| if rng.next_u64().is_multiple_of(3) { (rng.next_u64() % 1000) as f32 } else { 0.0 }).collect();
         descriptors.extend(root_sift_u8(&raw));
     }
     let keypoints = (0..n).map(|i| [i as f32, 0.0]).collect();

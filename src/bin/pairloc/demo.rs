@@ -144,7 +144,7 @@ fn every_nth_frame(images: Vec<PosedImage>, n: usize) -> Vec<PosedImage> {
             let walk = i.path.parent().map(Path::to_path_buf).unwrap_or_default();
             let k = seen.entry(walk).or_insert(0);
             *k += 1;
-            (*k - 1) % n == 0
+            (*k - 1).is_multiple_of(n)
         })
         .collect()
 }
