@@ -102,12 +102,7 @@ fn localizer(c: &mut Criterion) {
             let t = std::time::Instant::now();
             let image = pairloc::nn::preprocess::decode(&bytes).unwrap();
             decode += t.elapsed();
-            let r = loc.localize(&image).unwrap();
-            totals.preprocess += r.times.preprocess;
-            totals.encode += r.times.encode;
-            totals.retrieve += r.times.retrieve;
-            totals.head += r.times.head;
-            totals.fuse += r.times.fuse;
+            totals += loc.localize(&image).unwrap().times;
             frames += 1;
         })
     });
@@ -244,19 +239,7 @@ fn geometric_localizer(c: &mut Criterion) {
                 let image = pairloc::nn::preprocess::decode(&queries[next % queries.len()]).unwrap();
                 decode += t.elapsed();
                 next += 1;
-                let r = loc.localize(&image).unwrap();
-                for (sum, d) in [
-                    (&mut totals.preprocess, r.times.preprocess),
-                    (&mut totals.encode, r.times.encode),
-                    (&mut totals.retrieve, r.times.retrieve),
-                    (&mut totals.head, r.times.head),
-                    (&mut totals.features, r.times.features),
-                    (&mut totals.matching, r.times.matching),
-                    (&mut totals.ransac, r.times.ransac),
-                    (&mut totals.fuse, r.times.fuse),
-                ] {
-                    *sum += d;
-                }
+                totals += loc.localize(&image).unwrap().times;
                 frames += 1;
             })
         });

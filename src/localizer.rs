@@ -97,6 +97,19 @@ pub struct StageTimes {
     pub fuse: Duration,
 }
 
+impl std::ops::AddAssign for StageTimes {
+    fn add_assign(&mut self, other: StageTimes) {
+        self.preprocess += other.preprocess;
+        self.encode += other.encode;
+        self.retrieve += other.retrieve;
+        self.head += other.head;
+        self.features += other.features;
+        self.matching += other.matching;
+        self.ransac += other.ransac;
+        self.fuse += other.fuse;
+    }
+}
+
 /// How the relative pose of one fused pair was made.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PairSource {

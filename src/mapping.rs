@@ -94,9 +94,6 @@ fn features_of(extractor: &mut Extractor, path: &Path, stored: &Path, camera: &C
         .for_image(rgb.width as u32, rgb.height as u32)
         .map_err(|reason| Error::Image { path: path.to_path_buf(), reason })?;
     let mut features = extractor.extract(&Gray::from_rgb(&rgb))?;
-    for p in &mut features.keypoints {
-        let (x, y) = camera.undistort(&k, p[0] as f64, p[1] as f64);
-        *p = [x as f32, y as f32];
-    }
+    features.keypoints = camera.undistort_points(&k, &features.keypoints).iter().map(|p| [p[0] as f32, p[1] as f32]).collect();
     Ok(FeatureRecord { path: stored.to_path_buf(), camera: k, features })
 }

@@ -125,7 +125,7 @@ impl Verifier {
         for gray in queries {
             let camera = self.query_camera(gray)?;
             let features = self.extractor.extract(gray)?;
-            query_sets.push((undistorted(&features, &camera.0, &camera.1), camera.1, features));
+            query_sets.push((camera.0.undistort_points(&camera.1, &features.keypoints), camera.1, features));
         }
         times.features = t.elapsed();
         let t = Instant::now();
@@ -191,18 +191,6 @@ impl Verifier {
 
 fn to_f64(p: [f32; 2]) -> [f64; 2] {
     [p[0] as f64, p[1] as f64]
-}
-
-/// Keypoints with the lens distortion undone (pixels of the same pinhole).
-pub fn undistorted(features: &Features, camera: &Camera, k: &Intrinsics) -> Vec<[f64; 2]> {
-    features
-        .keypoints
-        .iter()
-        .map(|&p| {
-            let (x, y) = camera.undistort(k, p[0] as f64, p[1] as f64);
-            [x, y]
-        })
-        .collect()
 }
 
 /// A verified candidate as the selection sees it.

@@ -123,6 +123,17 @@ impl Camera {
         (u * k.fx + k.cx, v * k.fy + k.cy)
     }
 
+    /// [`Camera::undistort`] of every keypoint `(x, y)`.
+    pub fn undistort_points(&self, k: &Intrinsics, points: &[[f32; 2]]) -> Vec<[f64; 2]> {
+        points
+            .iter()
+            .map(|p| {
+                let (x, y) = self.undistort(k, p[0] as f64, p[1] as f64);
+                [x, y]
+            })
+            .collect()
+    }
+
     /// Parses `--intrinsics`: `fx,fy,cx,cy` (for any image size, in its
     /// pixels), `fx,fy,cx,cy,width,height`, the preset `7scenes`, or a path
     /// to an `intrinsics.txt` file.
