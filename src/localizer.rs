@@ -282,6 +282,16 @@ impl Localizer {
         self.map_poses[index as usize]
     }
 
+    /// Every map image's pose, in map order.
+    pub fn map_poses(&self) -> &[Pose] {
+        &self.map_poses
+    }
+
+    /// A map image's path as the map stores it.
+    pub fn map_path(&self, index: u32) -> &Path {
+        &self.map_paths[index as usize]
+    }
+
     /// Do the frames of this mode need their grey images?
     pub fn needs_gray(&self) -> bool {
         self.mode != RelPoseMode::Learned

@@ -4,7 +4,6 @@
 use crate::{DeviceArgs, FusionArgs, RelPoseArgs};
 use clap::Args;
 use pairloc::data::dataset;
-use pairloc::data::map_file::Map;
 use pairloc::eval::{evaluate, table};
 use pairloc::localizer::Localizer;
 use pairloc::{Error, Result};
@@ -51,7 +50,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let options = args.relpose.apply(args.fusion.options())?;
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
     crate::report_mode(&localizer, &args.map);
-    let map_poses: Vec<_> = Map::read(&args.map)?.entries.iter().map(|e| e.pose).collect();
+    // The localizer has read the map already.
+    let map_poses = localizer.map_poses().to_vec();
     let report = evaluate(&mut localizer, &test, &map_poses, args.fusion.top, args.oracle, args.batch)?;
     for s in &report.skipped {
         eprintln!("skipped unreadable image {s}");

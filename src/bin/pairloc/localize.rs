@@ -3,7 +3,6 @@
 use crate::{DeviceArgs, FusionArgs, RelPoseArgs};
 use clap::Args;
 use pairloc::batch::{for_each_batch, OnBadImage, Prepare};
-use pairloc::data::map_file::Map;
 use pairloc::data::results::{complete_records, format_record, NeighbourRecord, Record, ResultFormat};
 use pairloc::localizer::Localizer;
 use pairloc::{Error, Result};
@@ -96,7 +95,6 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
     let options = args.relpose.apply(args.fusion.options())?;
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
     crate::report_mode(&localizer, &args.map);
-    let map_paths: Vec<String> = Map::read(&args.map)?.entries.iter().map(|e| e.path.display().to_string()).collect();
 
     let bar = progress_bar(todo.len());
     let index_of: std::collections::HashMap<&Path, usize> = todo.iter().map(|(i, p)| (p.as_path(), *i)).collect();
@@ -124,7 +122,7 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
                     .neighbours
                     .iter()
                     .zip(&loc.evidence)
-                    .map(|(h, e)| NeighbourRecord { path: map_paths[h.index as usize].clone(), score: h.score, source: e.source.name(), inliers: e.inliers })
+                    .map(|(h, e)| NeighbourRecord { path: localizer.map_path(h.index).display().to_string(), score: h.score, source: e.source.name(), inliers: e.inliers })
                     .collect(),
             };
             text.push_str(&format_record(format, &record));
