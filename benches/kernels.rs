@@ -29,7 +29,7 @@ const RESNET34_CONVS: [(&str, usize, usize, usize, usize, usize); 11] = [
 ];
 
 fn values(len: usize, seed: u64) -> Vec<f32> {
-    let mut rng = synthetic::SplitMix64(seed);
+    let mut rng = pairloc::rng::SplitMix64(seed);
     (0..len).map(|_| rng.next_signed_unit()).collect()
 }
 

@@ -8,8 +8,10 @@ use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use pairloc::fusion::{fuse, FusionOptions, Neighbour};
 use pairloc::geometry::{Pose, Rot, Vec3};
 use pairloc::gpu::Gpu;
-use pairloc::nn::head::{Head, HeadWeights};
-use pairloc::nn::synthetic::{head_state_dict, SplitMix64};
+use pairloc::nn::head::Head;
+use pairloc::nn::head_weights::HeadWeights;
+use pairloc::nn::synthetic::head_state_dict;
+use pairloc::rng::SplitMix64;
 use pairloc::retrieval::{MapIndex, Precision, Query};
 use std::sync::Arc;
 use std::time::Duration;
@@ -83,7 +85,7 @@ fn localizer(c: &mut Criterion) {
     use pairloc::data::map_file::{Map, MapEntry};
     use pairloc::localizer::{Localizer, LocalizerOptions, StageTimes};
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
-    let (backbone, head) = pairloc::nn::weights::load_model("synthetic:resnet34").unwrap();
+    let pairloc::nn::model::Model { backbone, head, .. } = pairloc::nn::model::Model::load("synthetic:resnet34").unwrap();
     let mut map = Map::new(512, "bench", Default::default());
     let mut rng = SplitMix64(9);
     for i in 0..1000 {
@@ -196,7 +198,6 @@ fn sift_and_ransac(c: &mut Criterion) {
 /// of `candidates` verified.
 fn geometric_localizer(c: &mut Criterion) {
     use pairloc::data::feature_file::{self, FeatureFile};
-    use pairloc::data::map_file::Map;
     use pairloc::data::seven_scenes::{self, Split};
     use pairloc::localizer::{Localizer, LocalizerOptions, StageTimes};
     let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors");
@@ -204,13 +205,11 @@ fn geometric_localizer(c: &mut Criterion) {
     let dir = std::env::temp_dir().join(format!("pairloc-bench-geometric-{}", std::process::id()));
     let synth = pairloc::synth::SynthOptions { rooms: 1, frames: 102, width: 640, height: 480, train_sequences: 16, test_sequences: 1, ..Default::default() };
     pairloc::synth::generate(&gpu, &dir, &synth, |_, _| {}).unwrap();
-    let (backbone, head) = pairloc::nn::weights::load_model(model).unwrap();
-    let prep = pairloc::nn::weights::preferred_preprocess(model).unwrap_or_default();
+    let model = pairloc::nn::model::Model::load(model).unwrap();
     let train = seven_scenes::read(&dir, Split::Train).unwrap();
-    let mut map = Map::new(512, &pairloc::nn::weights::fingerprint(&backbone, head.as_ref()), prep);
-    let mut engine = pairloc::nn::resnet::Engine::new(gpu.clone(), &backbone).unwrap();
     let t = std::time::Instant::now();
-    pairloc::mapping::add_images(&mut map, &mut engine, &train, &dir, 8, pairloc::batch::OnBadImage::Fail).unwrap();
+    let map = pairloc::mapping::build_map(gpu.clone(), &model, model.preprocess_or(None, None), &train, &dir, 8, pairloc::batch::OnBadImage::Fail).unwrap();
+    let (backbone, head) = (&model.backbone, model.head.as_ref());
     let encode = t.elapsed();
     let t = std::time::Instant::now();
     let records = pairloc::mapping::extract_features(&map, &train, &dir, None, Default::default(), &|_| false, &mut |_, _| {}).unwrap();
@@ -228,7 +227,7 @@ fn geometric_localizer(c: &mut Criterion) {
         let mut options = LocalizerOptions::default();
         options.geometry.candidates = candidates;
         let file = FeatureFile::open(&path).unwrap();
-        let mut loc = Localizer::new(gpu.clone(), &backbone, head.as_ref(), &map, options).unwrap().with_features(file).unwrap();
+        let mut loc = Localizer::new(gpu.clone(), backbone, head, &map, options).unwrap().with_features(file).unwrap();
         let mut group = c.benchmark_group(format!("hybrid localizer per 640x480 frame [{}; SIFT, RANSAC on CPU]", gpu.info.name));
         group.sample_size(10).measurement_time(Duration::from_secs(20));
         let mut totals = StageTimes::default();

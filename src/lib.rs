@@ -23,7 +23,7 @@
 //!
 //! ```
 //! use pairloc::gpu::Gpu;
-//! use pairloc::nn::{preprocess::{Preprocess, Rgb8}, resnet::Engine, weights::load_backbone};
+//! use pairloc::nn::{preprocess::{Preprocess, Rgb8}, resnet::Engine, model::load_backbone};
 //! use std::sync::Arc;
 //!
 //! # fn main() -> pairloc::Result<()> {
@@ -48,6 +48,7 @@ pub mod features;
 pub mod fusion;
 pub mod geometry;
 pub mod gpu;
+pub mod hash;
 pub mod localizer;
 pub mod mapping;
 pub mod matching;
@@ -55,6 +56,7 @@ pub mod nn;
 pub mod plot;
 pub mod relpose;
 pub mod retrieval;
+pub mod rng;
 pub mod synth;
 
 pub use error::{Error, Result};

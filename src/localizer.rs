@@ -20,10 +20,12 @@ use crate::features::Gray;
 use crate::fusion::{fuse, Fused, FusionOptions, Neighbour};
 use crate::geometry::{Pose, Rot, Vec3};
 use crate::gpu::Gpu;
-use crate::nn::head::{Head, HeadWeights, RelativePose};
+use crate::nn::head::{Head, RelativePose};
+use crate::nn::head_weights::HeadWeights;
 use crate::nn::preprocess::{Preprocess, Rgb8};
 use crate::nn::resnet::Engine;
-use crate::nn::weights::{fingerprint, load_model, BackboneWeights};
+use crate::nn::model::Model;
+use crate::nn::weights::BackboneWeights;
 use crate::relpose::{keep_rotation_consensus, select_spread, Candidate, GeometryOptions, PairCheck, Verifier};
 use crate::retrieval::{Hit, MapIndex, Precision, Query};
 use std::path::{Path, PathBuf};
@@ -177,9 +179,9 @@ impl Localizer {
     /// Loads weights and a map made with them, and the map's feature file
     /// (`office.map` -> `office.features`) where there is one.
     pub fn open(weights: &str, map_path: &Path, adapter: Option<&str>, options: LocalizerOptions) -> Result<Self> {
-        let (backbone, head) = load_model(weights)?;
+        let Model { backbone, head, fingerprint, .. } = Model::load(weights)?;
         let map = Map::read(map_path)?;
-        map.check_weights(&fingerprint(&backbone, head.as_ref()), map_path)?;
+        map.check_weights(&fingerprint, map_path)?;
         let features_path = feature_file::path_for_map(map_path);
         let features = if features_path.is_file() { Some(FeatureFile::open(&features_path)?) } else { None };
         let needs_features = matches!(options.relpose, Some(RelPoseMode::Geometric | RelPoseMode::Hybrid));
@@ -372,7 +374,7 @@ impl Localizer {
         for (q, retrieved) in hits.into_iter().enumerate() {
             let t = Instant::now();
             let pairs = self.choose_pairs(&retrieved, learned.get(q).map(Vec::as_slice).unwrap_or(&[]), checks.get(q).map(Vec::as_slice).unwrap_or(&[]));
-            let neighbours: Vec<Neighbour> = pairs.iter().map(|p| Neighbour::from_prediction(self.map_poses[p.hit.index as usize], &p.pose)).collect();
+            let neighbours: Vec<Neighbour> = pairs.iter().map(|p| Neighbour::new(self.map_poses[p.hit.index as usize], p.pose.rotation, p.pose.translation)).collect();
             let fused = fuse(&neighbours, &self.options.fusion).map_err(|e| Error::Invalid(e.to_string()))?;
             let times = StageTimes {
                 preprocess: Duration::ZERO,

@@ -9,7 +9,11 @@ use crate::data::feature_file::FeatureRecord;
 use crate::error::{Error, Result};
 use crate::features::{Extractor, FeatureOptions, Gray};
 use crate::geometry::camera::Camera;
+use crate::gpu::Gpu;
+use crate::nn::model::Model;
+use crate::nn::preprocess::Preprocess;
 use crate::nn::resnet::Engine;
+use std::sync::Arc;
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
@@ -44,6 +48,23 @@ pub fn add_images(
         });
     }
     Ok(kept.len())
+}
+
+/// A new map of `images` encoded by `model` (the one path `pairloc map
+/// build` and `pairloc demo` share): stored paths relative to `root`.
+pub fn build_map(
+    gpu: Arc<Gpu>,
+    model: &Model,
+    preprocess: Preprocess,
+    images: &[PosedImage],
+    root: &Path,
+    batch: usize,
+    on_bad: OnBadImage<'_>,
+) -> Result<Map> {
+    let mut map = Map::new(model.backbone.descriptor_len(), &model.fingerprint, preprocess);
+    let mut engine = Engine::new(gpu, &model.backbone)?;
+    add_images(&mut map, &mut engine, images, root, batch, on_bad)?;
+    Ok(map)
 }
 
 /// Per scene: (name, images), in order of first appearance.

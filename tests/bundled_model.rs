@@ -7,7 +7,7 @@ mod common;
 
 use common::*;
 use pairloc::nn::synthetic::resnet_state_dict;
-use pairloc::nn::weights::{load_model, preferred_preprocess, trained_scenes};
+use pairloc::nn::model::Model;
 use std::collections::HashMap;
 use std::process::Command;
 
@@ -24,22 +24,24 @@ fn model_metadata_gives_preprocessing_and_training_scenes() {
     ]);
     write_safetensors_with_metadata(&resnet_state_dict([2, 2, 2, 2], 1), safetensors::Dtype::F32, &path, Some(meta));
     let spec = path.to_str().unwrap();
-    let prep = preferred_preprocess(spec).unwrap();
+    let model = Model::load(spec).unwrap();
+    let prep = model.preprocess.unwrap();
     assert_eq!((prep.resize, prep.crop), (72, 64));
-    assert_eq!(trained_scenes(spec).unwrap(), ["room0", "room1", "room3"]);
+    assert_eq!(model.train_scenes.unwrap(), ["room0", "room1", "room3"]);
     let plain = dir.join("plain.safetensors");
     write_safetensors(&resnet_state_dict([2, 2, 2, 2], 1), safetensors::Dtype::F32, &plain);
-    assert!(trained_scenes(plain.to_str().unwrap()).is_none() && preferred_preprocess(plain.to_str().unwrap()).is_none());
+    let plain = Model::load(plain.to_str().unwrap()).unwrap();
+    assert!(plain.train_scenes.is_none() && plain.preprocess.is_none());
 }
 
 #[test]
 fn bundled_model_loads_with_its_head_and_preprocessing() {
-    let (backbone, head) = load_model(BUNDLED).unwrap();
-    assert_eq!(backbone.descriptor_len(), 512);
-    assert!(head.is_some(), "the bundled model has no relative-pose head");
-    let prep = preferred_preprocess(BUNDLED).expect("the bundled model names its preprocessing");
+    let model = Model::load(BUNDLED).unwrap();
+    assert_eq!(model.backbone.descriptor_len(), 512);
+    assert!(model.head.is_some(), "the bundled model has no relative-pose head");
+    let prep = model.preprocess.expect("the bundled model names its preprocessing");
     assert!(prep.crop <= prep.resize);
-    let scenes = trained_scenes(BUNDLED).expect("the bundled model names its training scenes");
+    let scenes = model.train_scenes.expect("the bundled model names its training scenes");
     assert!(!scenes.iter().any(|s| s == "room4"), "room4 is the held-out room: {scenes:?}");
 }
 

@@ -5,7 +5,9 @@ mod common;
 use common::*;
 use pairloc::nn::preprocess;
 use pairloc::nn::synthetic::resnet_state_dict;
-use pairloc::nn::weights::{BackboneWeights, HostTensor};
+use pairloc::nn::tensor::HostTensor;
+use pairloc::nn::model::load_backbone;
+use pairloc::nn::weights::BackboneWeights;
 use pairloc::Error;
 use std::process::Command;
 
@@ -22,7 +24,7 @@ fn truncated_weight_file_names_the_file() {
     write_safetensors(&resnet_state_dict([2, 2, 2, 2], 1), safetensors::Dtype::F32, &path);
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
-    let msg = message(BackboneWeights::load(&path).unwrap_err());
+    let msg = message(load_backbone(path.to_str().unwrap()).unwrap_err());
     assert!(msg.contains("w.safetensors") && msg.contains("not a valid safetensors file"), "{msg}");
 }
 
@@ -52,7 +54,7 @@ fn non_finite_value_is_named() {
 
 #[test]
 fn missing_weight_file_names_the_file() {
-    let msg = message(BackboneWeights::load(std::path::Path::new("/nonexistent/w.safetensors")).unwrap_err());
+    let msg = message(load_backbone("/nonexistent/w.safetensors").unwrap_err());
     assert!(msg.contains("/nonexistent/w.safetensors"), "{msg}");
 }
 
@@ -64,7 +66,7 @@ fn half_precision_files_load_to_the_same_network() {
     for dtype in [safetensors::Dtype::F32, safetensors::Dtype::F16, safetensors::Dtype::BF16] {
         let path = dir.join(format!("{dtype:?}.safetensors"));
         write_safetensors(&map, dtype, &path);
-        let loaded = BackboneWeights::load(&path).unwrap();
+        let loaded = load_backbone(path.to_str().unwrap()).unwrap();
         assert_eq!(loaded.block_counts(), vec![2, 2, 2, 2]);
         // Rounding each weight to 11 (f16) or 8 (bf16) significant bits.
         let tolerance = match dtype {

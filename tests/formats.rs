@@ -9,7 +9,7 @@ use pairloc::data::poses::PosedImage;
 use pairloc::data::seven_scenes::{self, Split};
 use pairloc::data::{cambridge, colmap, csv};
 use pairloc::geometry::{rotation_angle_deg, Pose, Rot, Vec3};
-use pairloc::nn::synthetic::SplitMix64;
+use pairloc::rng::SplitMix64;
 
 /// Text round trips use Rust's shortest exact float printing.
 const ROUND_TRIP: f64 = 1e-12;

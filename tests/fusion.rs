@@ -5,7 +5,7 @@
 use pairloc::fusion::rotation::l1_average;
 use pairloc::fusion::{fuse, Compat, Fallback, FusionError, FusionOptions, Neighbour};
 use pairloc::geometry::{rotation_angle_deg, Pose, Rot, Vec3};
-use pairloc::nn::synthetic::SplitMix64;
+use pairloc::rng::SplitMix64;
 
 /// Exact inputs: the pose comes back to this (metres / degrees).
 const EXACT_TOLERANCE: f64 = 1e-9;

@@ -4,9 +4,11 @@
 mod common;
 
 use common::*;
-use pairloc::nn::head::{Head, HeadWeights, RelativePose};
-use pairloc::nn::synthetic::{head_state_dict, SplitMix64};
-use pairloc::nn::weights::TensorMap;
+use pairloc::nn::head::{Head, RelativePose};
+use pairloc::nn::head_weights::HeadWeights;
+use pairloc::nn::synthetic::head_state_dict;
+use pairloc::rng::SplitMix64;
+use pairloc::nn::tensor::TensorMap;
 
 /// f32 accumulation over up to 1024 + hidden terms against f64.
 const HEAD_MAX_REL: f32 = 1e-5;

@@ -9,7 +9,7 @@ use common::*;
 use pairloc::gpu::conv::{ConvGeometry, ConvHost, ConvKernel, ConvLayer, Epilogue};
 use pairloc::gpu::pool::{MaxPoolGeometry, PoolKernels};
 use pairloc::gpu::{nchw_to_nhwc4, nhwc4_to_nchw, submit, ActivationShape, ConvVariant, Gpu};
-use pairloc::nn::synthetic::SplitMix64;
+use pairloc::rng::SplitMix64;
 use std::sync::Arc;
 
 /// f32 accumulation against f64, relative to the output's largest value.

@@ -11,28 +11,23 @@ use pairloc::data::seven_scenes::Split;
 use pairloc::eval::{evaluate, pose_error, stats};
 use pairloc::fusion::{fuse, FusionOptions, Neighbour};
 use pairloc::localizer::{Localizer, LocalizerOptions};
-use pairloc::mapping::add_images;
-use pairloc::nn::resnet::Engine;
-use pairloc::nn::weights::{fingerprint, load_model};
+use pairloc::nn::model::Model;
 use std::process::Command;
 
 const WEIGHTS: &str = "synthetic:resnet18";
 
-fn build_map() -> Map {
+fn fixture_map() -> Map {
     let root = fixture("datasets/seven_scenes");
     let train = dataset::load(&root, Split::Train, None, None).unwrap();
-    let (backbone, head) = load_model(WEIGHTS).unwrap();
-    let mut map = Map::new(512, &fingerprint(&backbone, head.as_ref()), Default::default());
-    let mut engine = Engine::new(gpu(), &backbone).unwrap();
-    add_images(&mut map, &mut engine, &train, &root, 4, pairloc::batch::OnBadImage::Fail).unwrap();
-    map
+    let model = Model::load(WEIGHTS).unwrap();
+    pairloc::mapping::build_map(gpu(), &model, Default::default(), &train, &root, 4, pairloc::batch::OnBadImage::Fail).unwrap()
 }
 
 #[test]
 fn evaluation_reports_what_the_fusion_gives() {
-    let map = build_map();
+    let map = fixture_map();
     assert_eq!(map.entries.len(), 6);
-    let (backbone, head) = load_model(WEIGHTS).unwrap();
+    let Model { backbone, head, .. } = Model::load(WEIGHTS).unwrap();
     let options = LocalizerOptions::default();
     let mut localizer = Localizer::new(gpu(), &backbone, head.as_ref(), &map, options).unwrap();
     let test = dataset::load(&fixture("datasets/seven_scenes"), Split::Test, None, None).unwrap();
@@ -48,7 +43,7 @@ fn evaluation_reports_what_the_fusion_gives() {
         let loc = localizer.localize(&image).unwrap();
         assert_eq!(loc.neighbours.len(), 5);
         let neighbours: Vec<Neighbour> =
-            loc.neighbours.iter().zip(&loc.predictions).map(|(h, p)| Neighbour::from_prediction(poses[h.index as usize], p)).collect();
+            loc.neighbours.iter().zip(&loc.predictions).map(|(h, p)| Neighbour::new(poses[h.index as usize], p.rotation, p.translation)).collect();
         let fused = fuse(&neighbours, &FusionOptions::default()).unwrap();
         assert_eq!(fused.pose, loc.pose);
         errors.push((t.scene.clone(), pose_error(&loc.pose, &t.pose)));

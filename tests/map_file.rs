@@ -6,7 +6,7 @@ use common::*;
 use pairloc::data::map_file::{Map, MapEntry, FORMAT_VERSION};
 use pairloc::geometry::{Pose, Rot, Vec3};
 use pairloc::nn::preprocess::Preprocess;
-use pairloc::nn::synthetic::SplitMix64;
+use pairloc::rng::SplitMix64;
 use std::process::Command;
 
 fn sample_map(n: usize) -> Map {

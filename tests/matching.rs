@@ -8,7 +8,7 @@ mod common;
 
 use pairloc::features::{root_sift_u8, Features, DESCRIPTOR_LEN};
 use pairloc::matching::{nearest_two_cpu, select_matches, MatchOptions, Matcher};
-use pairloc::nn::synthetic::SplitMix64;
+use pairloc::rng::SplitMix64;
 
 /// Random RootSIFT-like descriptors: sparse non-negative histograms.
 fn random_features(rng: &mut SplitMix64, n: usize) -> Features {

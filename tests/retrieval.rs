@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use pairloc::nn::synthetic::SplitMix64;
+use pairloc::rng::SplitMix64;
 use pairloc::retrieval::{Hit, MapIndex, Precision, Query};
 
 /// Scores are f32 sums of up to 512 products against f64.

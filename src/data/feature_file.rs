@@ -13,7 +13,7 @@
 //! Opening scans the record headers only (seeking past the payloads); each
 //! record is checked against its checksum when read.
 
-use crate::data::map_file::hash64;
+use crate::hash::hash64;
 use crate::error::{Error, Result};
 use crate::features::{Features, DESCRIPTOR_LEN};
 use crate::geometry::camera::Intrinsics;

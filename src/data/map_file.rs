@@ -13,6 +13,7 @@
 //! crash never leaves a half-written map.
 
 use crate::error::{Error, Result};
+use crate::hash::hash64;
 use crate::geometry::{quat_from_wxyz, quat_to_wxyz, Pose, Vec3};
 use crate::nn::preprocess::Preprocess;
 use serde::{Deserialize, Serialize};
@@ -48,22 +49,6 @@ pub struct Map {
     pub weights_fingerprint: String,
     pub preprocess: Preprocess,
     pub entries: Vec<MapEntry>,
-}
-
-/// A 64-bit hash (FNV-1a over 8-byte words, then a final mix): fast enough
-/// for 100 MB of weights, stable across platforms.
-pub fn hash64(bytes: &[u8]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64 ^ bytes.len() as u64;
-    let mut words = bytes.chunks_exact(8);
-    for w in &mut words {
-        h = (h ^ u64::from_le_bytes(w.try_into().expect("8 bytes"))).wrapping_mul(0x100_0000_01b3);
-    }
-    for &b in words.remainder() {
-        h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
-    }
-    h ^= h >> 33;
-    h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
-    h ^ (h >> 33)
 }
 
 impl Map {

@@ -16,7 +16,6 @@
 //! take the normalised, sign-aligned quaternion mean (their L1 loop stops
 //! after one pass).
 
-pub mod jsonl;
 pub mod rotation;
 pub mod translation;
 
@@ -36,9 +35,9 @@ pub struct Neighbour {
 }
 
 impl Neighbour {
-    /// A retrieved map image with the head's prediction for the query.
-    pub fn from_prediction(map_pose: Pose, prediction: &crate::nn::head::RelativePose) -> Self {
-        Neighbour { pose: map_pose, relative_rotation: prediction.rotation, relative_translation: prediction.translation }
+    /// A retrieved map image with a full relative pose of the query.
+    pub fn new(map_pose: Pose, relative_rotation: Rot, relative_translation: Vec3) -> Self {
+        Neighbour { pose: map_pose, relative_rotation, relative_translation }
     }
 
     /// A map image whose pair gave the relative rotation only.

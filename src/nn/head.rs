@@ -4,76 +4,15 @@
 //! connected layers run as 1x1 convolutions over a batch of 1x1 "images" (one
 //! per pair) through the same implicit-GEMM kernel as the backbone; `FC_t`
 //! and `FC_r` are one 7-output layer.
-//!
-//! Weight names (safetensors, in the backbone's file or their own):
-//! `head.fc_i.weight [hidden, 2D]`, `head.fc_i.bias [hidden]`, optional
-//! `head.bn_i.{weight,bias,running_mean,running_var} [hidden]`,
-//! `head.fc_t.weight [3, hidden]`, `head.fc_t.bias [3]`,
-//! `head.fc_r.weight [4, hidden]`, `head.fc_r.bias [4]`.
+//! Its weights: [`super::head_weights`].
 
-use super::weights::{shape_of, take, TensorMap, BN_EPS};
+use super::head_weights::HeadWeights;
 use crate::error::{Error, Result};
 use crate::geometry::{Rot, Vec3};
-use crate::gpu::conv::{ConvGeometry, ConvHost, ConvKernel, ConvLayer, Epilogue};
+use crate::gpu::conv::{ConvKernel, ConvLayer, Epilogue};
 use crate::gpu::{submit, ActivationShape, Gpu};
 use nalgebra::{Quaternion, UnitQuaternion};
 use std::sync::Arc;
-
-pub const HEAD_PREFIX: &str = "head";
-
-/// The head's weights, BatchNorm folded, laid out for the conv kernel.
-#[derive(Clone, Debug)]
-pub struct HeadWeights {
-    pub descriptor_len: usize,
-    pub hidden: usize,
-    fc_i: ConvHost,
-    fc_out: ConvHost,
-}
-
-impl HeadWeights {
-    /// Whether a state dict holds a head.
-    pub fn present(map: &TensorMap) -> bool {
-        map.contains_key(&format!("{HEAD_PREFIX}.fc_i.weight"))
-    }
-
-    /// `FC_i` (BN folded) and the joint `FC_t`/`FC_r` layer.
-    pub fn layers(&self) -> [&ConvHost; 2] {
-        [&self.fc_i, &self.fc_out]
-    }
-
-    pub fn from_tensors(map: &TensorMap) -> Result<Self> {
-        let name = |s: &str| format!("{HEAD_PREFIX}.{s}");
-        let shape = shape_of(map, &name("fc_i.weight"))?.to_vec();
-        if shape.len() != 2 || shape[1] % 2 != 0 || shape[0] == 0 || shape[1] == 0 {
-            return Err(Error::tensor(&name("fc_i.weight"), format!("shape {shape:?}, expected [hidden, 2 x descriptor]")));
-        }
-        let (hidden, inputs) = (shape[0], shape[1]);
-        let mut w = take(map, &name("fc_i.weight"), &[hidden, inputs])?;
-        let mut b = take(map, &name("fc_i.bias"), &[hidden])?;
-        if map.contains_key(&name("bn_i.weight")) {
-            let gamma = take(map, &name("bn_i.weight"), &[hidden])?;
-            let beta = take(map, &name("bn_i.bias"), &[hidden])?;
-            let mean = take(map, &name("bn_i.running_mean"), &[hidden])?;
-            let var = take(map, &name("bn_i.running_var"), &[hidden])?;
-            for o in 0..hidden {
-                let scale = gamma[o] / (var[o] + BN_EPS).sqrt();
-                w[o * inputs..(o + 1) * inputs].iter_mut().for_each(|v| *v *= scale);
-                b[o] = (b[o] - mean[o]) * scale + beta[o];
-            }
-        }
-        let mut out_w = take(map, &name("fc_t.weight"), &[3, hidden])?;
-        out_w.extend(take(map, &name("fc_r.weight"), &[4, hidden])?);
-        let mut out_b = take(map, &name("fc_t.bias"), &[3])?;
-        out_b.extend(take(map, &name("fc_r.bias"), &[4])?);
-        let dense = |i: usize, o: usize| ConvGeometry { in_channels: i, out_channels: o, kernel: 1, stride: 1, pad: 0 };
-        Ok(HeadWeights {
-            descriptor_len: inputs / 2,
-            hidden,
-            fc_i: ConvHost::from_oihw(dense(inputs, hidden), &w, &b),
-            fc_out: ConvHost::from_oihw(dense(hidden, 7), &out_w, &out_b),
-        })
-    }
-}
 
 /// A predicted relative pose: `dR = R_map^T R_query` as a unit quaternion
 /// with `w >= 0`, and the unit direction of `C_query - C_map` (world frame).
@@ -115,10 +54,11 @@ pub struct Head {
 
 impl Head {
     pub fn new(gpu: Arc<Gpu>, weights: &HeadWeights) -> Result<Self> {
+        let [fc_i, fc_out] = weights.layers();
         Ok(Head {
             conv: ConvKernel::new(&gpu),
-            fc_i: ConvLayer::upload(&gpu, "head.fc_i", &weights.fc_i)?,
-            fc_out: ConvLayer::upload(&gpu, "head.fc_t+fc_r", &weights.fc_out)?,
+            fc_i: ConvLayer::upload(&gpu, "head.fc_i", fc_i)?,
+            fc_out: ConvLayer::upload(&gpu, "head.fc_t+fc_r", fc_out)?,
             descriptor_len: weights.descriptor_len,
             plan: None,
             gpu,

@@ -9,29 +9,9 @@
 //! are f64 values rounded to f32. Values are laid out in C order of PyTorch's
 //! shape.
 
-use super::weights::{HostTensor, TensorMap};
-
-/// splitmix64 (Steele, Lea, Flood 2014).
-pub struct SplitMix64(pub u64);
-
-impl SplitMix64 {
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [-1, 1) with 24 bits, exact in f32.
-    pub fn next_signed_unit(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 * (1.0 / 8_388_608.0) - 1.0
-    }
-}
-
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3))
-}
+use super::tensor::{HostTensor, TensorMap};
+use crate::hash::fnv1a64;
+use crate::rng::SplitMix64;
 
 /// `len` values `u * scale + offset` from the tensor's own stream.
 pub fn tensor_values(seed: u64, name: &str, len: usize, scale: f64, offset: f64) -> Vec<f32> {

@@ -4,7 +4,7 @@ use super::scene::{Room, Scene};
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
 use crate::gpu::Gpu;
-use crate::nn::synthetic::SplitMix64;
+use crate::rng::SplitMix64;
 use wgpu::util::DeviceExt;
 
 pub use crate::geometry::camera::Intrinsics;
@@ -19,7 +19,7 @@ pub struct Lighting {
 impl Lighting {
     pub fn for_sequence(room: &Room, seed: u64) -> Self {
         let mut rng = SplitMix64(seed ^ 0x5EED);
-        let mut r = move || (rng.next_u64() >> 11) as f32 / (1u64 << 53) as f32;
+        let mut r = move || rng.uniform_f32();
         let lights = room
             .lights
             .iter()

@@ -1,7 +1,7 @@
 //! Procedural rooms as triangle meshes in one world frame (z up, metres).
 
 use crate::geometry::Vec3;
-use crate::nn::synthetic::SplitMix64;
+use crate::rng::SplitMix64;
 
 /// Materials of `shaders/synth.wgsl`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -130,7 +130,7 @@ impl Scene {
 /// layout seed share furniture and textures (perceptual aliasing).
 pub fn add_room(scene: &mut Scene, name: &str, origin: Vec3, size: Vec3, room_seed: u64, layout_seed: u64) {
     let mut rng = SplitMix64(room_seed);
-    let mut r = move || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+    let mut r = move || rng.uniform();
     let (w, d, h) = (size.x, size.y, size.z);
     let o = origin;
     let wall_seed = r() as f32 * 100.0;
@@ -169,7 +169,7 @@ pub fn add_room(scene: &mut Scene, name: &str, origin: Vec3, size: Vec3, room_se
 
     // Furniture, posters and shelves from the layout seed.
     let mut lrng = SplitMix64(layout_seed);
-    let mut l = move || (lrng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+    let mut l = move || lrng.uniform();
     // Posters on the side walls (the door and the window have the others),
     // 2 cm off the wall so that an overlapping one never z-fights.
     for i in 0..(4 + (l() * 3.0) as usize) {
@@ -220,7 +220,7 @@ pub fn building(rooms: usize, seed: u64) -> Scene {
     let mut rng = SplitMix64(seed);
     let mut x = 0.0;
     for i in 0..rooms {
-        let mut r = || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut r = || rng.uniform();
         let size = Vec3::new(4.5 + 2.5 * r(), 4.0 + 2.0 * r(), 2.6 + 0.4 * r());
         let room_seed = seed.wrapping_mul(1000).wrapping_add(i as u64);
         // Room 1 takes room 0's layout: the same furniture and posters.

@@ -3,25 +3,13 @@
 
 use super::scene::Room;
 use crate::geometry::{Pose, Rot, Vec3};
-use crate::nn::synthetic::SplitMix64;
+use crate::rng::SplitMix64;
 use nalgebra::Matrix3;
 
 /// Seconds between frames (10 fps).
 pub const FRAME_DT: f64 = 0.1;
 /// Distance kept from the walls, metres.
 const MARGIN: f64 = 1.0;
-
-struct Rng(SplitMix64);
-
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        (self.0.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform().max(1e-300), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    }
-}
 
 /// Camera-to-world pose looking along `forward` with world `up` (z), rolled
 /// by `roll` radians about the optical axis. OpenCV axes.
@@ -53,7 +41,7 @@ fn wall_point(room: &Room, s: f64) -> Vec3 {
 
 /// `frames` poses of one hand-held sequence in `room`.
 pub fn walk(room: &Room, frames: usize, seed: u64) -> Vec<Pose> {
-    let mut rng = Rng(SplitMix64(seed));
+    let mut rng = SplitMix64(seed);
     let lo = room.min + Vec3::new(MARGIN, MARGIN, 0.0);
     let hi = room.max - Vec3::new(MARGIN, MARGIN, 0.0);
     let mut p = Vec3::new(lo.x + (hi.x - lo.x) * rng.uniform(), lo.y + (hi.y - lo.y) * rng.uniform(), 1.3 + 0.3 * rng.uniform());

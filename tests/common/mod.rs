@@ -34,13 +34,13 @@ pub fn cosine(a: &[f32], b: &[f32]) -> f64 {
 }
 
 /// Writes a state dict as safetensors in the given dtype (f32, f16, bf16).
-pub fn write_safetensors(map: &pairloc::nn::weights::TensorMap, dtype: safetensors::Dtype, path: &std::path::Path) {
+pub fn write_safetensors(map: &pairloc::nn::tensor::TensorMap, dtype: safetensors::Dtype, path: &std::path::Path) {
     write_safetensors_with_metadata(map, dtype, path, None);
 }
 
 /// As [`write_safetensors`], with `__metadata__` strings.
 pub fn write_safetensors_with_metadata(
-    map: &pairloc::nn::weights::TensorMap,
+    map: &pairloc::nn::tensor::TensorMap,
     dtype: safetensors::Dtype,
     path: &std::path::Path,
     metadata: Option<std::collections::HashMap<String, String>>,
@@ -76,11 +76,11 @@ pub fn temp_dir(name: &str) -> PathBuf {
 }
 
 /// Uniform and Gaussian draws from the project's splitmix64 (tests only).
-pub struct Rng(pub pairloc::nn::synthetic::SplitMix64);
+pub struct Rng(pub pairloc::rng::SplitMix64);
 
 impl Rng {
     pub fn new(seed: u64) -> Self {
-        Rng(pairloc::nn::synthetic::SplitMix64(seed))
+        Rng(pairloc::rng::SplitMix64(seed))
     }
     /// In [0, 1).
     pub fn uniform(&mut self) -> f64 {

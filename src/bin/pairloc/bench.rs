@@ -3,7 +3,7 @@
 use crate::DeviceArgs;
 use clap::Args;
 use pairloc::nn::resnet::Engine;
-use pairloc::nn::weights::load_backbone;
+use pairloc::nn::model::load_backbone;
 use pairloc::Result;
 use std::time::Instant;
 

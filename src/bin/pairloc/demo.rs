@@ -13,9 +13,8 @@ use pairloc::data::seven_scenes::{self, Split};
 use pairloc::eval::{evaluate, table, Report};
 use pairloc::features::FeatureOptions;
 use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode};
-use pairloc::mapping::{add_images, extract_features};
-use pairloc::nn::resnet::Engine;
-use pairloc::nn::weights::{fingerprint, load_model, preferred_preprocess, trained_scenes};
+use pairloc::mapping::{build_map, extract_features};
+use pairloc::nn::model::Model;
 use pairloc::synth::{generate, SynthOptions};
 use pairloc::{Error, Result};
 use std::path::{Path, PathBuf};
@@ -104,19 +103,15 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         generate(&gpu, &building, &options, |_, _| {})?;
         std::fs::write(&marker, "").map_err(|e| Error::io(&marker, e))?;
     }
-    let (backbone, head) = load_model(&weights)?;
-    let head = head.ok_or_else(|| Error::Invalid(format!("{weights}: no relative-pose head")))?;
-    let preferred = preferred_preprocess(&weights).unwrap_or_default();
-    let prep = pairloc::nn::preprocess::Preprocess { resize: args.resize.unwrap_or(preferred.resize), crop: args.crop.unwrap_or(preferred.crop) };
+    let model = Model::load(&weights)?;
+    let head = model.require_head(&weights)?;
+    let prep = model.preprocess_or(args.resize, args.crop);
     let train: Vec<PosedImage> = every_nth_frame(seven_scenes::read(&building, Split::Train)?, MAP_STRIDE);
     let test = seven_scenes::read(&building, Split::Test)?;
     eprintln!("mapping {} training frames, localizing {} test frames on {}", train.len(), test.len(), gpu.info.name);
-    let mut map = Map::new(backbone.descriptor_len(), &fingerprint(&backbone, Some(&head)), prep);
-    let mut engine = Engine::new(gpu.clone(), &backbone)?;
-    add_images(&mut map, &mut engine, &train, &building, 8, OnBadImage::Fail)?;
-    drop(engine);
+    let map = build_map(gpu.clone(), &model, prep, &train, &building, 8, OnBadImage::Fail)?;
     let features = cached_features(&map, &train, &building)?;
-    let mut localizer = Localizer::new(gpu, &backbone, Some(&head), &map, LocalizerOptions::default())?.with_features(features)?;
+    let mut localizer = Localizer::new(gpu, &model.backbone, Some(head), &map, LocalizerOptions::default())?.with_features(features)?;
     let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
     let mut reports = Vec::new();
     for m in [RelPoseMode::Learned, mode] {
@@ -126,7 +121,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         print!("{}", table(&report));
         reports.push(report);
     }
-    if let Some(trained) = trained_scenes(&weights) {
+    if let Some(trained) = &model.train_scenes {
         let unseen: Vec<_> = reports[0].scenes.iter().map(|s| s.scene.as_str()).filter(|s| !trained.iter().any(|t| t == s)).collect();
         if !unseen.is_empty() {
             println!("not in the model's training data (mapped only): {}", unseen.join(", "));

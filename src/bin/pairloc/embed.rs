@@ -6,7 +6,7 @@ use pairloc::data::npy;
 use pairloc::batch::{embed_files, OnBadImage};
 use pairloc::nn::preprocess::Preprocess;
 use pairloc::nn::resnet::Engine;
-use pairloc::nn::weights::load_backbone;
+use pairloc::nn::model::load_backbone;
 use pairloc::{Error, Result};
 use std::path::{Path, PathBuf};
 

@@ -1,7 +1,7 @@
 //! `pairloc fuse`: the fusion stage over JSON Lines.
 
 use clap::Args;
-use pairloc::fusion::jsonl::{error_line, fuse_line};
+use pairloc::data::fuse_jsonl::{error_line, fuse_line};
 use pairloc::fusion::{Compat, FusionOptions};
 use pairloc::{Error, Result};
 use std::io::{BufRead, BufWriter, Write};

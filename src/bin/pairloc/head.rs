@@ -4,7 +4,7 @@ use crate::DeviceArgs;
 use clap::Args;
 use pairloc::data::npy;
 use pairloc::nn::head::Head;
-use pairloc::nn::weights::load_model;
+use pairloc::nn::model::Model;
 use pairloc::{Error, Result};
 use std::path::PathBuf;
 
@@ -24,14 +24,14 @@ pub struct HeadArgs {
 }
 
 pub fn run(args: &HeadArgs) -> Result<()> {
-    let (_, head) = load_model(&args.weights)?;
-    let head = head.ok_or_else(|| Error::Invalid(format!("{}: no head.* tensors", args.weights)))?;
+    let model = Model::load(&args.weights)?;
+    let head = model.require_head(&args.weights)?;
     let (rows, shape) = npy::read_f32(&args.input)?;
     let width = 2 * head.descriptor_len;
     if shape.len() != 2 || shape[1] != width {
         return Err(Error::Invalid(format!("{}: shape {shape:?}, expected [N, {width}]", args.input.display())));
     }
-    let mut gpu_head = Head::new(args.device.open()?, &head)?;
+    let mut gpu_head = Head::new(args.device.open()?, head)?;
     let raw = gpu_head.predict_raw(&rows, shape[0])?;
     let flat: Vec<f32> = raw.iter().flatten().copied().collect();
     npy::write_f32(&args.out, &flat, &[shape[0], 7])

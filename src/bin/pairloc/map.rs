@@ -9,10 +9,9 @@ use pairloc::data::map_file::Map;
 use pairloc::data::poses::PosedImage;
 use pairloc::features::FeatureOptions;
 use pairloc::geometry::camera::Camera;
-use pairloc::mapping::{add_images, extract_features, scene_counts};
-use pairloc::nn::preprocess::Preprocess;
+use pairloc::mapping::{add_images, build_map, extract_features, scene_counts};
+use pairloc::nn::model::Model;
 use pairloc::nn::resnet::Engine;
-use pairloc::nn::weights::{fingerprint, load_model, preferred_preprocess};
 use pairloc::{Error, Result};
 use std::path::{Path, PathBuf};
 
@@ -109,13 +108,15 @@ pub struct AddArgs {
 pub fn run(cmd: &MapCommand) -> Result<()> {
     match cmd {
         MapCommand::Build(a) => {
-            let preferred = preferred_preprocess(&a.data.weights).unwrap_or_default();
-            let prep = Preprocess { resize: a.resize.unwrap_or(preferred.resize), crop: a.crop.unwrap_or(preferred.crop) };
-            let mut map = Map::new(0, "", prep);
             let camera = a.features.camera()?;
-            let (added, images) = encode_into(&mut map, &a.data, None)?;
+            let images = a.data.images()?;
+            let model = Model::load(&a.data.weights)?;
+            let prep = model.preprocess_or(a.resize, a.crop);
+            let mut report = |path: &Path, e: &Error| eprintln!("skipped {}: {e}", path.display());
+            let on_bad = if a.data.skip_bad { OnBadImage::Skip(&mut report) } else { OnBadImage::Fail };
+            let map = build_map(a.data.device.open()?, &model, prep, &images, &root_of(&a.data.dataset), a.data.batch, on_bad)?;
             map.write(&a.out)?;
-            eprintln!("wrote {} ({added} images)", a.out.display());
+            eprintln!("wrote {} ({} images)", a.out.display(), map.entries.len());
             if !a.features.no_features {
                 add_features(&map, &a.out, &images, &a.data.dataset, camera, &a.features, false)?;
             }
@@ -124,7 +125,8 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
         MapCommand::Add(a) => {
             let mut map = Map::read(&a.map)?;
             let camera = a.features.camera()?;
-            let (added, images) = encode_into(&mut map, &a.data, Some(&a.map))?;
+            let images = a.data.images()?;
+            let added = add_to(&mut map, &a.map, &a.data, &images)?;
             map.write(&a.map)?;
             eprintln!("added {added} images to {} ({} in all)", a.map.display(), map.entries.len());
             if !a.features.no_features {
@@ -176,23 +178,22 @@ fn add_features(map: &Map, map_path: &Path, images: &[PosedImage], dataset: &Pat
     Ok(())
 }
 
-fn encode_into(map: &mut Map, a: &DatasetArgs, existing: Option<&Path>) -> Result<(usize, Vec<PosedImage>)> {
-    let (split, format) = (crate::parse_split(&a.split)?, crate::parse_format(a.format.as_deref())?);
-    let images = dataset::load(&a.dataset, split, format, a.images.as_deref())?;
-    let (backbone, head) = load_model(&a.weights)?;
-    let print = fingerprint(&backbone, head.as_ref());
-    match existing {
-        Some(path) => map.check_weights(&print, path)?,
-        None => {
-            map.weights_fingerprint = print;
-            map.descriptor_len = backbone.descriptor_len();
-        }
+impl DatasetArgs {
+    fn images(&self) -> Result<Vec<PosedImage>> {
+        let (split, format) = (crate::parse_split(&self.split)?, crate::parse_format(self.format.as_deref())?);
+        dataset::load(&self.dataset, split, format, self.images.as_deref())
     }
-    let mut engine = Engine::new(a.device.open()?, &backbone)?;
+}
+
+/// Encodes the images that `map` (read from `path`) lacks; the weights must
+/// be the map's.
+fn add_to(map: &mut Map, path: &Path, a: &DatasetArgs, images: &[PosedImage]) -> Result<usize> {
+    let model = Model::load(&a.weights)?;
+    map.check_weights(&model.fingerprint, path)?;
+    let mut engine = Engine::new(a.device.open()?, &model.backbone)?;
     let mut report = |path: &Path, e: &Error| eprintln!("skipped {}: {e}", path.display());
     let on_bad = if a.skip_bad { OnBadImage::Skip(&mut report) } else { OnBadImage::Fail };
-    let added = add_images(map, &mut engine, &images, &root_of(&a.dataset), a.batch, on_bad)?;
-    Ok((added, images))
+    add_images(map, &mut engine, images, &root_of(&a.dataset), a.batch, on_bad)
 }
 
 fn info(path: &Path) -> Result<()> {

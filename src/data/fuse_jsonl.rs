@@ -11,7 +11,7 @@
 //!        "rotation_inliers": n, "translation_spread": m, "rotation_spread_deg": d,
 //!        "sources": {"geometric": n, ...}, "fallback": [..]}`.
 
-use super::{fuse, FusionOptions, Neighbour};
+use crate::fusion::{fuse, FusionOptions, Neighbour};
 use crate::geometry::{quat_from_wxyz, quat_to_wxyz, Pose, Vec3};
 use serde::{Deserialize, Serialize};
 
