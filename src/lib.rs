@@ -53,7 +53,6 @@ pub mod localizer;
 pub mod mapping;
 pub mod matching;
 pub mod nn;
-pub mod plot;
 pub mod relpose;
 pub mod retrieval;
 pub mod rng;

@@ -156,3 +156,77 @@ fn readers_never_panic_on_garbage() {
         let _ = seven_scenes::read_split(&path);
     }
 }
+
+/// Paths with commas and quotes survive the CSV writer and reader (RFC 4180
+/// quoting), in posed-image CSVs and in `localize`'s CSV results.
+#[test]
+fn csv_quotes_paths_with_commas_and_quotes() {
+    let dir = temp_dir("formats_csv_quoted");
+    let poses: Vec<(String, Pose)> = random_poses(3, 5).into_iter().zip(["a,b.png", "say \"hi\".png", "plain.png"]).map(|((_, p), n)| (n.to_string(), p)).collect();
+    let path = dir.join("quoted.csv");
+    csv::write(&path, &poses, csv::Convention::CameraToWorld).unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains("\"a,b.png\"") && text.contains("\"say \"\"hi\"\".png\""), "{text}");
+    let read = csv::read(&path, "s").unwrap();
+    for (img, (name, pose)) in read.iter().zip(&poses) {
+        assert_eq!(img.path, dir.join(name));
+        assert_same(&img.pose, pose, ROUND_TRIP, name);
+    }
+    // A hand-written file: quoted path, spaces around fields, a blank line.
+    std::fs::write(&path, "path, qw,qx,qy,qz,x,y,z\n\n\"x, y.png\", 1,0,0,0, 1,2,3\n").unwrap();
+    let read = csv::read(&path, "s").unwrap();
+    assert_eq!((read.len(), read[0].path.file_name().unwrap().to_str().unwrap()), (1, "x, y.png"));
+    assert_eq!(read[0].pose.center, Vec3::new(1.0, 2.0, 3.0));
+}
+
+#[test]
+fn csv_results_name_images_with_commas_for_resume() {
+    use pairloc::data::results::{complete_records, format_record, Record, ResultFormat};
+    let pose = Pose::new(Rot::identity(), Vec3::new(1.0, 2.0, 3.0));
+    let names = ["a,b.png", "c\"d.png", "e.png"];
+    let mut text = ResultFormat::Csv.header().to_string();
+    for (index, image) in names.iter().enumerate() {
+        let r = Record { index, image, pose, translation_inliers: 3, rotation_inliers: 4, relpose: "learned", neighbours: vec![] };
+        text.push_str(&format_record(ResultFormat::Csv, &r));
+    }
+    let (valid, done) = complete_records(ResultFormat::Csv, &text);
+    assert_eq!(valid, text.len());
+    assert_eq!(done, names.iter().map(|s| s.to_string()).collect());
+    // A record cut short is not counted.
+    let (valid, done) = complete_records(ResultFormat::Csv, &text[..text.len() - 3]);
+    assert!(valid < text.len() - 3 && done.len() == 2);
+}
+
+/// `.npy` bytes as numpy 1.x writes them (format 1.0, header padded to 64).
+fn npy_bytes(descr: &str, fortran: bool, shape: &str, data: &[u8]) -> Vec<u8> {
+    let mut header = format!("{{'descr': '{descr}', 'fortran_order': {}, 'shape': {shape}, }}", if fortran { "True" } else { "False" });
+    let unpadded = 10 + header.len() + 1;
+    header.push_str(&" ".repeat(unpadded.next_multiple_of(64) - unpadded));
+    header.push('\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend((header.len() as u16).to_le_bytes());
+    out.extend(header.as_bytes());
+    out.extend(data);
+    out
+}
+
+/// numpy's default float64, big-endian data and Fortran order are read as
+/// f32 in C order; a non-numeric dtype and short data are errors.
+#[test]
+fn npy_reads_any_numeric_dtype_byte_order_and_layout() {
+    use pairloc::data::npy::decode_f32;
+    let values = [0.5f64, -1.25, 3.0, 4.5, 1e-3, 6.0];
+    let le64: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let be32: Vec<u8> = values.iter().flat_map(|v| (*v as f32).to_be_bytes()).collect();
+    let i16s: Vec<u8> = [1i16, -2, 3, -4, 5, -6].iter().flat_map(|v| v.to_le_bytes()).collect();
+    let expected: Vec<f32> = values.iter().map(|&v| v as f32).collect();
+    assert_eq!(decode_f32(&npy_bytes("<f8", false, "(2, 3)", &le64)).unwrap(), (expected.clone(), vec![2, 3]));
+    assert_eq!(decode_f32(&npy_bytes(">f4", false, "(2, 3)", &be32)).unwrap(), (expected.clone(), vec![2, 3]));
+    assert_eq!(decode_f32(&npy_bytes("<i2", false, "(6,)", &i16s)).unwrap().0, [1.0, -2.0, 3.0, -4.0, 5.0, -6.0]);
+    // [[0.5, -1.25, 3.0], [4.5, 1e-3, 6.0]] stored column by column.
+    let columns: Vec<u8> = [0.5f64, 4.5, -1.25, 1e-3, 3.0, 6.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+    assert_eq!(decode_f32(&npy_bytes("<f8", true, "(2, 3)", &columns)).unwrap(), (expected, vec![2, 3]));
+    assert!(decode_f32(&npy_bytes("<U3", false, "(2,)", &[0; 24])).is_err());
+    assert!(decode_f32(&npy_bytes("<f8", false, "(2, 3)", &le64[..40])).is_err());
+    assert!(decode_f32(b"not npy").is_err());
+}

@@ -24,10 +24,18 @@ fn column(header: &[&str], name: &str) -> Option<usize> {
 pub fn read(path: &Path, default_scene: &str) -> Result<Vec<PosedImage>> {
     let text = read_text(path)?;
     let dir = path.parent().unwrap_or(Path::new("."));
-    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
-    let (_, header_line) = lines.next().ok_or_else(|| Error::parse(path, 1, "empty file: expected a header line"))?;
-    let header: Vec<&str> = header_line.split(',').collect();
-    let need = |name: &str| column(&header, name).ok_or_else(|| Error::parse(path, 1, format!("no `{name}` column in the header")));
+    // Quoted fields (a path with a comma) as RFC 4180 has them; blank lines skipped.
+    let mut reader = csv::ReaderBuilder::new().has_headers(false).trim(csv::Trim::All).from_reader(text.as_bytes());
+    let mut records = reader.records().filter(|r| !matches!(r, Ok(rec) if rec.iter().all(str::is_empty)));
+    let line_of = |rec: &csv::StringRecord| rec.position().map_or(0, |p| p.line() as usize);
+    let csv_error = |e: csv::Error| {
+        let line = e.position().map_or(0, |p| p.line() as usize);
+        Error::parse(path, line, e.to_string())
+    };
+    let header = records.next().ok_or_else(|| Error::parse(path, 1, "empty file: expected a header line"))?.map_err(csv_error)?;
+    let header: Vec<&str> = header.iter().collect();
+    let header_line = 1;
+    let need = |name: &str| column(&header, name).ok_or_else(|| Error::parse(path, header_line, format!("no `{name}` column in the header")));
     let convention = if column(&header, "tx").is_some() { Convention::WorldToCamera } else { Convention::CameraToWorld };
     let (xyz_names, quat_names) = match convention {
         Convention::CameraToWorld => (["x", "y", "z"], ["qw", "qx", "qy", "qz"]),
@@ -39,25 +47,27 @@ pub fn read(path: &Path, default_scene: &str) -> Result<Vec<PosedImage>> {
     let scene_col = column(&header, "scene");
     let camera_cols: Option<Vec<usize>> = ["fx", "fy", "cx", "cy"].iter().map(|n| column(&header, n)).collect();
     let mut out = Vec::new();
-    for (i, line) in lines {
-        let fields: Vec<&str> = line.split(',').collect();
+    for record in records {
+        let record = record.map_err(csv_error)?;
+        let line = line_of(&record);
+        let fields: Vec<&str> = record.iter().collect();
         if fields.len() != header.len() {
-            return Err(Error::parse(path, i + 1, format!("{} fields, the header has {}", fields.len(), header.len())));
+            return Err(Error::parse(path, line, format!("{} fields, the header has {}", fields.len(), header.len())));
         }
         let pick = |cols: &[usize]| cols.iter().map(|&c| fields[c]).collect::<Vec<_>>();
-        let q = quaternion(&floats(&pick(&quat_cols), path, i + 1)?, path, i + 1)?;
-        let v = floats(&pick(&xyz_cols), path, i + 1)?;
+        let q = quaternion(&floats(&pick(&quat_cols), path, line)?, path, line)?;
+        let v = floats(&pick(&xyz_cols), path, line)?;
         let xyz = Vec3::new(v[0], v[1], v[2]);
         let pose = match convention {
             Convention::CameraToWorld => Pose::new(q, xyz),
             Convention::WorldToCamera => from_world_to_camera(q, xyz),
         };
-        let scene = scene_col.map_or(default_scene, |c| fields[c].trim()).to_string();
+        let scene = scene_col.map_or(default_scene, |c| fields[c]).to_string();
         let camera = match &camera_cols {
-            Some(cols) => Some(camera_of(&floats(&pick(cols), path, i + 1)?).ok_or_else(|| Error::parse(path, i + 1, "focal lengths must be positive"))?),
+            Some(cols) => Some(camera_of(&floats(&pick(cols), path, line)?).ok_or_else(|| Error::parse(path, line, "focal lengths must be positive"))?),
             None => None,
         };
-        out.push(PosedImage { path: dir.join(fields[path_col].trim()), pose, scene, camera });
+        out.push(PosedImage { path: dir.join(fields[path_col]), pose, scene, camera });
     }
     Ok(out)
 }
@@ -69,19 +79,36 @@ fn camera_of(v: &[f64]) -> Option<Camera> {
 }
 
 pub fn write(path: &Path, images: &[(String, Pose)], convention: Convention) -> Result<()> {
-    let mut text = match convention {
-        Convention::CameraToWorld => String::from("path,qw,qx,qy,qz,x,y,z\n"),
-        Convention::WorldToCamera => String::from("path,qw,qx,qy,qz,tx,ty,tz\n"),
+    let columns = match convention {
+        Convention::CameraToWorld => ["path", "qw", "qx", "qy", "qz", "x", "y", "z"],
+        Convention::WorldToCamera => ["path", "qw", "qx", "qy", "qz", "tx", "ty", "tz"],
     };
-    for (name, pose) in images {
-        if name.contains(',') {
-            return Err(Error::Invalid(format!("{name}: a path with a comma cannot be written to CSV")));
-        }
+    let rows = images.iter().map(|(name, pose)| {
         let (q, xyz) = match convention {
             Convention::CameraToWorld => (pose.rotation, pose.center),
             Convention::WorldToCamera => to_world_to_camera(pose),
         };
-        text.push_str(&format!("{name},{},{}\n", quat_text(&q, ","), vec_text(&xyz, ",")));
-    }
+        let mut row = vec![name.clone()];
+        row.extend(quat_text(&q, ",").split(',').chain(vec_text(&xyz, ",").split(',')).map(String::from));
+        row
+    });
+    let text = csv_text(std::iter::once(columns.map(String::from).to_vec()).chain(rows)).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
     std::fs::write(path, text).map_err(|e| Error::io(path, e))
+}
+
+/// Rows as CSV text, fields quoted where they need it (commas, quotes).
+pub fn csv_text(rows: impl IntoIterator<Item = Vec<String>>) -> std::result::Result<String, csv::Error> {
+    let mut writer = csv::WriterBuilder::new().terminator(csv::Terminator::Any(b'\n')).from_writer(Vec::new());
+    for row in rows {
+        writer.write_record(&row)?;
+    }
+    let bytes = writer.into_inner().map_err(|e| csv::Error::from(e.into_error()))?;
+    Ok(String::from_utf8(bytes).expect("CSV of UTF-8 fields is UTF-8"))
+}
+
+/// The first field of one CSV line, unquoted.
+pub fn first_field(line: &str) -> Option<String> {
+    let mut reader = csv::ReaderBuilder::new().has_headers(false).from_reader(line.as_bytes());
+    let record = reader.records().next()?.ok()?;
+    record.get(0).map(String::from)
 }

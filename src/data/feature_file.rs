@@ -13,12 +13,13 @@
 //! Opening scans the record headers only (seeking past the payloads); each
 //! record is checked against its checksum when read.
 
+use super::atomic::write_atomically;
 use crate::hash::hash64;
 use crate::error::{Error, Result};
 use crate::features::{Features, DESCRIPTOR_LEN};
 use crate::geometry::camera::Intrinsics;
 use std::collections::HashMap;
-use std::io::{BufReader, Read, Seek, SeekFrom, Write};
+use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 12] = b"PAIRLOC-FEAT";
@@ -111,28 +112,23 @@ pub fn decode_record(bytes: &[u8]) -> std::result::Result<FeatureRecord, String>
     Ok(FeatureRecord { path: PathBuf::from(path), camera, features: Features { width, height, keypoints, descriptors } })
 }
 
-/// Writes records atomically (temporary file, sync, rename): `existing`
-/// (a feature file to keep, whose records are copied first) then `fresh`.
+/// Writes records atomically ([`write_atomically`]): `existing` (a feature
+/// file to keep, whose records are copied first) then `fresh`.
 pub fn write(path: &Path, existing: Option<&Path>, fresh: &[FeatureRecord]) -> Result<()> {
-    let tmp = path.with_extension("features.partial");
-    let mut out = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?);
-    let io = |e| Error::io(&tmp, e);
-    match existing {
-        Some(old) => {
-            let mut src = std::fs::File::open(old).map_err(|e| Error::io(old, e))?;
-            std::io::copy(&mut src, &mut out).map_err(io)?;
+    // Open the file to keep first, so that an error names it, not `path`.
+    let mut kept = existing.map(|old| std::fs::File::open(old).map_err(|e| Error::io(old, e))).transpose()?;
+    write_atomically(path, |out| {
+        match kept.as_mut() {
+            Some(src) => {
+                std::io::copy(src, out)?;
+            }
+            None => {
+                out.write_all(MAGIC)?;
+                out.write_all(&FORMAT_VERSION.to_le_bytes())?;
+            }
         }
-        None => {
-            out.write_all(MAGIC).map_err(io)?;
-            out.write_all(&FORMAT_VERSION.to_le_bytes()).map_err(io)?;
-        }
-    }
-    for r in fresh {
-        out.write_all(&encode_record(r)).map_err(io)?;
-    }
-    let file = out.into_inner().map_err(|e| Error::io(&tmp, e.into_error()))?;
-    file.sync_all().map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+        fresh.iter().try_for_each(|r| out.write_all(&encode_record(r)))
+    })
 }
 
 /// An open feature file: an index of its records, read one at a time.

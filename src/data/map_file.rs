@@ -13,11 +13,11 @@
 //! crash never leaves a half-written map.
 
 use crate::error::{Error, Result};
+use super::atomic::write_atomically;
 use crate::hash::hash64;
 use crate::geometry::{quat_from_wxyz, quat_to_wxyz, Pose, Vec3};
 use crate::nn::preprocess::Preprocess;
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 12] = b"PAIRLOC-MAP\0";
@@ -176,13 +176,10 @@ impl Map {
         Self::decode(&bytes).map_err(|reason| Error::Invalid(format!("map {}: {reason}", path.display())))
     }
 
-    /// Writes atomically: a temporary file beside `path`, synced, renamed.
+    /// Writes atomically ([`write_atomically`]).
     pub fn write(&self, path: &Path) -> Result<()> {
         let bytes = self.encode()?;
-        let tmp = path.with_extension("map.partial");
-        let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        f.write_all(&bytes).and_then(|_| f.sync_all()).map_err(|e| Error::io(&tmp, e))?;
-        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+        write_atomically(path, |out| out.write_all(&bytes))
     }
 }
 

@@ -2,6 +2,7 @@
 //! Landmarks, COLMAP, CSV), the map and its feature file, localization
 //! results, `pairloc fuse`'s JSON Lines, and `.npy`.
 
+pub mod atomic;
 pub mod cambridge;
 pub mod colmap;
 pub mod csv;

@@ -1,73 +1,111 @@
-//! NumPy `.npy` (format 1.0, little-endian float32, C order).
+//! NumPy `.npy` through the `npyz` crate: any numeric dtype (float16/32/64,
+//! signed and unsigned integers, bool) in either byte order and in C or
+//! Fortran order is read, as f32 in C order; arrays are written as
+//! little-endian float32, C order, atomically.
 
+use super::atomic::write_atomically;
 use crate::error::{Error, Result};
-use std::io::Write;
+use npyz::{NpyFile, Order, WriterBuilder};
 use std::path::Path;
 
-/// The bytes of an `rows` x `cols` float32 array.
-pub fn encode_f32(data: &[f32], shape: &[usize]) -> Vec<u8> {
-    assert_eq!(data.len(), shape.iter().product::<usize>(), "npy shape does not match data");
-    let dims = match shape {
-        [n] => format!("({n},)"),
-        _ => format!("({})", shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")),
-    };
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {dims}, }}");
-    // Magic (6) + version (2) + header length (2) + header + '\n', to 64 bytes.
-    let unpadded = 10 + header.len() + 1;
-    header.push_str(&" ".repeat(unpadded.next_multiple_of(64) - unpadded));
-    header.push('\n');
-    let mut out = Vec::with_capacity(10 + header.len() + data.len() * 4);
-    out.extend_from_slice(b"\x93NUMPY\x01\x00");
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    for v in data {
-        out.extend_from_slice(&v.to_le_bytes());
+/// The bytes of a float32 array of `shape` (C order).
+pub fn encode_f32(data: &[f32], shape: &[usize]) -> Result<Vec<u8>> {
+    let count: usize = shape.iter().product();
+    if data.len() != count {
+        return Err(Error::Invalid(format!("{} values do not fill an array of shape {shape:?}", data.len())));
     }
-    out
+    let dims: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
+    let mut out = Vec::with_capacity(128 + data.len() * 4);
+    let mut writer = npyz::WriteOptions::new().default_dtype().shape(&dims).writer(&mut out).begin_nd().map_err(io_invalid)?;
+    writer.extend(data.iter().copied()).map_err(io_invalid)?;
+    writer.finish().map_err(io_invalid)?;
+    Ok(out)
 }
 
-/// Writes atomically: to a temporary file beside `path`, then renamed.
+fn io_invalid(e: std::io::Error) -> Error {
+    Error::Invalid(format!(".npy encoding: {e}"))
+}
+
+/// Writes a float32 array atomically.
 pub fn write_f32(path: &Path, data: &[f32], shape: &[usize]) -> Result<()> {
-    let bytes = encode_f32(data, shape);
-    let tmp = path.with_extension("npy.partial");
-    let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    f.write_all(&bytes).and_then(|_| f.sync_all()).map_err(|e| Error::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    let bytes = encode_f32(data, shape)?;
+    write_atomically(path, |out| out.write_all(&bytes))
 }
 
-/// Reads a little-endian float32 C-order `.npy`; returns data and shape.
+/// Reads an `.npy` of any numeric dtype as f32, C order; returns data and
+/// shape. Errors name the file.
 pub fn read_f32(path: &Path) -> Result<(Vec<f32>, Vec<usize>)> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     decode_f32(&bytes).map_err(|reason| Error::Invalid(format!("{}: {reason}", path.display())))
 }
 
+/// As [`read_f32`], from bytes in memory.
 pub fn decode_f32(bytes: &[u8]) -> std::result::Result<(Vec<f32>, Vec<usize>), String> {
-    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
-        return Err("not an .npy file".into());
+    let file = NpyFile::new(bytes).map_err(|e| format!("not a readable .npy file ({e})"))?;
+    let shape: Vec<usize> = file.shape().iter().map(|&d| usize::try_from(d).map_err(|_| format!("dimension {d} is too large"))).collect::<std::result::Result<_, _>>()?;
+    let count = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).ok_or_else(|| format!("shape {shape:?} is too large"))?;
+    // The data must be there before anything is allocated for it.
+    let item = file.dtype().num_bytes().unwrap_or(1).max(1);
+    if count.checked_mul(item).is_none_or(|need| need > bytes.len()) {
+        return Err(format!("shape {shape:?} needs {count} values of {item} bytes; the file holds {} bytes", bytes.len()));
     }
-    let (header_len, start) = match bytes[6] {
-        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 if bytes.len() >= 12 => (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12),
-        v => return Err(format!("unsupported .npy version {v}")),
-    };
-    let header = bytes.get(start..start + header_len).ok_or("truncated header")?;
-    let header = std::str::from_utf8(header).map_err(|_| "header is not text")?;
-    if !header.contains("'descr': '<f4'") || !header.contains("'fortran_order': False") {
-        return Err(format!("only little-endian float32 in C order is supported, header: {}", header.trim()));
+    let fortran = file.order() == Order::Fortran;
+    let values = values_as_f32(file)?;
+    if values.len() != count {
+        return Err(format!("holds {} values, shape {shape:?} needs {count}", values.len()));
     }
-    let dims = header.split("'shape': (").nth(1).and_then(|s| s.split(')').next()).ok_or("no shape in header")?;
-    let shape = dims
-        .split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<usize>().map_err(|_| format!("bad dimension {s:?}")))
-        .collect::<std::result::Result<Vec<_>, _>>()?;
-    let body = &bytes[start + header_len..];
-    let count: usize = shape.iter().product();
-    if body.len() != count * 4 {
-        return Err(format!("holds {} bytes of data, shape {shape:?} needs {}", body.len(), count * 4));
+    Ok((if fortran { fortran_to_c(&values, &shape) } else { values }, shape))
+}
+
+/// The values in file order, converted to f32 (f64 and 64-bit integers
+/// rounded to nearest).
+fn values_as_f32(file: NpyFile<&[u8]>) -> std::result::Result<Vec<f32>, String> {
+    macro_rules! try_as {
+        ($file:expr, $t:ty, $conv:expr) => {
+            match $file.try_data::<$t>() {
+                Ok(reader) => {
+                    return reader.map(|v| v.map($conv)).collect::<std::io::Result<Vec<f32>>>().map_err(|e| format!("truncated or unreadable data ({e})"))
+                }
+                Err(file) => file,
+            }
+        };
     }
-    Ok((body.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(), shape))
+    let file = try_as!(file, f32, |v| v);
+    let file = try_as!(file, f64, |v| v as f32);
+    let file = try_as!(file, half::f16, |v| v.to_f32());
+    let file = try_as!(file, i8, |v| v as f32);
+    let file = try_as!(file, i16, |v| v as f32);
+    let file = try_as!(file, i32, |v| v as f32);
+    let file = try_as!(file, i64, |v| v as f32);
+    let file = try_as!(file, u8, |v| v as f32);
+    let file = try_as!(file, u16, |v| v as f32);
+    let file = try_as!(file, u32, |v| v as f32);
+    let file = try_as!(file, u64, |v| v as f32);
+    let file = try_as!(file, bool, |v| v as u8 as f32);
+    Err(format!("dtype {} is not a numeric array", file.dtype().descr()))
+}
+
+/// Column-major values of `shape` in row-major order.
+fn fortran_to_c(values: &[f32], shape: &[usize]) -> Vec<f32> {
+    let mut out = vec![0.0; values.len()];
+    let mut index = vec![0usize; shape.len()];
+    for slot in out.iter_mut() {
+        // `index` is the C-order multi-index of `c`; its Fortran offset:
+        let (mut f, mut stride) = (0, 1);
+        for (i, &d) in index.iter().zip(shape) {
+            f += i * stride;
+            stride *= d;
+        }
+        *slot = values[f];
+        for axis in (0..shape.len()).rev() {
+            index[axis] += 1;
+            if index[axis] < shape[axis] {
+                break;
+            }
+            index[axis] = 0;
+        }
+    }
+    out
 }
 
 #[cfg(test)]
@@ -75,18 +113,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn round_trip_and_header_alignment() {
+    fn round_trip() {
         let data: Vec<f32> = (0..6).map(|i| i as f32 * 0.5).collect();
-        let bytes = encode_f32(&data, &[2, 3]);
-        let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
-        assert_eq!((10 + header_len) % 64, 0);
+        let bytes = encode_f32(&data, &[2, 3]).unwrap();
         assert_eq!(decode_f32(&bytes).unwrap(), (data, vec![2, 3]));
     }
 
     #[test]
     fn rejects_truncated_data() {
-        let mut bytes = encode_f32(&[1.0, 2.0], &[2]);
+        let mut bytes = encode_f32(&[1.0, 2.0], &[2]).unwrap();
         bytes.pop();
-        assert!(decode_f32(&bytes).unwrap_err().contains("bytes of data"));
+        assert!(decode_f32(&bytes).is_err());
+    }
+
+    #[test]
+    fn fortran_order_becomes_c_order() {
+        // [[0, 1, 2], [3, 4, 5]] stored column by column.
+        assert_eq!(fortran_to_c(&[0.0, 3.0, 1.0, 4.0, 2.0, 5.0], &[2, 3]), [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
     }
 }

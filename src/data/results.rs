@@ -87,16 +87,12 @@ pub struct NeighbourRecord {
 pub fn format_record(format: ResultFormat, r: &Record<'_>) -> String {
     let neighbours = r.neighbours.iter().map(|n| format!("{}:{}:{}:{}", n.path, n.score, n.source, n.inliers)).collect::<Vec<_>>().join(";");
     match format {
-        ResultFormat::Csv => format!(
-            "{},{},{},{},{},{},{}\n",
-            r.image.replace(',', "%2C"),
-            quat_text(&r.pose.rotation, ","),
-            vec_text(&r.pose.center, ","),
-            r.translation_inliers,
-            r.rotation_inliers,
-            r.relpose,
-            neighbours.replace(',', "%2C")
-        ),
+        ResultFormat::Csv => {
+            let mut row = vec![r.image.to_string()];
+            row.extend(quat_text(&r.pose.rotation, ",").split(',').chain(vec_text(&r.pose.center, ",").split(',')).map(String::from));
+            row.extend([r.translation_inliers.to_string(), r.rotation_inliers.to_string(), r.relpose.to_string(), neighbours]);
+            super::csv::csv_text([row]).expect("writing CSV to memory does not fail")
+        }
         ResultFormat::Jsonl => {
             let c = r.pose.center;
             let v = serde_json::json!({
@@ -167,7 +163,7 @@ pub fn complete_records(format: ResultFormat, text: &str) -> (usize, HashSet<Str
             break;
         }
         let name = match format {
-            ResultFormat::Csv => line.split(',').next().map(|s| s.replace("%2C", ",")),
+            ResultFormat::Csv => super::csv::first_field(line),
             ResultFormat::Jsonl => serde_json::from_str::<serde_json::Value>(line).ok().and_then(|v| v["image"].as_str().map(str::to_string)),
             ResultFormat::Tum | ResultFormat::Colmap => line
                 .strip_prefix("# image ")

@@ -170,7 +170,7 @@ fn write_outputs(args: &DemoArgs, building: &Path, reports: &[Report]) -> Result
         std::fs::write(path, text).map_err(|e| Error::io(path, e))?;
     }
     let plot = args.plot.clone().unwrap_or_else(|| building.join("demo-curves.png"));
-    pairloc::plot::cumulative_errors(reports.last().expect("two reports"), &plot)?;
+    crate::plot::cumulative_errors(reports.last().expect("two reports"), &plot)?;
     eprintln!("cumulative error curves ({}): {}", reports.last().expect("two reports").relpose, plot.display());
     Ok(())
 }

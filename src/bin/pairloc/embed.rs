@@ -42,7 +42,7 @@ pub struct EmbedArgs {
 }
 
 fn read_list(path: &Path) -> Result<Vec<PathBuf>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     Ok(text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).map(PathBuf::from).collect())
 }
 
@@ -66,7 +66,7 @@ pub fn run(args: &EmbedArgs) -> Result<()> {
     if args.skip_bad {
         let list = args.out.with_extension("rows.txt");
         let text: String = kept.iter().map(|p| format!("{}\n", p.display())).collect();
-        std::fs::write(&list, text).map_err(|e| Error::Invalid(format!("{}: {e}", list.display())))?;
+        std::fs::write(&list, text).map_err(|e| Error::io(list, e))?;
     }
     eprintln!("wrote {} descriptors to {}", kept.len(), args.out.display());
     Ok(())

@@ -62,7 +62,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         std::fs::write(path, json).map_err(|e| Error::io(path, e))?;
     }
     if let Some(path) = &args.plot {
-        pairloc::plot::cumulative_errors(&report, path)?;
+        crate::plot::cumulative_errors(&report, path)?;
     }
     Ok(())
 }

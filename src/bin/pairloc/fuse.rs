@@ -49,7 +49,7 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         Box::new(std::io::BufReader::new(f))
     };
     let sink: Box<dyn Write> = match &args.out {
-        Some(p) => Box::new(std::fs::File::create(p).map_err(|e| Error::Invalid(format!("{}: {e}", p.display())))?),
+        Some(p) => Box::new(std::fs::File::create(p).map_err(|e| Error::io(p, e))?),
         None => Box::new(std::io::stdout().lock()),
     };
     let mut out = BufWriter::new(sink);

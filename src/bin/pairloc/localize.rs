@@ -52,7 +52,7 @@ fn is_image(p: &Path) -> bool {
 
 fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
     let mut entries: Vec<PathBuf> =
-        std::fs::read_dir(dir).map_err(|e| Error::Invalid(format!("{}: {e}", dir.display())))?.filter_map(|e| e.ok()).map(|e| e.path()).collect();
+        std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.filter_map(|e| e.ok()).map(|e| e.path()).collect();
     entries.sort();
     for p in entries {
         if p.is_dir() {
@@ -70,7 +70,7 @@ pub fn inputs(images: &[PathBuf], dir: Option<&Path>, list: Option<&Path>) -> Re
         walk(d, &mut paths)?;
     }
     if let Some(l) = list {
-        let text = std::fs::read_to_string(l).map_err(|e| Error::Invalid(format!("{}: {e}", l.display())))?;
+        let text = std::fs::read_to_string(l).map_err(|e| Error::io(l, e))?;
         paths.extend(text.lines().map(str::trim).filter(|s| !s.is_empty() && !s.starts_with('#')).map(PathBuf::from));
     }
     if paths.is_empty() {
@@ -127,7 +127,7 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
             };
             text.push_str(&format_record(format, &record));
         }
-        file.write_all(text.as_bytes()).and_then(|_| file.flush()).map_err(|e| Error::Invalid(format!("{}: {e}", args.out.display())))?;
+        file.write_all(text.as_bytes()).and_then(|_| file.flush()).map_err(|e| Error::io(&args.out, e))?;
         written += batch.len();
         bar.inc(batch.len() as u64);
         Ok(())
@@ -141,7 +141,7 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
 /// Opens the output for appending after its whole records (`--resume`), or
 /// creates it with its header.
 fn open_output(path: &Path, format: ResultFormat, resume: bool) -> Result<(std::fs::File, std::collections::HashSet<String>)> {
-    let err = |e: std::io::Error| Error::Invalid(format!("{}: {e}", path.display()));
+    let err = |e: std::io::Error| Error::io(path, e);
     if resume && path.exists() {
         let text = std::fs::read_to_string(path).map_err(err)?;
         let (valid, done) = complete_records(format, &text);

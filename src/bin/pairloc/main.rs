@@ -9,6 +9,7 @@ mod fuse;
 mod head;
 mod localize;
 mod map;
+mod plot;
 mod synth;
 
 use clap::{Args, Parser, Subcommand};

@@ -198,7 +198,7 @@ fn add_to(map: &mut Map, path: &Path, a: &DatasetArgs, images: &[PosedImage]) ->
 
 fn info(path: &Path) -> Result<()> {
     let map = Map::read(path)?;
-    let size = std::fs::metadata(path).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?.len();
+    let size = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
     println!("map:            {}", path.display());
     println!("images:         {}", map.entries.len());
     println!("descriptor:     {} floats", map.descriptor_len);

@@ -2,14 +2,14 @@
 //! the fraction of test images localized within each translation error, and
 //! within each rotation error, side by side.
 
-use crate::error::{Error, Result};
-use crate::eval::Report;
+use pairloc::eval::Report;
+use pairloc::{Error, Result};
 use plotters::prelude::*;
 use std::path::Path;
 
 /// DejaVu Sans (free license, `assets/DejaVuSans.LICENSE`), bundled so that
 /// plots have text on machines without fonts.
-static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+static FONT: &[u8] = include_bytes!("../../../assets/DejaVuSans.ttf");
 
 /// The empirical distribution as a step curve from (0, 0).
 fn cumulative(mut values: Vec<f64>) -> Vec<(f64, f64)> {
