@@ -40,7 +40,8 @@ fn map_round_trips_exactly_and_writes_atomically() {
         assert!((a.pose.center - b.pose.center).norm() == 0.0);
         assert!(a.pose.rotation.angle_to(&b.pose.rotation) < 1e-15);
     }
-    assert!(std::fs::read_dir(&dir).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().ends_with(".partial")));
+    let names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names, ["m.map"], "no temporary file is left beside the map");
 }
 
 #[test]
@@ -56,6 +57,109 @@ fn damaged_truncated_and_newer_maps_are_clear_errors() {
     assert!(Map::decode(&newer).unwrap_err().contains("newer"));
 }
 
+/// Recomputes the checksum after a mutation, so that the parser behind it
+/// is what the mutation reaches.
+fn resealed(mut body: Vec<u8>) -> Vec<u8> {
+    let sum = pairloc::hash::hash64(&body);
+    body.extend_from_slice(&sum.to_le_bytes());
+    body
+}
+
+/// Byte offsets of each entry's fields in an encoded map: (path length,
+/// scene index, pose, descriptor).
+fn entry_offsets(bytes: &[u8], map: &Map) -> Vec<[usize; 4]> {
+    let header_len = u64::from_le_bytes(bytes[16..24].try_into().unwrap()) as usize;
+    let mut at = 24 + header_len;
+    map.entries
+        .iter()
+        .map(|e| {
+            let path_len = e.path.to_string_lossy().len();
+            let fields = [at, at + 4 + path_len, at + 8 + path_len, at + 8 + path_len + 56];
+            at = fields[3] + 4 * map.descriptor_len;
+            fields
+        })
+        .collect()
+}
+
+/// Mutations by class, each resealed with a valid checksum, and the outcome
+/// each must have: the parser rejects what is structurally wrong or not
+/// finite, and reads exactly the changed value where the change is valid.
+#[test]
+fn mutations_past_the_checksum_have_their_expected_outcome() {
+    let map = sample_map(6);
+    let bytes = map.encode().unwrap();
+    let body = bytes[..bytes.len() - 8].to_vec();
+    let offsets = entry_offsets(&bytes, &map);
+    // What the file holds as read (quaternions come back normalised).
+    let original = Map::decode(&bytes).unwrap();
+    assert_eq!(Map::decode(&resealed(body.clone())).unwrap(), original, "resealing alone changes nothing");
+    let mut rng = SplitMix64(3);
+    let mut counts = [0usize; 6];
+    for case in 0..600 {
+        let i = (rng.next_u64() % map.entries.len() as u64) as usize;
+        let [path_at, scene_at, pose_at, desc_at] = offsets[i];
+        let mut m = body.clone();
+        let class = case % 6;
+        counts[class] += 1;
+        match class {
+            0 => {
+                // Truncated anywhere after the magic: always an error.
+                m.truncate(16 + (rng.next_u64() as usize) % (body.len() - 16));
+                assert!(Map::decode(&resealed(m)).is_err(), "case {case}: a truncated map was read");
+            }
+            1 => {
+                // A path length off by 1..=255 either way: misaligned, an error.
+                let old = u32::from_le_bytes(m[path_at..path_at + 4].try_into().unwrap());
+                let delta = 1 + (rng.next_u64() % 255) as u32;
+                let new = if rng.next_u64() % 2 == 0 { old.wrapping_add(delta) } else { old.wrapping_sub(delta) };
+                m[path_at..path_at + 4].copy_from_slice(&new.to_le_bytes());
+                assert!(Map::decode(&resealed(m)).is_err(), "case {case}: path length {old} -> {new} was read");
+            }
+            2 => {
+                // A scene index: another valid scene, or out of range.
+                let scene = (rng.next_u64() % 5) as u32;
+                m[scene_at..scene_at + 4].copy_from_slice(&scene.to_le_bytes());
+                match Map::decode(&resealed(m)) {
+                    Ok(read) => assert_eq!(read.entries[i].scene, format!("scene{scene}"), "case {case}"),
+                    Err(e) => assert!(scene >= 3 && e.contains("scene index"), "case {case}: {e}"),
+                }
+            }
+            3 => {
+                // One byte of the position: read as that value, or refused as non-finite.
+                let k = (rng.next_u64() % 24) as usize;
+                m[pose_at + 32 + k] = rng.next_u64() as u8;
+                let axis = k / 8;
+                let value = f64::from_le_bytes(m[pose_at + 32 + axis * 8..pose_at + 40 + axis * 8].try_into().unwrap());
+                match Map::decode(&resealed(m)) {
+                    Ok(read) => assert_eq!(read.entries[i].pose.center[axis], value, "case {case}"),
+                    Err(e) => assert!(!value.is_finite() && e.contains("non-finite position"), "case {case}: {e}"),
+                }
+            }
+            4 => {
+                // One byte of the descriptor: exactly that value, or refused as non-finite.
+                let j = (rng.next_u64() % map.descriptor_len as u64) as usize;
+                m[desc_at + 4 * j + (rng.next_u64() % 4) as usize] = rng.next_u64() as u8;
+                let value = f32::from_le_bytes(m[desc_at + 4 * j..desc_at + 4 * j + 4].try_into().unwrap());
+                match Map::decode(&resealed(m)) {
+                    Ok(read) => {
+                        let mut expected = original.entries[i].descriptor.clone();
+                        expected[j] = value;
+                        assert_eq!(read.entries[i].descriptor, expected, "case {case}");
+                        assert!(read.entries.iter().enumerate().all(|(k, e)| k == i || e == &original.entries[k]));
+                    }
+                    Err(e) => assert!(!value.is_finite() && e.contains("not finite"), "case {case}: {e}"),
+                }
+            }
+            _ => {
+                // Bytes appended after the last image: an error.
+                m.extend((0..1 + rng.next_u64() % 16).map(|_| rng.next_u64() as u8));
+                assert!(Map::decode(&resealed(m)).unwrap_err().contains("unexpected bytes"), "case {case}");
+            }
+        }
+    }
+    assert!(counts.iter().all(|&n| n == 100), "{counts:?}");
+}
+
 #[test]
 fn decoding_never_panics_on_mutated_bytes() {
     let bytes = sample_map(4).encode().unwrap();
@@ -68,6 +172,8 @@ fn decoding_never_panics_on_mutated_bytes() {
             let i = (rng.next_u64() as usize) % m.len();
             m[i] = rng.next_u64() as u8;
         }
+        // Resealed half the time, so that the parser sees the damage too.
+        let m = if rng.next_u64() % 2 == 0 && m.len() > 8 { resealed(m[..m.len() - 8].to_vec()) } else { m };
         let _ = Map::decode(&m);
     }
 }

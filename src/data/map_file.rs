@@ -147,12 +147,18 @@ impl Map {
                 *v = f64::from_le_bytes(r.take(8)?.try_into().expect("8 bytes"));
             }
             let rotation = quat_from_wxyz([pose[0], pose[1], pose[2], pose[3]]).ok_or(format!("image {i}: bad rotation"))?;
+            if !pose[4..].iter().all(|v| v.is_finite()) {
+                return Err(format!("image {i} ({path}): non-finite position {:?}", &pose[4..]));
+            }
             let bytes = header.descriptor_len.checked_mul(4).ok_or("descriptor length out of range")?;
-            let descriptor = r
+            let descriptor: Vec<f32> = r
                 .take(bytes)?
                 .chunks_exact(4)
                 .map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes")))
                 .collect();
+            if let Some(j) = descriptor.iter().position(|v| !v.is_finite()) {
+                return Err(format!("image {i} ({path}): descriptor value {j} is not finite"));
+            }
             entries.push(MapEntry {
                 path: PathBuf::from(path),
                 scene,
