@@ -63,12 +63,34 @@ fn conv_reference(
     (out, ActivationShape { n: s.n, h: oh, w: ow, c: co })
 }
 
-/// Every conv variant this adapter can run; uniform-input and tiled run
-/// everywhere, so at least those two.
+/// Set by `scripts/test.sh` (so in CI, on lavapipe, which runs them all):
+/// a conv variant the adapter cannot open then fails the test instead of
+/// being skipped.
+const REQUIRE_ALL_VARIANTS: &str = "PAIRLOC_REQUIRE_ALL_VARIANTS";
+
+/// A device running `variant`, or `None` with the skip named on stderr
+/// (a failure where [`REQUIRE_ALL_VARIANTS`] is set).
+fn open_variant(variant: ConvVariant) -> Option<Arc<Gpu>> {
+    let gpu = Gpu::new(None).expect("a Vulkan adapter (scripts/ensure-vulkan.sh installs lavapipe)");
+    let name = gpu.info.name.clone();
+    match gpu.with_conv_variant(variant) {
+        Some(g) => Some(Arc::new(g)),
+        None if std::env::var_os(REQUIRE_ALL_VARIANTS).is_some() => {
+            panic!("{REQUIRE_ALL_VARIANTS} is set and {name} cannot run the {variant:?} conv variant")
+        }
+        None => {
+            eprintln!("SKIPPED: the {variant:?} conv variant ({name} cannot run it)");
+            None
+        }
+    }
+}
+
+/// Every conv variant this adapter can run, each skip named; uniform-input
+/// and tiled run everywhere, so at least those two.
 fn variants() -> Vec<(ConvVariant, Arc<Gpu>)> {
     let all: Vec<_> = [ConvVariant::Subgroup, ConvVariant::UniformInput, ConvVariant::Tiled]
         .into_iter()
-        .filter_map(|v| Gpu::new(None).ok()?.with_conv_variant(v).map(|g| (v, Arc::new(g))))
+        .filter_map(|v| open_variant(v).map(|g| (v, g)))
         .collect();
     assert!(all.len() >= 2, "only {} conv variants could be opened", all.len());
     all
@@ -217,10 +239,8 @@ fn global_average_pool_odd_sizes() {
 #[test]
 fn winograd_matches_the_direct_reference_on_odd_sizes() {
     use pairloc::gpu::winograd::{WinogradKernels, WinogradLayer};
-    let Some(gpu) = Gpu::new(None).ok().and_then(|g| g.with_conv_variant(ConvVariant::Subgroup)).map(Arc::new) else {
-        eprintln!("no subgroup kernel on this adapter: Winograd is not used here");
-        return;
-    };
+    // Winograd runs only beside the subgroup kernel; without it, the skip is named.
+    let Some(gpu) = open_variant(ConvVariant::Subgroup) else { return };
     let (kernel, wk) = (ConvKernel::new(&gpu), WinogradKernels::new(&gpu));
     // Odd sizes leave partial 2x2 tiles at the right and bottom edges.
     for (n, h, w, ci, co, seed) in [(2, 7, 9, 5, 7, 80), (1, 14, 14, 64, 70, 81), (3, 1, 3, 4, 4, 82)] {

@@ -15,18 +15,22 @@ use pairloc::nn::synthetic;
 use pairloc::nn::weights::BackboneWeights;
 
 /// From the same input tensor: max |a - e| / max |e|. f32 accumulation in
-/// another order over up to 4608 terms per output, 36 layers deep.
-const TENSOR_MAX_REL: f32 = 1e-3;
-/// From the same input tensor: cosine between ours and torchvision's.
-const TENSOR_MIN_COSINE: f64 = 0.99999;
+/// another order over up to 4608 terms per output, 36 layers deep; measured
+/// on llvmpipe 2.1e-7 .. 5.3e-7 (resnet18 image 0 the worst), so about 30x
+/// the worst: a systematic error of 1e-5 (a wrong BN epsilon is 1e-4) fails.
+const TENSOR_MAX_REL: f32 = 1.5e-5;
+/// From the same input tensor: `1 - cosine` is about half the squared
+/// relative error (1e-13 here); 1e-9 allows the tolerance above.
+const TENSOR_MIN_COSINE: f64 = 1.0 - 1e-9;
 /// PNG through decode, resize and crop: Pillow's resampling is reproduced
-/// exactly, so the tensors agree to the float32 ulp.
+/// exactly (measured 0 on both PNGs); 1e-6 is about 4 ulp of the inputs.
 const PNG_TENSOR_MAX_ABS: f32 = 1e-6;
 /// JPEG through our decoder (zune-jpeg, via `image`) vs libjpeg-turbo (PIL):
-/// IDCT and chroma upsampling differ by a few levels on some pixels.
-/// Measured on rocket.jpg: 1.5e-4 and cosine 0.99999999; see the README.
-const JPEG_DESCRIPTOR_MIN_COSINE: f64 = 0.99999;
-const JPEG_DESCRIPTOR_MAX_REL: f32 = 2e-3;
+/// IDCT and chroma upsampling differ by a few levels on some pixels, the
+/// same on every run. Measured on rocket.jpg: 1.48e-4 and 1 - cosine 1e-8;
+/// twice those.
+const JPEG_DESCRIPTOR_MIN_COSINE: f64 = 1.0 - 2e-8;
+const JPEG_DESCRIPTOR_MAX_REL: f32 = 3e-4;
 
 const SEED: u64 = 7;
 const IMAGES: [&str; 3] = ["chelsea.png", "coffee.png", "rocket.jpg"];
@@ -41,9 +45,9 @@ fn assert_matches(actual: &[f32], expected: &[f32], dim: usize, max_rel: f32, mi
     for (i, (a, e)) in actual.chunks(dim).zip(expected.chunks(dim)).enumerate() {
         let rel = max_rel_err(a, e);
         let cos = cosine(a, e);
-        eprintln!("{what} image {i}: max rel err {rel:.3e}, cosine {cos:.8}");
+        eprintln!("{what} image {i}: max rel err {rel:.3e}, 1 - cosine {:.2e}", 1.0 - cos);
         assert!(rel <= max_rel, "{what} image {i}: max rel err {rel:.3e} > {max_rel:.1e}");
-        assert!(cos >= min_cos, "{what} image {i}: cosine {cos:.8} < {min_cos}");
+        assert!(cos >= min_cos, "{what} image {i}: 1 - cosine {:.2e} > {:.1e}", 1.0 - cos, 1.0 - min_cos);
     }
 }
 
