@@ -8,8 +8,7 @@ use pairloc::data::dataset;
 use pairloc::data::map_file::Map;
 use pairloc::data::results::{NeighbourRecord, complete_records, format_record, Record, ResultFormat};
 use pairloc::data::seven_scenes::Split;
-use pairloc::eval::{evaluate, pose_error, stats};
-use pairloc::fusion::{fuse, FusionOptions, Neighbour};
+use pairloc::eval::evaluate;
 use pairloc::localizer::{Localizer, LocalizerOptions};
 use pairloc::nn::model::Model;
 use std::process::Command;
@@ -35,28 +34,81 @@ fn evaluation_reports_what_the_fusion_gives() {
     let report = evaluate(&mut localizer, &test, &poses, 5, false, 3).unwrap();
     assert_eq!(report.scenes.iter().map(|s| (s.scene.as_str(), s.pairloc.images)).collect::<Vec<_>>(), vec![("chess", 2), ("fire", 2)]);
     assert_eq!(report.overall.pairloc.images, 4);
-    // Each image again, one by one: the fusion of its neighbours and
-    // predictions is the pose reported, and the stats are those errors'.
+    // Each image again, one by one, checked against geometry computed here
+    // from first principles rather than by the library's retrieval, fusion
+    // or error code.
+    let mut engine = pairloc::nn::resnet::Engine::new(gpu(), &backbone).unwrap();
     let mut errors = Vec::new();
     for t in &test {
         let image = pairloc::nn::preprocess::load(&t.path).unwrap();
         let loc = localizer.localize(&image).unwrap();
         assert_eq!(loc.neighbours.len(), 5);
-        let neighbours: Vec<Neighbour> =
-            loc.neighbours.iter().zip(&loc.predictions).map(|(h, p)| Neighbour::new(poses[h.index as usize], p.rotation, p.translation)).collect();
-        let fused = fuse(&neighbours, &FusionOptions::default()).unwrap();
-        assert_eq!(fused.pose, loc.pose);
-        errors.push((t.scene.clone(), pose_error(&loc.pose, &t.pose)));
+        check_retrieval(&mut engine, &map, &image, &loc);
+        check_fusion(&loc, &poses);
+        errors.push((t.scene.clone(), independent_pose_error(&loc.pose, &t.pose)));
     }
     let chess: Vec<(f64, f64)> = errors.iter().filter(|e| e.0 == "chess").map(|e| e.1).collect();
     let got = &report.scenes[0].pairloc;
-    let want = stats(&chess);
-    assert!((got.median_translation_m - want.median_translation_m).abs() < 1e-9);
-    assert!((got.median_rotation_deg - want.median_rotation_deg).abs() < 1e-9);
-    assert_eq!(got.recall, want.recall);
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        if v.len() % 2 == 1 { v[v.len() / 2] } else { (v[v.len() / 2 - 1] + v[v.len() / 2]) / 2.0 }
+    };
+    assert!((got.median_translation_m - median(chess.iter().map(|e| e.0).collect())).abs() < 1e-9);
+    assert!((got.median_rotation_deg - median(chess.iter().map(|e| e.1).collect())).abs() < 1e-6);
     // Oracle: neighbours are the map images nearest by true pose.
     let oracle = evaluate(&mut localizer, &test, &poses, 3, true, 4).unwrap();
     assert!(oracle.oracle && oracle.overall.pairloc.images == 4);
+}
+
+/// The retrieved map images are the top 5 by cosine similarity, computed
+/// here in f64 from a fresh encoding of the query and the map's rows.
+fn check_retrieval(engine: &mut pairloc::nn::resnet::Engine, map: &Map, image: &pairloc::nn::preprocess::Rgb8, loc: &pairloc::localizer::Localization) {
+    let tensor = map.preprocess.tensor(image).unwrap();
+    let query = engine.embed_nchw(&tensor, 1, map.preprocess.crop, map.preprocess.crop).unwrap();
+    let mut ranked: Vec<(usize, f64)> = map.entries.iter().enumerate().map(|(i, e)| (i, cosine(&query, &e.descriptor))).collect();
+    ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let got: Vec<usize> = loc.retrieved.iter().take(5).map(|h| h.index as usize).collect();
+    assert_eq!(got, ranked[..5].iter().map(|r| r.0).collect::<Vec<_>>());
+    for (hit, (_, cos)) in loc.retrieved.iter().zip(&ranked) {
+        assert!((hit.score as f64 - cos).abs() < 1e-5, "score {} vs cosine {cos}", hit.score);
+    }
+}
+
+fn angle_deg(a: &pairloc::geometry::Vec3, b: &pairloc::geometry::Vec3) -> f64 {
+    (a.dot(b) / (a.norm() * b.norm())).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// The paper's fusion rules, checked from the outcome: a translation that
+/// did not fall back has at least `translation_inliers` rays `(C_j, t_j)`
+/// pointing within 20 deg of it; one that fell back is a neighbour's
+/// centre; a rotation with a consensus has a hypothesis `R_j dR_j` with
+/// that many others within 20 deg, and lies within 20 deg of it.
+fn check_fusion(loc: &pairloc::localizer::Localization, poses: &[pairloc::geometry::Pose]) {
+    let centres: Vec<_> = loc.neighbours.iter().map(|h| poses[h.index as usize].center).collect();
+    let f = &loc.fused;
+    if f.translation_fallback.is_none() {
+        let agreeing = centres.iter().zip(&loc.predictions).filter(|(c, p)| angle_deg(&(loc.pose.center - *c), &p.translation) < 20.0 + 1e-9).count();
+        assert!(agreeing >= f.translation_inliers && f.translation_inliers >= 2, "{agreeing} rays agree, {} inliers reported", f.translation_inliers);
+    } else {
+        assert!(centres.contains(&loc.pose.center), "a translation fallback is a neighbour's centre");
+    }
+    let hypotheses: Vec<nalgebra::UnitQuaternion<f64>> =
+        loc.neighbours.iter().zip(&loc.predictions).map(|(h, p)| poses[h.index as usize].rotation * p.rotation).collect();
+    if f.rotation_fallback.is_none() {
+        let supported = hypotheses.iter().any(|h| {
+            let consensus = hypotheses.iter().filter(|o| h.angle_to(o).to_degrees() < 20.0 + 1e-9).count();
+            consensus >= f.rotation_inliers && h.angle_to(&loc.pose.rotation).to_degrees() < 20.0
+        });
+        assert!(supported, "no hypothesis has the reported consensus of {}", f.rotation_inliers);
+    }
+}
+
+/// Centre distance, and the rotation angle `2 acos |<q, q_true>|` from the
+/// quaternions' coordinates.
+fn independent_pose_error(estimate: &pairloc::geometry::Pose, truth: &pairloc::geometry::Pose) -> (f64, f64) {
+    let d = estimate.center - truth.center;
+    let (a, b) = (estimate.rotation.quaternion().coords, truth.rotation.quaternion().coords);
+    ((d.x * d.x + d.y * d.y + d.z * d.z).sqrt(), 2.0 * a.dot(&b).abs().min(1.0).acos().to_degrees())
 }
 
 fn pairloc() -> Command {
