@@ -11,5 +11,16 @@ export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 # here, not a skip (tests/kernels.rs).
 export PAIRLOC_REQUIRE_ALL_VARIANTS=1
 cargo test --release "$@"
-python3 -m pip install -q --disable-pip-version-check -r weights-tools/requirements.txt
-python3 -m pytest -q weights-tools/tests
+# The trainer's tests run in a virtual environment (stock Debian 12 and
+# Ubuntu 24.04 refuse pip installs into the system Python, PEP 668); it sees
+# the system's packages, so a torch already installed is not fetched again.
+venv=target/weights-tools-venv
+if [ ! -x "$venv/bin/python" ]; then
+    if ! python3 -m venv --system-site-packages "$venv" 2>/dev/null; then
+        # Debian's python3 ships venv separately.
+        apt-get install -y -q python3-venv >/dev/null
+        python3 -m venv --system-site-packages "$venv"
+    fi
+fi
+"$venv/bin/python" -m pip install -q --disable-pip-version-check -r weights-tools/requirements.txt
+"$venv/bin/python" -m pytest -q weights-tools/tests

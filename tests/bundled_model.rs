@@ -58,9 +58,13 @@ fn medians(stats: &serde_json::Value) -> (f64, f64) {
 fn demo_hybrid_beats_learned_and_retrieval_on_every_room() {
     let dir = temp_dir("demo");
     let report_path = dir.join("report.json");
+    // The render (8 500 frames) and the map's features are cached across
+    // runs of this test, as the demo caches them for users; a clean target
+    // (CI) renders afresh. Delete the folder after changing the renderer.
+    let cache = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("demo-cache");
     let out = Command::new(env!("CARGO_BIN_EXE_pairloc"))
         .args(["demo", "--cache"])
-        .arg(&dir)
+        .arg(&cache)
         .arg("--report")
         .arg(&report_path)
         .env("XDG_RUNTIME_DIR", std::env::var("XDG_RUNTIME_DIR").unwrap_or_else(|_| "/tmp".into()))

@@ -98,6 +98,13 @@ class Pairs(torch.utils.data.Dataset):
         return load(i), load(j), torch.tensor(dt, dtype=torch.float32), torch.tensor(dq, dtype=torch.float32)
 
 
+def centre_offset(size, crop):
+    """Where a centre crop starts, as torchvision's CenterCrop (and pairloc)
+    place it: round((size - crop) / 2) with Python's round, half to even, so
+    that a difference of 3 mod 4 rounds up where floor would not."""
+    return int(round((size - crop) / 2.0))
+
+
 class Preloaded:
     """The whole training set decoded once and resized (Pillow, as pairloc
     resizes) into one uint8 tensor; random crops and colour jitter then run on
@@ -119,8 +126,8 @@ class Preloaded:
         _, _, h, w = self.images.shape
         out = torch.empty(len(indices), 3, crop, crop, dtype=torch.uint8)
         for k, idx in enumerate(indices):
-            y = random.randint(0, h - crop) if random_offsets else (h - crop) // 2
-            x = random.randint(0, w - crop) if random_offsets else (w - crop) // 2
+            y = random.randint(0, h - crop) if random_offsets else centre_offset(h, crop)
+            x = random.randint(0, w - crop) if random_offsets else centre_offset(w, crop)
             out[k] = self.images[idx, :, y:y + crop, x:x + crop]
         batch = out.float() / 255
         if jitter > 0:

@@ -107,14 +107,18 @@ def synthetic_images(tmp_path, count, size=(100, 80)):
     return items
 
 
-def test_preloaded_centre_crops_equal_the_pillow_pipeline(tmp_path):
+# 100x80 resized to 36 is 45x36. Crop 32 leaves 13 and 4 (floor and half
+# to even agree); 30 leaves 15 (7.5: 8, floor 7); 29 leaves 16 and 7 (3.5: 4,
+# floor 3), so a floored offset fails the last two.
+@pytest.mark.parametrize("crop", [32, 30, 29])
+def test_preloaded_centre_crops_equal_the_pillow_pipeline(tmp_path, crop):
     from PIL import Image
     from torchvision import transforms
     items = synthetic_images(tmp_path, 3)
-    tf = transforms.Compose([transforms.Resize(36), transforms.CenterCrop(32), transforms.ToTensor(),
+    tf = transforms.Compose([transforms.Resize(36), transforms.CenterCrop(crop), transforms.ToTensor(),
                              transforms.Normalize([0.485, 0.456, 0.406], [0.229, 0.224, 0.225])])
     expected = torch.stack([tf(Image.open(p).convert("RGB")) for p, _, _ in items])
-    got = Preloaded(items, 36).crops(range(3), 32, random_offsets=False, jitter=0.0)
+    got = Preloaded(items, 36).crops(range(3), crop, random_offsets=False, jitter=0.0)
     assert got.shape == expected.shape
     assert (got - expected).abs().max().item() < 1e-6
 
