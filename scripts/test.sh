@@ -11,6 +11,11 @@ export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 # here, not a skip (tests/kernels.rs).
 export PAIRLOC_REQUIRE_ALL_VARIANTS=1
 cargo test --release "$@"
+# The kernel tests once more with naga's shader bounds checks on (release
+# builds leave them out; see Gpu::shader): an index that the kernels' own
+# guards miss then reads zero and fails a reference comparison.
+PAIRLOC_SHADER_BOUNDS_CHECKS=1 cargo test --release --test kernels --test parity_torchvision --test head \
+    --test retrieval --test matching "$@"
 # The trainer's tests run in a virtual environment (stock Debian 12 and
 # Ubuntu 24.04 refuse pip installs into the system Python, PEP 668); it sees
 # the system's packages, so a torch already installed is not fetched again.

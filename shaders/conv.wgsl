@@ -34,8 +34,6 @@ struct Params {
     group_output_stride: u32,
 }
 
-const FLAG_RELU: u32 = 1u;
-const FLAG_RESIDUAL: u32 = 2u;
 
 @group(0) @binding(0) var<storage, read> input: array<vec4<f32>>;
 @group(0) @binding(1) var weight_tex: texture_2d<f32>;
@@ -121,11 +119,9 @@ fn block_index(wg: vec3<u32>, nwg: vec3<u32>) -> u32 {
 // Variant for CPU adapters (llvmpipe): a workgroup owns 4 output pixels, so
 // every input read is the same for all its lanes (one scalar load and a
 // broadcast); each lane owns 4 output channels, so the per-lane weight reads
-// are reused 4 times from registers.
-const UNIFORM_LANES: u32 = 16u;
-const UNIFORM_PIXELS: u32 = 4u;
-
-@compute @workgroup_size(16, 1, 1)
+// are reused 4 times from registers. UNIFORM_LANES and UNIFORM_PIXELS come
+// from gpu/conv.rs.
+@compute @workgroup_size(UNIFORM_LANES, 1, 1)
 fn conv_uniform_input(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
@@ -134,21 +130,15 @@ fn conv_uniform_input(
     let co4 = wg.x * UNIFORM_LANES + lid.x;
     let co_read = min(co4, p.out_c4 - 1u);
     let m0 = block_index(wg, nwg) * UNIFORM_PIXELS;
-    let row_stride = p.out_c4;
-    var acc0 = vec4<f32>(0.0);
-    var acc1 = vec4<f32>(0.0);
-    var acc2 = vec4<f32>(0.0);
-    var acc3 = vec4<f32>(0.0);
-    let o0 = origin(m0);
-    let o1 = origin(m0 + 1u);
-    let o2 = origin(m0 + 2u);
-    let o3 = origin(m0 + 3u);
+    //#unroll i UNIFORM_PIXELS
+    var acc{i} = vec4<f32>(0.0);
+    let o{i} = origin(m0 + {i}u);
+    //#end
     for (var kh = 0u; kh < p.kernel_h; kh++) {
         for (var kw = 0u; kw < p.kernel_w; kw++) {
-            let t0 = tap(o0, kh, kw);
-            let t1 = tap(o1, kh, kw);
-            let t2 = tap(o2, kh, kw);
-            let t3 = tap(o3, kh, kw);
+            //#unroll i UNIFORM_PIXELS
+            let t{i} = tap(o{i}, kh, kw);
+            //#end
             var k = (kh * p.kernel_w + kw) * p.in_c4 * 4u;
             for (var c = 0u; c < p.in_c4; c++) {
                 let w0 = w(k, co_read);
@@ -156,48 +146,44 @@ fn conv_uniform_input(
                 let w2 = w(k + 2u, co_read);
                 let w3 = w(k + 3u, co_read);
                 k += 4u;
-                acc0 = mac(acc0, load_input(t0, c), w0, w1, w2, w3);
-                acc1 = mac(acc1, load_input(t1, c), w0, w1, w2, w3);
-                acc2 = mac(acc2, load_input(t2, c), w0, w1, w2, w3);
-                acc3 = mac(acc3, load_input(t3, c), w0, w1, w2, w3);
+                //#unroll i UNIFORM_PIXELS
+                acc{i} = mac(acc{i}, load_input(t{i}, c), w0, w1, w2, w3);
+                //#end
             }
         }
     }
-    store(m0, co4, acc0);
-    store(m0 + 1u, co4, acc1);
-    store(m0 + 2u, co4, acc2);
-    store(m0 + 3u, co4, acc3);
+    //#unroll i UNIFORM_PIXELS
+    store(m0 + {i}u, co4, acc{i});
+    //#end
 }
 
 // ---------------------------------------------------------------------------
 // Variant for GPUs: a 16x16 workgroup computes a 64-pixel x 64-channel tile.
 // Each step stages 16 K values of the tile's pixels (A) and weights (B) in
 // workgroup memory; each invocation then accumulates 4 pixels x 4 channels.
-const TILE_PIXELS: u32 = 64u;
-const TILE_CO4: u32 = 16u;
-const TILE_KV: u32 = 4u; // K step in vec4s of input channels (16 scalars)
+// TILE_PIXELS, TILE_CO4 and TILE_KV (the K step in vec4s of input
+// channels) come from gpu/conv.rs, which checks that one vec4 per
+// invocation stages each tile.
+var<workgroup> tile_a: array<array<vec4<f32>, TILE_KV>, TILE_PIXELS>;  // [pixel][k vec4]
+var<workgroup> tile_b: array<array<vec4<f32>, TILE_CO4>, TILE_KV * 4u>; // [k scalar][co4]
 
-var<workgroup> tile_a: array<array<vec4<f32>, 4>, 64>;  // [pixel][k vec4]
-var<workgroup> tile_b: array<array<vec4<f32>, 16>, 16>; // [k scalar][co4]
-
-@compute @workgroup_size(16, 16, 1)
+@compute @workgroup_size(TILE_CO4, TILE_PIXELS / 4u, 1)
 fn conv_tiled(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_id) lid: vec3<u32>,
 ) {
-    let local = lid.y * 16u + lid.x;
+    let local = lid.y * TILE_CO4 + lid.x;
     let co4_first = wg.x * TILE_CO4;
     let m_first = block_index(wg, nwg) * TILE_PIXELS;
     let taps = p.kernel_h * p.kernel_w;
     let k_vec4s = taps * p.in_c4;
-    let row_stride = p.out_c4;
     var acc0 = vec4<f32>(0.0);
     var acc1 = vec4<f32>(0.0);
     var acc2 = vec4<f32>(0.0);
     var acc3 = vec4<f32>(0.0);
     for (var kv0 = 0u; kv0 < k_vec4s; kv0 += TILE_KV) {
-        // Stage A: 64 pixels x 4 vec4s, one vec4 per invocation.
+        // Stage A: TILE_PIXELS pixels x TILE_KV vec4s, one vec4 per invocation.
         {
             let pixel = local / TILE_KV;
             let kv = kv0 + local % TILE_KV;
@@ -209,7 +195,7 @@ fn conv_tiled(
             }
             tile_a[pixel][local % TILE_KV] = value;
         }
-        // Stage B: 16 scalar K rows x 16 vec4s of output channels.
+        // Stage B: TILE_KV * 4 scalar K rows x TILE_CO4 vec4s of output channels.
         {
             let k_row = local / TILE_CO4;
             let co4 = co4_first + local % TILE_CO4;

@@ -21,14 +21,15 @@ struct Params {
 
 // Max pool, kernel x kernel, with stride and padding; padded taps are skipped
 // (PyTorch pads with -inf). One invocation per output pixel and vec4 of
-// channels; pixels over y and z (65535 workgroups per dimension).
-@compute @workgroup_size(16, 4, 1)
+// channels; pixels over y and z (65535 workgroups per dimension). LANES
+// (vec4s of channels) and ROWS (pixels) per workgroup come from gpu/mod.rs.
+@compute @workgroup_size(LANES, ROWS, 1)
 fn max_pool(
     @builtin(global_invocation_id) gid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
 ) {
     let c = gid.x;
-    let m = gid.z * nwg.y * 4u + gid.y;
+    let m = gid.z * nwg.y * ROWS + gid.y;
     if (c >= p.c4 || m >= p.batch * p.out_h * p.out_w) {
         return;
     }
@@ -54,7 +55,7 @@ fn max_pool(
 
 // Global average pool: output [batch][c4]. One invocation per image and vec4
 // of channels.
-@compute @workgroup_size(16, 1, 1)
+@compute @workgroup_size(LANES, 1, 1)
 fn global_avg_pool(@builtin(global_invocation_id) gid: vec3<u32>) {
     let c = gid.x;
     let n = gid.y;

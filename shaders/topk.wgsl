@@ -9,10 +9,8 @@
 // enter. Rows whose scene label differs from the query's (when it has one)
 // and the query's excluded indices are skipped.
 
-const MAX_TOP: u32 = 32u;
 const NO_INDEX: u32 = 0xffffffffu;
 const ANY_LABEL: u32 = 0xffffffffu;
-const SCAN_WORKGROUP: u32 = 64u;
 
 struct ScanParams {
     rows: u32,               // rows in this chunk
@@ -109,7 +107,7 @@ fn eligible(info: QueryInfo, row: u32) -> bool {
     return info.exclude_count == 0u || !is_excluded(info, sp.first_row + row);
 }
 
-@compute @workgroup_size(64, 1, 1)
+@compute @workgroup_size(SCAN_WORKGROUP, 1, 1)
 fn scan(@builtin(global_invocation_id) gid: vec3<u32>) {
     let q = gid.y;
     let g = gid.x;
@@ -147,16 +145,16 @@ struct MergeParams {
 @group(0) @binding(1) var<storage, read_write> merge_out: array<Candidate>; // [q][top_n]
 @group(0) @binding(2) var<uniform> mp: MergeParams;
 
-var<workgroup> shared_score: array<f32, 2048>; // 64 lanes x MAX_TOP
-var<workgroup> shared_index: array<u32, 2048>;
+var<workgroup> shared_score: array<f32, SCAN_WORKGROUP * MAX_TOP>;
+var<workgroup> shared_index: array<u32, SCAN_WORKGROUP * MAX_TOP>;
 
-@compute @workgroup_size(64, 1, 1)
+@compute @workgroup_size(SCAN_WORKGROUP, 1, 1)
 fn merge(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let q = wg.x;
     let n = mp.top_n;
     clear_top();
     let total = mp.invocations * n;
-    for (var c = lid.x; c < total; c += 64u) {
+    for (var c = lid.x; c < total; c += SCAN_WORKGROUP) {
         let cand = merge_in[q * total + c];
         offer(cand.score, cand.index, n);
     }
@@ -167,7 +165,7 @@ fn merge(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid
     workgroupBarrier();
     if (lid.x == 0u) {
         clear_top();
-        for (var lane = 0u; lane < 64u; lane++) {
+        for (var lane = 0u; lane < SCAN_WORKGROUP; lane++) {
             for (var k = 0u; k < n; k++) {
                 offer(shared_score[lane * MAX_TOP + k], shared_index[lane * MAX_TOP + k], n);
             }

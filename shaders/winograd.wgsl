@@ -20,8 +20,6 @@ struct Params {
     _pad: u32,
 }
 
-const FLAG_RELU: u32 = 1u;
-const FLAG_RESIDUAL: u32 = 2u;
 
 @group(0) @binding(0) var<storage, read> src: array<vec4<f32>>;
 @group(0) @binding(1) var<storage, read_write> dst: array<vec4<f32>>;
@@ -33,9 +31,10 @@ fn tile_count() -> u32 {
     return p.batch * p.tiles_h * p.tiles_w;
 }
 
-// Tiles over y and z (65535 workgroups per dimension), 4 per workgroup row.
+// Tiles over y and z (65535 workgroups per dimension), ROWS per workgroup
+// (LANES, ROWS and the FLAG_ bits come from the host).
 fn tile_index(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.z * nwg.y * 4u + gid.y;
+    return gid.z * nwg.y * ROWS + gid.y;
 }
 
 // (tx, ty, image) of tile t.
@@ -54,7 +53,7 @@ fn bt(x0: vec4<f32>, x1: vec4<f32>, x2: vec4<f32>, x3: vec4<f32>) -> array<vec4<
     return array<vec4<f32>, 4>(x0 - x2, x1 + x2, x2 - x1, x1 - x3);
 }
 
-@compute @workgroup_size(16, 4, 1)
+@compute @workgroup_size(LANES, ROWS, 1)
 fn input_transform(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let c = gid.x;
     let t = tile_index(gid, nwg);
@@ -88,7 +87,7 @@ fn at(m0: vec4<f32>, m1: vec4<f32>, m2: vec4<f32>, m3: vec4<f32>) -> array<vec4<
     return array<vec4<f32>, 2>(m0 + m1 + m2, m1 - m2 - m3);
 }
 
-@compute @workgroup_size(16, 4, 1)
+@compute @workgroup_size(LANES, ROWS, 1)
 fn output_transform(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let c = gid.x;
     let t = tile_index(gid, nwg);

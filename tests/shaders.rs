@@ -10,12 +10,13 @@ fn validate(name: &str, source: &str) {
 
 #[test]
 fn all_shaders_validate() {
-    let conv = include_str!("../shaders/conv.wgsl");
-    validate("conv.wgsl", conv);
-    validate("conv_subgroup.wgsl", &[conv, include_str!("../shaders/conv_subgroup.wgsl")].concat());
-    validate("pool.wgsl", include_str!("../shaders/pool.wgsl"));
-    validate("winograd.wgsl", include_str!("../shaders/winograd.wgsl"));
-    validate("topk.wgsl", include_str!("../shaders/topk.wgsl"));
+    use pairloc::gpu::ConvVariant;
+    for variant in [ConvVariant::UniformInput, ConvVariant::Tiled, ConvVariant::Subgroup] {
+        validate(&format!("conv {variant:?}"), &pairloc::gpu::conv::shader_source(variant));
+    }
+    validate("pool.wgsl", &pairloc::gpu::pool::shader_source());
+    validate("winograd.wgsl", &pairloc::gpu::winograd::shader_source());
+    validate("topk.wgsl", &pairloc::retrieval::shader_source());
     validate("synth.wgsl", include_str!("../shaders/synth.wgsl"));
     validate("match.wgsl", &pairloc::matching::shader_source());
 }

@@ -1,5 +1,6 @@
 //! Convolution with fused bias, residual add and ReLU (`shaders/conv.wgsl`).
 
+use super::wgsl::assemble;
 use super::{split_blocks, ActivationShape, ConvVariant, Dispatch, Gpu};
 use crate::error::{Error, Result};
 
@@ -147,11 +148,58 @@ struct ConvParams {
     group_output_stride: u32,
 }
 
-/// Output pixels per workgroup of `conv_subgroup.wgsl`.
+// Shapes of the three kernels, shared with the WGSL (`shader_constants`).
+/// Uniform-input kernel: lanes per workgroup (one vec4 of output channels
+/// each) and output pixels per workgroup (one accumulator each).
+const UNIFORM_LANES: u32 = 16;
+const UNIFORM_PIXELS: u32 = 4;
+/// Subgroup kernel: the subgroup width it is written for (llvmpipe's 8) and
+/// output pixels per workgroup; 24 measured best (conv_subgroup.wgsl).
+pub const SUBGROUP_WIDTH: u32 = 8;
 const SUBGROUP_PIXELS: u32 = 24;
+/// Tiled kernel: pixels x vec4s of output channels per workgroup, and the K
+/// step in vec4s; each invocation accumulates 4 pixels.
+const TILE_PIXELS: u32 = 64;
+const TILE_CO4: u32 = 16;
+const TILE_KV: u32 = 4;
+const _: () = {
+    assert!(SUBGROUP_PIXELS.is_multiple_of(SUBGROUP_WIDTH));
+    // One vec4 per invocation stages each tile: TILE_CO4 x TILE_PIXELS / 4
+    // invocations for TILE_PIXELS x TILE_KV input vec4s and
+    // TILE_KV * 4 x TILE_CO4 weight vec4s.
+    assert!(TILE_PIXELS.is_multiple_of(4));
+    assert!(TILE_CO4 * (TILE_PIXELS / 4) == TILE_PIXELS * TILE_KV);
+    assert!(TILE_CO4 * (TILE_PIXELS / 4) == TILE_KV * 4 * TILE_CO4);
+};
 
-const FLAG_RELU: u32 = 1;
-const FLAG_RESIDUAL: u32 = 2;
+pub const FLAG_RELU: u32 = 1;
+pub const FLAG_RESIDUAL: u32 = 2;
+
+/// Every constant the conv WGSL reads from the host.
+fn shader_constants() -> [(&'static str, u32); 10] {
+    [
+        ("FLAG_RELU", FLAG_RELU),
+        ("FLAG_RESIDUAL", FLAG_RESIDUAL),
+        ("UNIFORM_LANES", UNIFORM_LANES),
+        ("UNIFORM_PIXELS", UNIFORM_PIXELS),
+        ("SUBGROUP_WIDTH", SUBGROUP_WIDTH),
+        ("SUBGROUP_PIXELS", SUBGROUP_PIXELS),
+        ("SUBGROUP_ROWS", SUBGROUP_PIXELS / SUBGROUP_WIDTH),
+        ("TILE_PIXELS", TILE_PIXELS),
+        ("TILE_CO4", TILE_CO4),
+        ("TILE_KV", TILE_KV),
+    ]
+}
+
+/// The conv WGSL as compiled: `conv.wgsl`, and for the subgroup variant
+/// `conv_subgroup.wgsl` after it, with the host's constants.
+pub fn shader_source(variant: ConvVariant) -> String {
+    let common = include_str!("../../shaders/conv.wgsl");
+    match variant {
+        ConvVariant::Subgroup => assemble(&shader_constants(), &[common, include_str!("../../shaders/conv_subgroup.wgsl")]),
+        _ => assemble(&shader_constants(), &[common]),
+    }
+}
 
 /// Epilogue fused into the convolution's store.
 #[derive(Clone, Copy, Debug)]
@@ -169,14 +217,8 @@ pub struct ConvKernel {
 
 impl ConvKernel {
     pub fn new(gpu: &Gpu) -> Self {
-        let common = include_str!("../../shaders/conv.wgsl");
-        let module = match gpu.conv_variant {
-            // Subgroup operations only compile where the adapter has them.
-            ConvVariant::Subgroup => {
-                gpu.shader("conv_subgroup.wgsl", &[common, include_str!("../../shaders/conv_subgroup.wgsl")].concat())
-            }
-            _ => gpu.shader("conv.wgsl", common),
-        };
+        // Subgroup operations only compile where the adapter has them.
+        let module = gpu.shader("conv", &shader_source(gpu.conv_variant));
         let entry = match gpu.conv_variant {
             ConvVariant::UniformInput => "conv_uniform_input",
             ConvVariant::Subgroup => "conv_subgroup",
@@ -244,16 +286,16 @@ impl ConvKernel {
         let co4 = out_shape.c4() as u32;
         let workgroups = match self.variant {
             ConvVariant::UniformInput => {
-                let (y, z) = split_blocks(pixels.div_ceil(4));
-                [co4.div_ceil(16), y, z]
+                let (y, z) = split_blocks(pixels.div_ceil(UNIFORM_PIXELS));
+                [co4.div_ceil(UNIFORM_LANES), y, z]
             }
             ConvVariant::Subgroup => {
                 let (x, z) = split_blocks(blocks_per_group * layer.groups as u32);
-                [x, co4.div_ceil(8), z]
+                [x, co4.div_ceil(SUBGROUP_WIDTH), z]
             }
             ConvVariant::Tiled => {
-                let (y, z) = split_blocks(pixels.div_ceil(64));
-                [co4.div_ceil(16), y, z]
+                let (y, z) = split_blocks(pixels.div_ceil(TILE_PIXELS));
+                [co4.div_ceil(TILE_CO4), y, z]
             }
         };
         Ok((Dispatch { pipeline: self.pipeline.clone(), bind_group, workgroups }, out_shape))

@@ -1,6 +1,7 @@
 //! Adapter choice, device creation with the adapter's real limits, and the
 //! kernel variants picked for it.
 
+use super::conv::SUBGROUP_WIDTH;
 use crate::error::{Error, Result};
 
 /// Environment variable that selects an adapter by a substring of its name.
@@ -51,7 +52,7 @@ impl ConvVariant {
     /// subgroups are exactly 8 wide (measured 2.1x faster than uniform-input
     /// on llvmpipe), on GPUs the tiled one.
     pub fn for_adapter(info: &wgpu::AdapterInfo, features: wgpu::Features) -> Self {
-        let eight_wide = info.subgroup_min_size == 8 && info.subgroup_max_size == 8;
+        let eight_wide = info.subgroup_min_size == SUBGROUP_WIDTH && info.subgroup_max_size == SUBGROUP_WIDTH;
         match info.device_type {
             wgpu::DeviceType::Cpu if eight_wide && features.contains(wgpu::Features::SUBGROUP) => ConvVariant::Subgroup,
             wgpu::DeviceType::Cpu => ConvVariant::UniformInput,
@@ -64,8 +65,8 @@ impl ConvVariant {
         match self {
             ConvVariant::Subgroup => {
                 gpu.device.features().contains(wgpu::Features::SUBGROUP)
-                    && gpu.info.subgroup_min_size == 8
-                    && gpu.info.subgroup_max_size == 8
+                    && gpu.info.subgroup_min_size == SUBGROUP_WIDTH
+                    && gpu.info.subgroup_max_size == SUBGROUP_WIDTH
             }
             _ => true,
         }
@@ -79,7 +80,13 @@ pub struct Gpu {
     pub info: wgpu::AdapterInfo,
     pub limits: wgpu::Limits,
     pub conv_variant: ConvVariant,
+    /// Whether shader modules keep naga's bounds checks (see [`Gpu::shader`]).
+    pub bounds_checks: bool,
 }
+
+/// Set (to anything but `0`) to keep naga's shader bounds checks in a
+/// release build; debug builds always keep them.
+pub const BOUNDS_CHECKS_ENV: &str = "PAIRLOC_SHADER_BOUNDS_CHECKS";
 
 fn type_rank(t: wgpu::DeviceType) -> u8 {
     match t {
@@ -143,7 +150,8 @@ impl Gpu {
                 .ok_or_else(|| Error::Invalid(format!("${CONV_VARIANT_ENV}={name:?} is not a variant (subgroup, uniform-input, tiled)")))?,
             _ => ConvVariant::for_adapter(&info, adapter.features()),
         };
-        let gpu = Gpu { device, queue, info, limits, conv_variant };
+        let bounds_checks = cfg!(debug_assertions) || std::env::var(BOUNDS_CHECKS_ENV).is_ok_and(|v| !v.is_empty() && v != "0");
+        let gpu = Gpu { device, queue, info, limits, conv_variant, bounds_checks };
         if !conv_variant.supported(&gpu) {
             return Err(Error::Invalid(format!("conv variant {} is not supported on {}", conv_variant.name(), gpu.info.name)));
         }
@@ -173,7 +181,8 @@ impl Gpu {
              storage binding:    {} MiB\n\
              max buffer:         {} MiB\n\
              storage buffers:    {} per stage\n\
-             conv kernel:        {}\n",
+             conv kernel:        {}\n\
+             bounds checks:      {}\n",
             i.name,
             i.device_type,
             i.backend,
@@ -185,6 +194,7 @@ impl Gpu {
             l.max_buffer_size / (1024 * 1024),
             l.max_storage_buffers_per_shader_stage,
             self.conv_variant.name(),
+            if self.bounds_checks { "on" } else { "off (release build)" },
         )
     }
 

@@ -6,6 +6,7 @@ pub mod conv;
 pub mod device;
 pub mod pool;
 pub mod winograd;
+pub mod wgsl;
 
 pub use device::{ConvVariant, Gpu, ADAPTER_ENV};
 
@@ -14,6 +15,16 @@ use wgpu::util::DeviceExt;
 
 /// Grid dimensions hold at most this many workgroups each.
 pub const MAX_WORKGROUPS_PER_DIM: u32 = 65_535;
+
+/// Workgroup shape of the elementwise kernels (pooling, Winograd
+/// transforms): vec4s of channels along x, pixels (or tiles) along y.
+pub const ELEMENTWISE_LANES: u32 = 16;
+pub const ELEMENTWISE_ROWS: u32 = 4;
+
+/// The elementwise kernels' shape as WGSL constants `LANES` and `ROWS`.
+pub fn elementwise_constants() -> [(&'static str, u32); 2] {
+    [("LANES", ELEMENTWISE_LANES), ("ROWS", ELEMENTWISE_ROWS)]
+}
 
 /// One recorded kernel launch: pipeline, its bind group and the grid.
 pub struct Dispatch {
@@ -53,15 +64,22 @@ pub fn submit(gpu: &Gpu, dispatches: &[Dispatch], after: impl FnOnce(&mut wgpu::
 }
 
 impl Gpu {
-    /// Compiles a WGSL module once. Bounds checks are left to the driver's
-    /// robust buffer access: every index the kernels form is clamped or
-    /// guarded in the shader itself, and naga's extra checks cost a branch per
-    /// load on llvmpipe.
+    /// Compiles a WGSL module once. In release builds naga's bounds checks
+    /// are left out: every index the kernels form is clamped or guarded in
+    /// the shader itself, and the checks cost a branch per load on
+    /// llvmpipe. Debug builds, and release builds with
+    /// `$PAIRLOC_SHADER_BOUNDS_CHECKS` set (CI runs the kernel tests so
+    /// once), keep them, so that an index the guards miss reads zero there
+    /// and fails the kernel tests instead of reading out of bounds.
     pub fn shader(&self, label: &str, source: &str) -> wgpu::ShaderModule {
         let desc = wgpu::ShaderModuleDescriptor { label: Some(label), source: wgpu::ShaderSource::Wgsl(source.into()) };
+        if self.bounds_checks {
+            return self.device.create_shader_module(desc);
+        }
         // SAFETY: the kernels guard or clamp every storage index they form
         // (see the WGSL), so disabling naga's bounds checks cannot read out
-        // of bounds; loops are bounded by uniform parameters.
+        // of bounds; loops are bounded by uniform parameters. The kernel
+        // tests run with the checks on as well (scripts/test.sh).
         unsafe { self.device.create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked()) }
     }
 

@@ -1,7 +1,14 @@
 //! Max pool and global average pool (`shaders/pool.wgsl`).
 
-use super::{bind_buffers, split_blocks, ActivationShape, Dispatch, Gpu};
+use super::{bind_buffers, split_blocks, ActivationShape, Dispatch, Gpu, ELEMENTWISE_LANES, ELEMENTWISE_ROWS};
 use crate::error::{Error, Result};
+
+/// `pool.wgsl` as compiled, with the host's constants.
+pub fn shader_source() -> String {
+    let [lanes, rows] = super::elementwise_constants();
+    super::wgsl::assemble(&[lanes, rows], &[include_str!("../../shaders/pool.wgsl")])
+}
+
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -46,7 +53,7 @@ pub struct PoolKernels {
 
 impl PoolKernels {
     pub fn new(gpu: &Gpu) -> Self {
-        let module = gpu.shader("pool.wgsl", include_str!("../../shaders/pool.wgsl"));
+        let module = gpu.shader("pool.wgsl", &shader_source());
         PoolKernels {
             max_pool: gpu.pipeline(&module, "max_pool"),
             global_avg_pool: gpu.pipeline(&module, "global_avg_pool"),
@@ -77,8 +84,8 @@ impl PoolKernels {
         };
         let uniform = gpu.uniform("max pool params", &params);
         let bind_group = bind_buffers(gpu, &self.max_pool, &[input, output, &uniform]);
-        let (y, z) = split_blocks((out_shape.pixels() as u32).div_ceil(4));
-        let workgroups = [(shape.c4() as u32).div_ceil(16), y, z];
+        let (y, z) = split_blocks((out_shape.pixels() as u32).div_ceil(ELEMENTWISE_ROWS));
+        let workgroups = [(shape.c4() as u32).div_ceil(ELEMENTWISE_LANES), y, z];
         Ok((Dispatch { pipeline: self.max_pool.clone(), bind_group, workgroups }, out_shape))
     }
 
@@ -104,7 +111,7 @@ impl PoolKernels {
         };
         let uniform = gpu.uniform("avg pool params", &params);
         let bind_group = bind_buffers(gpu, &self.global_avg_pool, &[input, output, &uniform]);
-        let workgroups = [(shape.c4() as u32).div_ceil(16), shape.n as u32, 1];
+        let workgroups = [(shape.c4() as u32).div_ceil(ELEMENTWISE_LANES), shape.n as u32, 1];
         let out_shape = ActivationShape { n: shape.n, h: 1, w: 1, c: shape.c };
         Ok((Dispatch { pipeline: self.global_avg_pool.clone(), bind_group, workgroups }, out_shape))
     }

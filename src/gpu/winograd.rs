@@ -4,8 +4,15 @@
 //! fewer multiply-adds than the direct convolution.
 
 use super::conv::{padded4, ConvGeometry, ConvHost, ConvKernel, ConvLayer, Epilogue};
-use super::{bind_buffers, split_blocks, ActivationShape, Dispatch, Gpu};
+use super::{bind_buffers, split_blocks, ActivationShape, Dispatch, Gpu, ELEMENTWISE_LANES, ELEMENTWISE_ROWS};
 use crate::error::Result;
+
+/// `winograd.wgsl` as compiled, with the host's constants.
+pub fn shader_source() -> String {
+    let [lanes, rows] = super::elementwise_constants();
+    super::wgsl::assemble(&[lanes, rows, ("FLAG_RELU", super::conv::FLAG_RELU), ("FLAG_RESIDUAL", super::conv::FLAG_RESIDUAL)], &[include_str!("../../shaders/winograd.wgsl")])
+}
+
 
 /// Whether a convolution has Winograd F(2x2, 3x3)'s shape.
 pub fn eligible(g: &ConvGeometry) -> bool {
@@ -89,7 +96,7 @@ pub struct WinogradKernels {
 
 impl WinogradKernels {
     pub fn new(gpu: &Gpu) -> Self {
-        let module = gpu.shader("winograd.wgsl", include_str!("../../shaders/winograd.wgsl"));
+        let module = gpu.shader("winograd.wgsl", &shader_source());
         WinogradKernels { input: gpu.pipeline(&module, "input_transform"), output: gpu.pipeline(&module, "output_transform") }
     }
 
@@ -123,8 +130,8 @@ impl WinogradKernels {
             _pad: 0,
         };
         let grid = |c4: usize| {
-            let (y, z) = split_blocks((tile_total as u32).div_ceil(4));
-            [(c4 as u32).div_ceil(16), y, z]
+            let (y, z) = split_blocks((tile_total as u32).div_ceil(ELEMENTWISE_ROWS));
+            [(c4 as u32).div_ceil(ELEMENTWISE_LANES), y, z]
         };
         let in_params = gpu.uniform("winograd input", &params(shape.c4(), 0));
         // Unused bindings 3 and 4 take any buffer.
@@ -136,7 +143,7 @@ impl WinogradKernels {
         let (gemm, _) = conv.dispatch(gpu, &layer.gemm, (v, tile_shape(shape.c)), m, plain)?;
         dispatches.push(gemm);
 
-        let flags = u32::from(epilogue.relu) | if epilogue.residual.is_some() { 2 } else { 0 };
+        let flags = if epilogue.relu { super::conv::FLAG_RELU } else { 0 } | if epilogue.residual.is_some() { super::conv::FLAG_RESIDUAL } else { 0 };
         let out_params = gpu.uniform("winograd output", &params(out_shape.c4(), flags));
         let residual = epilogue.residual.unwrap_or(&layer.bias);
         let out_group = bind_buffers(gpu, &self.output, &[m, output, &out_params, &layer.bias, residual]);

@@ -28,10 +28,8 @@ const FULL_SCORE: f32 = 255.0 * 255.0;
 
 /// The WGSL as the matcher compiles it: the shared constants, then the kernel.
 pub fn shader_source() -> String {
-    format!(
-        "const D4: u32 = {D4}u;\nconst TILE_ROWS: u32 = {TILE_ROWS}u;\nconst WORKGROUP: u32 = {WORKGROUP}u;\n{}",
-        include_str!("../../shaders/match.wgsl")
-    )
+    let constants = [("D4", D4 as u32), ("TILE_ROWS", TILE_ROWS as u32), ("WORKGROUP", WORKGROUP as u32)];
+    crate::gpu::wgsl::assemble(&constants, &[include_str!("../../shaders/match.wgsl")])
 }
 
 /// The two best scores of one descriptor against a set.

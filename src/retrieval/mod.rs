@@ -34,6 +34,11 @@ const MAX_SCAN_INVOCATIONS: usize = 4096;
 const MIN_ROWS_PER_INVOCATION: usize = 16;
 const SCAN_WORKGROUP: usize = 64;
 
+/// `topk.wgsl` as compiled, with the host's `MAX_TOP` and `SCAN_WORKGROUP`.
+pub fn shader_source() -> String {
+    crate::gpu::wgsl::assemble(&[("MAX_TOP", MAX_TOP as u32), ("SCAN_WORKGROUP", SCAN_WORKGROUP as u32)], &[include_str!("../../shaders/topk.wgsl")])
+}
+
 /// How the map's descriptors are stored on the device.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Precision {
@@ -168,7 +173,7 @@ impl MapIndex {
                 labels: init_buffer(&gpu, "map labels", bytemuck::cast_slice(&chunk_labels)),
             });
         }
-        let module = gpu.shader("topk.wgsl", include_str!("../../shaders/topk.wgsl"));
+        let module = gpu.shader("topk.wgsl", &shader_source());
         let half = [("HALF", if precision == Precision::F16 { 1.0 } else { 0.0 })];
         let scan = gpu.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some("scan"),
