@@ -2,38 +2,15 @@
 //! noise gives errors that grow smoothly, outliers are rejected, degenerate
 //! inputs take defined fallbacks, and L1 averaging finds the minimiser.
 
+mod common;
+
+use common::Rng;
 use pairloc::fusion::rotation::l1_average;
 use pairloc::fusion::{fuse, Compat, Fallback, FusionError, FusionOptions, Neighbour};
 use pairloc::geometry::{rotation_angle_deg, Pose, Rot, Vec3};
-use pairloc::rng::SplitMix64;
 
 /// Exact inputs: the pose comes back to this (metres / degrees).
 const EXACT_TOLERANCE: f64 = 1e-9;
-
-struct Rng(SplitMix64);
-
-impl Rng {
-    fn new(seed: u64) -> Self {
-        Rng(SplitMix64(seed))
-    }
-    fn uniform(&mut self) -> f64 {
-        (self.0.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform().max(1e-300), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    }
-    fn vec(&mut self, scale: f64) -> Vec3 {
-        Vec3::new(self.normal(), self.normal(), self.normal()) * scale
-    }
-    fn rotation(&mut self) -> Rot {
-        Rot::from_quaternion(nalgebra::Quaternion::new(self.normal(), self.normal(), self.normal(), self.normal()))
-    }
-    /// A rotation by `deg` degrees (Gaussian per axis) about a random axis.
-    fn perturbation(&mut self, sigma_deg: f64) -> Rot {
-        Rot::from_scaled_axis(self.vec(sigma_deg.to_radians()))
-    }
-}
 
 /// A query and `n` map cameras around it (1-3 m away), exact predictions.
 fn scene(rng: &mut Rng, n: usize) -> (Pose, Vec<Neighbour>) {

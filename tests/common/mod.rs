@@ -75,7 +75,8 @@ pub fn temp_dir(name: &str) -> PathBuf {
     dir
 }
 
-/// Uniform and Gaussian draws from the project's splitmix64 (tests only).
+/// Uniform and Gaussian draws from the project's splitmix64, and the
+/// random vectors and rotations the geometry tests build scenes from.
 pub struct Rng(pub pairloc::rng::SplitMix64);
 
 impl Rng {
@@ -84,14 +85,20 @@ impl Rng {
     }
     /// In [0, 1).
     pub fn uniform(&mut self) -> f64 {
-        (self.0.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.uniform()
     }
-    /// Box-Muller.
     pub fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform().max(1e-300), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        self.0.normal()
     }
     pub fn vec(&mut self, scale: f64) -> pairloc::geometry::Vec3 {
         pairloc::geometry::Vec3::new(self.normal(), self.normal(), self.normal()) * scale
+    }
+    /// Uniform on SO(3) (a normalised Gaussian quaternion).
+    pub fn rotation(&mut self) -> pairloc::geometry::Rot {
+        pairloc::geometry::Rot::from_quaternion(nalgebra::Quaternion::new(self.normal(), self.normal(), self.normal(), self.normal()))
+    }
+    /// A rotation of Gaussian angle (`sigma_deg` per axis) about a random axis.
+    pub fn perturbation(&mut self, sigma_deg: f64) -> pairloc::geometry::Rot {
+        pairloc::geometry::Rot::from_scaled_axis(self.vec(sigma_deg.to_radians()))
     }
 }
