@@ -36,7 +36,7 @@ fn values(len: usize, seed: u64) -> Vec<f32> {
 fn convs(c: &mut Criterion) {
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     let kernel = ConvKernel::new(&gpu);
-    let mut group = c.benchmark_group(format!("conv [{} | {}]", gpu.info.name, gpu.conv_variant.name()));
+    let mut group = c.benchmark_group(format!("conv [{} | {}]", gpu.info.name, gpu.conv_variant.describe(gpu.subgroup_pixels)));
     group.sample_size(20).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
     for (name, ci, co, k, stride, side) in RESNET34_CONVS {
         let geometry = ConvGeometry { in_channels: ci, out_channels: co, kernel: k, stride, pad: k / 2 };
@@ -107,7 +107,7 @@ fn forward(c: &mut Criterion) {
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     let weights = BackboneWeights::from_tensors(&synthetic::resnet_state_dict([3, 4, 6, 3], 7)).unwrap();
     let mut engine = Engine::new(gpu.clone(), &weights).unwrap();
-    let mut group = c.benchmark_group(format!("resnet34 forward 224 [{} | {}]", gpu.info.name, gpu.conv_variant.name()));
+    let mut group = c.benchmark_group(format!("resnet34 forward 224 [{} | {}]", gpu.info.name, gpu.conv_variant.describe(gpu.subgroup_pixels)));
     group.sample_size(10).measurement_time(Duration::from_secs(10)).warm_up_time(Duration::from_secs(1));
     for batch in [1usize, 8] {
         let input = values(batch * 3 * 224 * 224, 4);

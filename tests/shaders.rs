@@ -12,7 +12,9 @@ fn validate(name: &str, source: &str) {
 fn all_shaders_validate() {
     use pairloc::gpu::ConvVariant;
     for variant in [ConvVariant::UniformInput, ConvVariant::Tiled, ConvVariant::Subgroup] {
-        validate(&format!("conv {variant:?}"), &pairloc::gpu::conv::shader_source(variant));
+        for pixels in [8, 24, 40] {
+            validate(&format!("conv {variant:?} {pixels} px"), &pairloc::gpu::conv::shader_source(variant, pixels));
+        }
     }
     validate("pool.wgsl", &pairloc::gpu::pool::shader_source());
     validate("winograd.wgsl", &pairloc::gpu::winograd::shader_source());

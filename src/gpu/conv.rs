@@ -154,9 +154,24 @@ struct ConvParams {
 const UNIFORM_LANES: u32 = 16;
 const UNIFORM_PIXELS: u32 = 4;
 /// Subgroup kernel: the subgroup width it is written for (llvmpipe's 8) and
-/// output pixels per workgroup; 24 measured best (conv_subgroup.wgsl).
+/// output pixels per workgroup; 24 measured best (conv_subgroup.wgsl;
+/// `$PAIRLOC_SUBGROUP_PIXELS` sets another multiple of 8 to measure it).
 pub const SUBGROUP_WIDTH: u32 = 8;
 const SUBGROUP_PIXELS: u32 = 24;
+pub const SUBGROUP_PIXELS_ENV: &str = "PAIRLOC_SUBGROUP_PIXELS";
+
+/// Output pixels per workgroup of the subgroup kernel: `SUBGROUP_PIXELS`,
+/// or `$PAIRLOC_SUBGROUP_PIXELS` where it is a multiple of 8 from 8 to 64.
+pub fn subgroup_pixels() -> Result<u32> {
+    match std::env::var(SUBGROUP_PIXELS_ENV) {
+        Ok(v) if !v.is_empty() => v
+            .parse::<u32>()
+            .ok()
+            .filter(|p| (SUBGROUP_WIDTH..=64).contains(p) && p.is_multiple_of(SUBGROUP_WIDTH))
+            .ok_or_else(|| Error::Invalid(format!("${SUBGROUP_PIXELS_ENV}={v:?}: a multiple of {SUBGROUP_WIDTH} from {SUBGROUP_WIDTH} to 64"))),
+        _ => Ok(SUBGROUP_PIXELS),
+    }
+}
 /// Tiled kernel: pixels x vec4s of output channels per workgroup, and the K
 /// step in vec4s; each invocation accumulates 4 pixels.
 const TILE_PIXELS: u32 = 64;
@@ -176,15 +191,15 @@ pub const FLAG_RELU: u32 = 1;
 pub const FLAG_RESIDUAL: u32 = 2;
 
 /// Every constant the conv WGSL reads from the host.
-fn shader_constants() -> [(&'static str, u32); 10] {
+fn shader_constants(subgroup_pixels: u32) -> [(&'static str, u32); 10] {
     [
         ("FLAG_RELU", FLAG_RELU),
         ("FLAG_RESIDUAL", FLAG_RESIDUAL),
         ("UNIFORM_LANES", UNIFORM_LANES),
         ("UNIFORM_PIXELS", UNIFORM_PIXELS),
         ("SUBGROUP_WIDTH", SUBGROUP_WIDTH),
-        ("SUBGROUP_PIXELS", SUBGROUP_PIXELS),
-        ("SUBGROUP_ROWS", SUBGROUP_PIXELS / SUBGROUP_WIDTH),
+        ("SUBGROUP_PIXELS", subgroup_pixels),
+        ("SUBGROUP_ROWS", subgroup_pixels / SUBGROUP_WIDTH),
         ("TILE_PIXELS", TILE_PIXELS),
         ("TILE_CO4", TILE_CO4),
         ("TILE_KV", TILE_KV),
@@ -193,11 +208,12 @@ fn shader_constants() -> [(&'static str, u32); 10] {
 
 /// The conv WGSL as compiled: `conv.wgsl`, and for the subgroup variant
 /// `conv_subgroup.wgsl` after it, with the host's constants.
-pub fn shader_source(variant: ConvVariant) -> String {
+pub fn shader_source(variant: ConvVariant, subgroup_pixels: u32) -> String {
     let common = include_str!("../../shaders/conv.wgsl");
+    let constants = shader_constants(subgroup_pixels);
     match variant {
-        ConvVariant::Subgroup => assemble(&shader_constants(), &[common, include_str!("../../shaders/conv_subgroup.wgsl")]),
-        _ => assemble(&shader_constants(), &[common]),
+        ConvVariant::Subgroup => assemble(&constants, &[common, include_str!("../../shaders/conv_subgroup.wgsl")]),
+        _ => assemble(&constants, &[common]),
     }
 }
 
@@ -212,19 +228,21 @@ pub struct Epilogue<'a> {
 /// The convolution pipeline for the adapter's variant, built once.
 pub struct ConvKernel {
     variant: ConvVariant,
+    subgroup_pixels: u32,
     pipeline: wgpu::ComputePipeline,
 }
 
 impl ConvKernel {
     pub fn new(gpu: &Gpu) -> Self {
         // Subgroup operations only compile where the adapter has them.
-        let module = gpu.shader("conv", &shader_source(gpu.conv_variant));
+        let subgroup_pixels = gpu.subgroup_pixels;
+        let module = gpu.shader("conv", &shader_source(gpu.conv_variant, subgroup_pixels));
         let entry = match gpu.conv_variant {
             ConvVariant::UniformInput => "conv_uniform_input",
             ConvVariant::Subgroup => "conv_subgroup",
             ConvVariant::Tiled => "conv_tiled",
         };
-        ConvKernel { variant: gpu.conv_variant, pipeline: gpu.pipeline(&module, entry) }
+        ConvKernel { variant: gpu.conv_variant, subgroup_pixels, pipeline: gpu.pipeline(&module, entry) }
     }
 
     /// Records `output = epilogue(conv(input))`; returns the output's shape.
@@ -249,7 +267,7 @@ impl ConvKernel {
             return Err(Error::Invalid("grouped convolutions need the subgroup kernel".into()));
         }
         let pixels = out_shape.pixels() as u32;
-        let blocks_per_group = pixels.div_ceil(SUBGROUP_PIXELS);
+        let blocks_per_group = pixels.div_ceil(self.subgroup_pixels);
         let params = ConvParams {
             batch: shape.n as u32,
             in_h: shape.h as u32,

@@ -30,11 +30,21 @@ pub enum ConvVariant {
 }
 
 impl ConvVariant {
-    pub fn name(&self) -> String {
+    /// The variant with its shape (the subgroup kernel's pixels as given).
+    pub fn describe(&self, subgroup_pixels: u32) -> String {
         match self {
             ConvVariant::UniformInput => "uniform-input (4 px/workgroup, 4 ch/lane)".to_string(),
-            ConvVariant::Subgroup => "subgroup-broadcast (24 px x 32 ch per 8-lane subgroup)".to_string(),
+            ConvVariant::Subgroup => format!("subgroup-broadcast ({subgroup_pixels} px x {} ch per {SUBGROUP_WIDTH}-lane subgroup)", 4 * SUBGROUP_WIDTH),
             ConvVariant::Tiled => "workgroup-tiled (64x64 tile, 4x4 per lane)".to_string(),
+        }
+    }
+
+    /// The variant's short name, as `parse` takes it.
+    pub fn name(&self) -> &'static str {
+        match self {
+            ConvVariant::UniformInput => "uniform-input",
+            ConvVariant::Subgroup => "subgroup",
+            ConvVariant::Tiled => "tiled",
         }
     }
 
@@ -82,6 +92,8 @@ pub struct Gpu {
     pub conv_variant: ConvVariant,
     /// Whether shader modules keep naga's bounds checks (see [`Gpu::shader`]).
     pub bounds_checks: bool,
+    /// Output pixels per workgroup of the subgroup conv kernel.
+    pub subgroup_pixels: u32,
 }
 
 /// Set (to anything but `0`) to keep naga's shader bounds checks in a
@@ -151,7 +163,8 @@ impl Gpu {
             _ => ConvVariant::for_adapter(&info, adapter.features()),
         };
         let bounds_checks = cfg!(debug_assertions) || std::env::var(BOUNDS_CHECKS_ENV).is_ok_and(|v| !v.is_empty() && v != "0");
-        let gpu = Gpu { device, queue, info, limits, conv_variant, bounds_checks };
+        let subgroup_pixels = super::conv::subgroup_pixels()?;
+        let gpu = Gpu { device, queue, info, limits, conv_variant, bounds_checks, subgroup_pixels };
         if !conv_variant.supported(&gpu) {
             return Err(Error::Invalid(format!("conv variant {} is not supported on {}", conv_variant.name(), gpu.info.name)));
         }
@@ -193,7 +206,7 @@ impl Gpu {
             l.max_storage_buffer_binding_size / (1024 * 1024),
             l.max_buffer_size / (1024 * 1024),
             l.max_storage_buffers_per_shader_stage,
-            self.conv_variant.name(),
+            self.conv_variant.describe(self.subgroup_pixels),
             if self.bounds_checks { "on" } else { "off (release build)" },
         )
     }

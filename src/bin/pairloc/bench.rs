@@ -52,7 +52,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let median = ms[ms.len() / 2];
     let gflop = 2.0 * engine.macs_per_image(s, s)? as f64 / 1e9;
     println!("adapter:          {}", engine.gpu().info.name);
-    println!("conv kernel:      {}", engine.gpu().conv_variant.name());
+    println!("conv kernel:      {}", engine.gpu().conv_variant.describe(engine.gpu().subgroup_pixels));
     println!("input:            {n} x 3 x {s} x {s} ({} blocks {:?})", args.weights, weights.block_counts());
     println!("first forward:    {first_ms:.1} ms ({to_first_ms:.1} ms from start, weights and pipelines included)");
     println!("ms per image:     median {median:.2}, min {:.2}, max {:.2} ({} forwards)", ms[0], ms[ms.len() - 1], ms.len());
