@@ -1,17 +1,23 @@
-//! `pairloc bench`: warm-up, then timed forwards of the descriptor network.
+//! `pairloc bench`: warm-up, then timed forwards of the descriptor network;
+//! with `--localize`, timed frames of the whole `Localizer` on a large map.
 
 use crate::DeviceArgs;
 use clap::Args;
+use pairloc::data::map_file::{Map, MapEntry};
+use pairloc::geometry::{Pose, Rot, Vec3};
+use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode, StageTimes};
+use pairloc::nn::model::{load_backbone, Model};
 use pairloc::nn::resnet::Engine;
-use pairloc::nn::model::load_backbone;
-use pairloc::Result;
-use std::time::Instant;
+use pairloc::rng::SplitMix64;
+use pairloc::{Error, Result};
+use std::time::{Duration, Instant};
 
 #[derive(Args)]
 pub struct BenchArgs {
-    /// Backbone weights (safetensors), or `synthetic:resnet34[:SEED]`.
-    #[arg(long, default_value = "synthetic:resnet34")]
-    pub weights: String,
+    /// Weights (safetensors), or `synthetic:resnet34[:SEED]` [default:
+    /// synthetic:resnet34; with --localize, the bundled model].
+    #[arg(long)]
+    pub weights: Option<String>,
     /// Input height and width.
     #[arg(long, default_value_t = 224)]
     pub size: usize,
@@ -24,13 +30,27 @@ pub struct BenchArgs {
     /// Untimed forwards first.
     #[arg(long, default_value_t = 3)]
     pub warmup: usize,
+    /// Time whole frames of the real-time `Localizer` instead (learned
+    /// relative poses; --weights then defaults to the bundled model):
+    /// decode, preprocess, encode, retrieve, head, fuse per frame, p50 and
+    /// p95, on a map of --map-size images, --iters frames.
+    #[arg(long)]
+    pub localize: bool,
+    /// Map images for --localize (random unit descriptors and poses: the
+    /// retrieval and fusion cost is that of a real map of this size).
+    #[arg(long, default_value_t = 10_000)]
+    pub map_size: usize,
     #[command(flatten)]
     pub device: DeviceArgs,
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
+    if args.localize {
+        return localize(args);
+    }
     let start = Instant::now();
-    let weights = load_backbone(&args.weights)?;
+    let spec = args.weights.as_deref().unwrap_or("synthetic:resnet34");
+    let weights = load_backbone(spec)?;
     let gpu = args.device.open()?;
     let mut engine = Engine::new(gpu, &weights)?;
     let (n, s) = (args.batch.max(1), args.size);
@@ -53,10 +73,102 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let gflop = 2.0 * engine.macs_per_image(s, s)? as f64 / 1e9;
     println!("adapter:          {}", engine.gpu().info.name);
     println!("conv kernel:      {}", engine.gpu().conv_variant.describe(engine.gpu().subgroup_pixels));
-    println!("input:            {n} x 3 x {s} x {s} ({} blocks {:?})", args.weights, weights.block_counts());
+    println!("input:            {n} x 3 x {s} x {s} ({spec} blocks {:?})", weights.block_counts());
     println!("first forward:    {first_ms:.1} ms ({to_first_ms:.1} ms from start, weights and pipelines included)");
     println!("ms per image:     median {median:.2}, min {:.2}, max {:.2} ({} forwards)", ms[0], ms[ms.len() - 1], ms.len());
     println!("images/s:         {:.2}", 1e3 / median);
     println!("GFLOP/s:          {:.2} ({gflop:.2} GFLOP per image)", gflop / (median / 1e3));
     Ok(())
+}
+
+/// `--localize`: frames of a rendered room through the whole `Localizer`.
+fn localize(args: &BenchArgs) -> Result<()> {
+    let spec = match &args.weights {
+        Some(w) => w.clone(),
+        None => crate::demo::bundled_model()?,
+    };
+    let model = Model::load(&spec)?;
+    let head = model.require_head(&spec)?;
+    let gpu = args.device.open()?;
+    let map = random_map(&model, args.map_size);
+    let options = LocalizerOptions { relpose: Some(RelPoseMode::Learned), ..LocalizerOptions::default() };
+    let mut localizer = Localizer::new(gpu.clone(), &model.backbone, Some(head), &map, options)?;
+    let frames = rendered_frames(&gpu, args.warmup + args.iters.max(1))?;
+    let mut per_frame: Vec<(Duration, StageTimes)> = Vec::new();
+    for (i, path) in frames.iter().enumerate() {
+        let t = Instant::now();
+        let image = pairloc::nn::preprocess::load(path)?;
+        let decode = t.elapsed();
+        let found = localizer.localize(&image)?;
+        if i >= args.warmup {
+            per_frame.push((decode, found.times));
+        }
+    }
+    let total = |d: &Duration, s: &StageTimes| *d + s.preprocess + s.encode + s.retrieve + s.head + s.features + s.matching + s.ransac + s.fuse;
+    println!("adapter:          {}", gpu.info.name);
+    println!("model:            {spec}");
+    println!("map:              {} images (random descriptors), learned relative poses, top {}", map.entries.len(), LocalizerOptions::default().fusion.neighbours);
+    println!("frames:           {} timed after {} warm-up, {}x{} renders", per_frame.len(), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
+    let rows: [(&str, Box<dyn Fn(&(Duration, StageTimes)) -> Duration>); 7] = [
+        ("decode", Box::new(|f| f.0)),
+        ("preprocess", Box::new(|f| f.1.preprocess)),
+        ("encode", Box::new(|f| f.1.encode)),
+        ("retrieve", Box::new(|f| f.1.retrieve)),
+        ("head", Box::new(|f| f.1.head)),
+        ("fuse", Box::new(|f| f.1.fuse)),
+        ("frame", Box::new(|f| total(&f.0, &f.1))),
+    ];
+    for (name, stage) in &rows {
+        let (p50, p95) = percentiles(per_frame.iter().map(stage).collect());
+        println!("{name:<17} p50 {p50:8.2} ms   p95 {p95:8.2} ms");
+    }
+    let (p50, _) = percentiles(per_frame.iter().map(|f| total(&f.0, &f.1)).collect());
+    println!("frames/s:         {:.2} (1 / p50)", 1e3 / p50);
+    Ok(())
+}
+
+/// Size of the rendered frames `--localize` decodes (640x480, a phone
+/// camera's preview size).
+const FRAME_SIZE: (u32, u32) = (640, 480);
+
+/// `n` frames of a rendered room (PNG files, decoded per frame as a
+/// camera's would be), in a temporary folder.
+fn rendered_frames(gpu: &pairloc::gpu::Gpu, n: usize) -> Result<Vec<std::path::PathBuf>> {
+    let dir = std::env::temp_dir().join(format!("pairloc-bench-frames-{}", std::process::id()));
+    let options = pairloc::synth::SynthOptions { rooms: 1, frames: n.max(2), width: FRAME_SIZE.0, height: FRAME_SIZE.1, train_sequences: 1, test_sequences: 1, ..Default::default() };
+    pairloc::synth::generate(gpu, &dir, &options, |_, _| {})?;
+    let mut frames: Vec<_> = pairloc::data::seven_scenes::read(&dir, pairloc::data::seven_scenes::Split::Train)?
+        .into_iter()
+        .chain(pairloc::data::seven_scenes::read(&dir, pairloc::data::seven_scenes::Split::Test)?)
+        .map(|i| i.path)
+        .collect();
+    frames.truncate(n);
+    if frames.len() < n {
+        return Err(Error::Invalid(format!("rendered {} frames, {n} needed", frames.len())));
+    }
+    Ok(frames)
+}
+
+/// A map of `n` images with random unit descriptors and poses in a 20 m
+/// cube, made for `model`.
+fn random_map(model: &Model, n: usize) -> Map {
+    let mut rng = SplitMix64(5);
+    let d = model.backbone.descriptor_len();
+    let mut map = Map::new(d, &model.fingerprint, model.preprocess_or(None, None));
+    for i in 0..n {
+        let mut descriptor: Vec<f32> = (0..d).map(|_| rng.normal() as f32).collect();
+        let norm = descriptor.iter().map(|v| v * v).sum::<f32>().sqrt();
+        descriptor.iter_mut().for_each(|v| *v /= norm);
+        let mut u = || rng.uniform() * 2.0 - 1.0;
+        let pose = Pose::new(Rot::from_euler_angles(u() * 3.1, u() * 3.1, u() * 3.1), Vec3::new(u(), u(), u()) * 10.0);
+        map.entries.push(MapEntry { path: format!("random/{i:06}.png").into(), scene: "random".into(), pose, descriptor });
+    }
+    map
+}
+
+/// (p50, p95) in milliseconds, nearest rank.
+fn percentiles(mut v: Vec<Duration>) -> (f64, f64) {
+    v.sort();
+    let at = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1].as_secs_f64() * 1e3;
+    (at(0.50), at(0.95))
 }

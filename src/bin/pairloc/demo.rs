@@ -77,12 +77,19 @@ fn demo_capture() -> SynthOptions {
 fn weights_of(args: &DemoArgs) -> Result<String> {
     match &args.weights {
         Some(w) => Ok(w.clone()),
-        None if Path::new(BUNDLED_MODEL).is_file() => Ok(BUNDLED_MODEL.to_string()),
-        None => Err(Error::Invalid(format!(
-            "no bundled model in this build ({BUNDLED_MODEL}); pass --weights: a model from weights-tools/train.py, \
-             or synthetic:resnet18 to see the pipeline run (its poses are meaningless)"
-        ))),
+        None => bundled_model(),
     }
+}
+
+/// The bundled model's path, or an error saying what to pass instead.
+pub fn bundled_model() -> Result<String> {
+    if Path::new(BUNDLED_MODEL).is_file() {
+        return Ok(BUNDLED_MODEL.to_string());
+    }
+    Err(Error::Invalid(format!(
+        "no bundled model in this build ({BUNDLED_MODEL}); pass --weights: a model from weights-tools/train.py, \
+         or synthetic:resnet18 to see the pipeline run (its poses are meaningless)"
+    )))
 }
 
 pub fn run(args: &DemoArgs) -> Result<()> {
