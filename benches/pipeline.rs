@@ -81,21 +81,27 @@ fn fusion(c: &mut Criterion) {
 
 /// Per-frame latency of the real-time API on a 224 x 224 crop of a photo
 /// against a map of 1000 images, with the split by stage printed.
+/// Map images in the real-time benchmark (random unit descriptors and
+/// poses: retrieval and fusion cost what a real map of this size costs).
+const LOCALIZER_MAP_IMAGES: usize = 10_000;
+
 fn localizer(c: &mut Criterion) {
     use pairloc::data::map_file::{Map, MapEntry};
-    use pairloc::localizer::{Localizer, LocalizerOptions, StageTimes};
+    use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode, StageTimes};
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
-    let pairloc::nn::model::Model { backbone, head, .. } = pairloc::nn::model::Model::load("synthetic:resnet34").unwrap();
-    let mut map = Map::new(512, "bench", Default::default());
+    // The bundled model, as an app would ship it.
+    let model = pairloc::nn::model::Model::load(concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors")).unwrap();
+    let mut map = Map::new(512, &model.fingerprint, model.preprocess_or(None, None));
     let mut rng = SplitMix64(9);
-    for i in 0..1000 {
+    for i in 0..LOCALIZER_MAP_IMAGES {
         let mut f = || rng.next_signed_unit() as f64;
         let pose = Pose::new(Rot::from_euler_angles(f(), f(), f()), Vec3::new(f(), f(), f()) * 5.0);
-        map.entries.push(MapEntry { path: format!("{i}.png").into(), scene: "s".into(), pose, descriptor: random(512, i) });
+        map.entries.push(MapEntry { path: format!("{i}.png").into(), scene: "s".into(), pose, descriptor: random(512, i as u64) });
     }
-    let mut loc = Localizer::new(gpu.clone(), &backbone, head.as_ref(), &map, LocalizerOptions::default()).unwrap();
+    let options = LocalizerOptions { relpose: Some(RelPoseMode::Learned), ..LocalizerOptions::default() };
+    let mut loc = Localizer::new(gpu.clone(), &model.backbone, model.head.as_ref(), &map, options).unwrap();
     let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/images/coffee.png")).unwrap();
-    let mut group = c.benchmark_group(format!("localizer per frame [{}]", gpu.info.name));
+    let mut group = c.benchmark_group(format!("localizer per frame, bundled model, {LOCALIZER_MAP_IMAGES}-image map [{}]", gpu.info.name));
     group.sample_size(10).measurement_time(Duration::from_secs(10));
     let mut totals = StageTimes::default();
     let (mut decode, mut frames) = (Duration::ZERO, 0u32);
