@@ -27,9 +27,8 @@ fn retrieval(c: &mut Criterion) {
     let mut group = c.benchmark_group(format!("retrieval top-5, 512-d [{}]", gpu.info.name));
     group.sample_size(10).measurement_time(Duration::from_secs(5)).warm_up_time(Duration::from_millis(500));
     for (rows, precision) in [(10_000, Precision::F32), (100_000, Precision::F32), (100_000, Precision::F16), (1_000_000, Precision::F16)] {
-        // Generate in slices so that 1M rows never need 2 GB on the host twice.
         let map = random(rows * 512, 1);
-        let index = match MapIndex::new(gpu.clone(), &map, 512, None, precision) {
+        let mut index = match MapIndex::new(gpu.clone(), &map, 512, None, precision) {
             Ok(i) => i,
             Err(e) => {
                 eprintln!("skipping {rows} rows {precision:?} (device heap {} MiB): {e}", heap >> 20);
@@ -37,14 +36,45 @@ fn retrieval(c: &mut Criterion) {
             }
         };
         drop(map);
-        let q = random(512, 2);
+        let qs: Vec<Vec<f32>> = (0..8).map(|i| random(512, 2 + i)).collect();
         for batch in [1usize, 8] {
-            let queries: Vec<Query> = (0..batch).map(|_| Query { descriptor: &q, exclude: &[], scene: None }).collect();
-            // Throughput in bytes of map read: GB/s; queries/s = that / bytes per query.
-            group.throughput(Throughput::Bytes(index.bytes_per_query() * batch as u64));
-            group.bench_function(format!("M={rows} {precision:?} batch {batch} (map bytes)"), |b| b.iter(|| index.search(&queries, 5).unwrap()));
+            let queries: Vec<Query> = qs[..batch].iter().map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
+            // Throughput in bytes of map read per query: GB/s; queries/s =
+            // that / bytes per query. Batch 8 with each pass 1.
+            for batched in if batch > 1 { vec![false, true] } else { vec![false] } {
+                index.use_batched_scan(batched);
+                let kernel = format!("{:?}", index.scan_kernel(batch)).to_lowercase();
+                group.throughput(Throughput::Bytes(index.bytes_per_query() * batch as u64));
+                group.bench_function(format!("M={rows} {precision:?} batch {batch} {kernel} (map bytes per query)"), |b| b.iter(|| index.search(&queries, 5).unwrap()));
+            }
         }
     }
+    group.finish();
+    copy_bandwidth(c, &gpu);
+}
+
+/// The adapter's memory bandwidth as a copy kernel measures it (bytes read
+/// plus written), the yardstick for the retrieval scan's map reads.
+fn copy_bandwidth(c: &mut Criterion, gpu: &Arc<Gpu>) {
+    const COPY_WORKGROUP: u32 = 64;
+    let bytes = gpu.limits.max_storage_buffer_binding_size.min(128 << 20) as u64;
+    let source = pairloc::gpu::wgsl::assemble(&[("COPY_WORKGROUP", COPY_WORKGROUP)], &[include_str!("../shaders/copy.wgsl")]);
+    let module = gpu.shader("copy.wgsl", &source);
+    let pipeline = gpu.pipeline(&module, "copy");
+    let src = gpu.storage_init("copy src", &random((bytes / 4) as usize, 4)).unwrap();
+    let dst = gpu.storage("copy dst", bytes).unwrap();
+    let bind_group = pairloc::gpu::bind_buffers(gpu, &pipeline, &[&src, &dst]);
+    let (y, z) = pairloc::gpu::split_blocks(((bytes / 16) as u32).div_ceil(COPY_WORKGROUP));
+    let dispatch = pairloc::gpu::Dispatch { pipeline, bind_group, workgroups: [y, z, 1] };
+    let mut group = c.benchmark_group(format!("copy kernel [{}]", gpu.info.name));
+    group.sample_size(10).measurement_time(Duration::from_secs(3));
+    group.throughput(Throughput::Bytes(2 * bytes));
+    group.bench_function(format!("{} MiB read + written (bytes)", bytes >> 20), |b| {
+        b.iter(|| {
+            pairloc::gpu::submit(gpu, std::slice::from_ref(&dispatch), |_| {});
+            gpu.wait().unwrap();
+        })
+    });
     group.finish();
 }
 

@@ -5,6 +5,8 @@
 // scores the rows [g * rows_per_invocation, ...) of the chunk and keeps its
 // own top N (private, sorted); it writes them as candidates. Pass 2
 // (`merge`): one workgroup per query reduces all candidates to the top N.
+// `scan_batched` (topk_subgroup.wgsl) is pass 1 for batches on adapters with
+// subgroups: one map read serves several queries.
 // Order: higher score first, ties to the lower map index; NaN scores never
 // enter. Rows whose scene label differs from the query's (when it has one)
 // and the query's excluded indices are skipped.
@@ -20,7 +22,7 @@ struct ScanParams {
     rows_per_invocation: u32,
     invocations: u32,        // per query, over all chunks
     first_invocation: u32,   // this chunk's first invocation slot
-    _pad: u32,
+    queries: u32,            // in the batch
 }
 
 struct QueryInfo {

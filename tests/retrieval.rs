@@ -5,7 +5,7 @@ mod common;
 
 use common::*;
 use pairloc::rng::SplitMix64;
-use pairloc::retrieval::{Hit, MapIndex, Precision, Query};
+use pairloc::retrieval::{ScanKernel, Hit, MapIndex, Precision, Query};
 
 /// Scores are f32 sums of up to 512 products against f64.
 const SCORE_MAX_REL: f32 = 1e-5;
@@ -38,18 +38,40 @@ fn assert_hits(hits: &[Hit], expected: &[(usize, f64)], what: &str) {
     }
 }
 
+/// Both pass-1 kernels in turn: the plain scan, then the batched one (a
+/// named skip where the adapter lacks 8-wide subgroups, a failure where
+/// `PAIRLOC_REQUIRE_ALL_VARIANTS` is set, as scripts/test.sh sets it).
+fn for_each_scan(index: &mut MapIndex, mut check: impl FnMut(&MapIndex, ScanKernel)) {
+    index.use_batched_scan(false);
+    assert_eq!(index.scan_kernel(8), ScanKernel::Plain);
+    check(index, ScanKernel::Plain);
+    index.use_batched_scan(true);
+    if index.scan_kernel(8) == ScanKernel::Batched {
+        check(index, ScanKernel::Batched);
+    } else if std::env::var_os("PAIRLOC_REQUIRE_ALL_VARIANTS").is_some() {
+        panic!("PAIRLOC_REQUIRE_ALL_VARIANTS is set and the adapter cannot run the batched scan");
+    } else {
+        eprintln!("SKIPPED: the batched retrieval scan (no 8-wide subgroups)");
+    }
+}
+
 #[test]
 fn top_n_matches_reference_on_odd_sizes_and_split_maps() {
     let gpu = gpu();
     for (rows, dim, chunk_rows, n) in [(1007, 512, usize::MAX, 5), (2500, 37, 700, 7), (3, 8, 1, 5), (20000, 64, 6000, 32)] {
         let map = random(rows * dim, rows as u64);
-        let index = MapIndex::with_chunk_rows(gpu.clone(), &map, dim, None, Precision::F32, chunk_rows).unwrap();
+        let mut index = MapIndex::with_chunk_rows(gpu.clone(), &map, dim, None, Precision::F32, chunk_rows).unwrap();
         assert_eq!(index.chunk_count(), rows.div_ceil(chunk_rows.min(rows)));
-        let qs: Vec<Vec<f32>> = (0..3).map(|i| random(dim, 100 + i)).collect();
-        let queries: Vec<Query> = qs.iter().map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
-        let results = index.search(&queries, n).unwrap();
-        for (q, hits) in qs.iter().zip(&results) {
-            assert_hits(hits, &reference(&map, dim, q, n, |_| true), &format!("{rows}x{dim} chunks of {chunk_rows}"));
+        // 3 queries, and 11: one subgroup of 8 full, one with 5 idle lanes.
+        for count in [3, 11] {
+            let qs: Vec<Vec<f32>> = (0..count).map(|i| random(dim, 100 + i)).collect();
+            let queries: Vec<Query> = qs.iter().map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
+            for_each_scan(&mut index, |index, kernel| {
+                let results = index.search(&queries, n).unwrap();
+                for (q, hits) in qs.iter().zip(&results) {
+                    assert_hits(hits, &reference(&map, dim, q, n, |_| true), &format!("{kernel:?} {rows}x{dim} chunks of {chunk_rows}"));
+                }
+            });
         }
     }
 }
@@ -64,10 +86,14 @@ fn ties_go_to_the_lower_index() {
     for r in [40, 11, 3, 10] {
         map[r * dim..(r + 1) * dim].copy_from_slice(&best);
     }
-    let index = MapIndex::with_chunk_rows(gpu, &map, dim, None, Precision::F32, 17).unwrap();
-    let hits = index.search(&[Query { descriptor: &best, exclude: &[], scene: None }], 4).unwrap();
-    let got: Vec<u32> = hits[0].iter().map(|h| h.index).collect();
-    assert_eq!(got, vec![3, 10, 11, 40]);
+    let mut index = MapIndex::with_chunk_rows(gpu, &map, dim, None, Precision::F32, 17).unwrap();
+    let query = Query { descriptor: &best, exclude: &[], scene: None };
+    for_each_scan(&mut index, |index, kernel| {
+        for hits in index.search(&[query, query], 4).unwrap() {
+            let got: Vec<u32> = hits.iter().map(|h| h.index).collect();
+            assert_eq!(got, vec![3, 10, 11, 40], "{kernel:?}");
+        }
+    });
 }
 
 #[test]
@@ -76,7 +102,7 @@ fn exclusions_and_scene_labels_are_respected() {
     let (rows, dim) = (500, 32);
     let map = random(rows * dim, 9);
     let labels: Vec<u32> = (0..rows as u32).map(|i| i % 3).collect();
-    let index = MapIndex::with_chunk_rows(gpu, &map, dim, Some(&labels), Precision::F32, 128).unwrap();
+    let mut index = MapIndex::with_chunk_rows(gpu, &map, dim, Some(&labels), Precision::F32, 128).unwrap();
     // The query is map row 77 itself: excluded, it must not come back.
     let q = map[77 * dim..78 * dim].to_vec();
     let exclude = [77u32, 5];
@@ -85,11 +111,13 @@ fn exclusions_and_scene_labels_are_respected() {
         Query { descriptor: &q, exclude: &exclude, scene: Some(2) },
         Query { descriptor: &q, exclude: &[], scene: Some(2) },
     ];
-    let results = index.search(&queries, 6).unwrap();
-    assert_hits(&results[0], &reference(&map, dim, &q, 6, |i| i != 77 && i != 5), "excluded");
-    assert_hits(&results[1], &reference(&map, dim, &q, 6, |i| i != 77 && i != 5 && i % 3 == 2), "excluded, scene 2");
-    assert_hits(&results[2], &reference(&map, dim, &q, 6, |i| i % 3 == 2), "scene 2");
-    assert_eq!(results[2][0].index, 77, "row 77 is in scene 2 and is its own best match");
+    for_each_scan(&mut index, |index, _| {
+        let results = index.search(&queries, 6).unwrap();
+        assert_hits(&results[0], &reference(&map, dim, &q, 6, |i| i != 77 && i != 5), "excluded");
+        assert_hits(&results[1], &reference(&map, dim, &q, 6, |i| i != 77 && i != 5 && i % 3 == 2), "excluded, scene 2");
+        assert_hits(&results[2], &reference(&map, dim, &q, 6, |i| i % 3 == 2), "scene 2");
+        assert_eq!(results[2][0].index, 77, "row 77 is in scene 2 and is its own best match");
+    });
 }
 
 #[test]
@@ -110,10 +138,14 @@ fn f16_map_ranks_as_the_rounded_values_do() {
     let (rows, dim) = (3000, 512);
     let map = random(rows * dim, 21);
     let rounded: Vec<f32> = map.iter().map(|v| half::f16::from_f32(*v).to_f32()).collect();
-    let index = MapIndex::with_chunk_rows(gpu, &map, dim, None, Precision::F16, 1100).unwrap();
-    let q = random(dim, 22);
-    let hits = index.search(&[Query { descriptor: &q, exclude: &[], scene: None }], 10).unwrap();
-    assert_hits(&hits[0], &reference(&rounded, dim, &q, 10, |_| true), "f16");
+    let mut index = MapIndex::with_chunk_rows(gpu, &map, dim, None, Precision::F16, 1100).unwrap();
+    let qs: Vec<Vec<f32>> = (0..9).map(|i| random(dim, 22 + i)).collect();
+    let queries: Vec<Query> = qs.iter().map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
+    for_each_scan(&mut index, |index, kernel| {
+        for (q, hits) in qs.iter().zip(index.search(&queries, 10).unwrap()) {
+            assert_hits(&hits, &reference(&rounded, dim, q, 10, |_| true), &format!("f16 {kernel:?}"));
+        }
+    });
 }
 
 #[test]
@@ -132,13 +164,15 @@ fn large_query_batches_are_split_and_keep_their_order() {
     let gpu = gpu();
     let (rows, dim) = (40_000, 8);
     let map = random(rows * dim, 31);
-    let index = MapIndex::new(gpu, &map, dim, None, Precision::F32).unwrap();
+    let mut index = MapIndex::new(gpu, &map, dim, None, Precision::F32).unwrap();
     // 300 queries x 2500 invocations x 32 x 8 bytes is far over one 128 MiB binding.
     let qs: Vec<Vec<f32>> = (0..300).map(|i| map[(i * 97) * dim..(i * 97 + 1) * dim].to_vec()).collect();
     let queries: Vec<Query> = qs.iter().map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
-    let results = index.search(&queries, 32).unwrap();
-    assert_eq!(results.len(), 300);
-    for (i, (q, hits)) in qs.iter().zip(&results).enumerate().step_by(37) {
-        assert_hits(hits, &reference(&map, dim, q, 32, |_| true), &format!("query {i}"));
-    }
+    for_each_scan(&mut index, |index, kernel| {
+        let results = index.search(&queries, 32).unwrap();
+        assert_eq!(results.len(), 300);
+        for (i, (q, hits)) in qs.iter().zip(&results).enumerate().step_by(37) {
+            assert_hits(hits, &reference(&map, dim, q, 32, |_| true), &format!("{kernel:?} query {i}"));
+        }
+    });
 }

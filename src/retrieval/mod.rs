@@ -34,9 +34,56 @@ const MAX_SCAN_INVOCATIONS: usize = 4096;
 const MIN_ROWS_PER_INVOCATION: usize = 16;
 const SCAN_WORKGROUP: usize = 64;
 
-/// `topk.wgsl` as compiled, with the host's `MAX_TOP` and `SCAN_WORKGROUP`.
-pub fn shader_source() -> String {
-    crate::gpu::wgsl::assemble(&[("MAX_TOP", MAX_TOP as u32), ("SCAN_WORKGROUP", SCAN_WORKGROUP as u32)], &[include_str!("../../shaders/topk.wgsl")])
+/// Queries one subgroup of the batched scan scores at once (its width).
+const BATCH_QUERIES: usize = crate::gpu::conv::SUBGROUP_WIDTH as usize;
+
+/// Which pass 1 scores the map.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScanKernel {
+    /// One query per workgroup, rows over its invocations: any adapter.
+    Plain,
+    /// `BATCH_QUERIES` queries per subgroup sharing each map read
+    /// (topk_subgroup.wgsl): adapters with 8-wide subgroups, batches of two
+    /// queries or more.
+    Batched,
+}
+
+/// `topk.wgsl` as compiled, with the host's constants; with `batched`,
+/// `topk_subgroup.wgsl` after it.
+pub fn shader_source(batched: bool) -> String {
+    let constants = [("MAX_TOP", MAX_TOP as u32), ("SCAN_WORKGROUP", SCAN_WORKGROUP as u32), ("SUBGROUP_WIDTH", BATCH_QUERIES as u32)];
+    let plain = include_str!("../../shaders/topk.wgsl");
+    if batched {
+        crate::gpu::wgsl::assemble(&constants, &[plain, include_str!("../../shaders/topk_subgroup.wgsl")])
+    } else {
+        crate::gpu::wgsl::assemble(&constants, &[plain])
+    }
+}
+
+/// The scan, batched scan (where `batched`) and merge pipelines for maps
+/// stored in `precision`.
+fn pipelines(gpu: &Gpu, precision: Precision, batched: bool) -> (wgpu::ComputePipeline, Option<wgpu::ComputePipeline>, wgpu::ComputePipeline) {
+    let module = gpu.shader("topk.wgsl", &shader_source(batched));
+    let half = [("HALF", if precision == Precision::F16 { 1.0 } else { 0.0 })];
+    let scan_pipeline = |entry: &str| {
+        gpu.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(entry),
+            layout: None,
+            module: &module,
+            entry_point: Some(entry),
+            compilation_options: wgpu::PipelineCompilationOptions { constants: &half, ..Default::default() },
+            cache: None,
+        })
+    };
+    (scan_pipeline("scan"), batched.then(|| scan_pipeline("scan_batched")), gpu.pipeline(&module, "merge"))
+}
+
+/// Whether the adapter runs the batched scan: subgroups exactly
+/// `BATCH_QUERIES` wide, as the kernel is written for.
+fn batched_scan_supported(gpu: &Gpu) -> bool {
+    gpu.device.features().contains(wgpu::Features::SUBGROUP)
+        && gpu.info.subgroup_min_size as usize == BATCH_QUERIES
+        && gpu.info.subgroup_max_size as usize == BATCH_QUERIES
 }
 
 /// How the map's descriptors are stored on the device.
@@ -80,7 +127,7 @@ struct ScanParams {
     rows_per_invocation: u32,
     invocations: u32,
     first_invocation: u32,
-    _pad: u32,
+    queries: u32,
 }
 
 #[repr(C)]
@@ -109,6 +156,8 @@ pub struct MapIndex {
     rows: usize,
     chunks: Vec<Chunk>,
     scan: wgpu::ComputePipeline,
+    /// The batched scan, where the adapter runs it and it is not turned off.
+    scan_batched: Option<wgpu::ComputePipeline>,
     merge: wgpu::ComputePipeline,
 }
 
@@ -173,18 +222,8 @@ impl MapIndex {
                 labels: init_buffer(&gpu, "map labels", bytemuck::cast_slice(&chunk_labels)),
             });
         }
-        let module = gpu.shader("topk.wgsl", &shader_source());
-        let half = [("HALF", if precision == Precision::F16 { 1.0 } else { 0.0 })];
-        let scan = gpu.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("scan"),
-            layout: None,
-            module: &module,
-            entry_point: Some("scan"),
-            compilation_options: wgpu::PipelineCompilationOptions { constants: &half, ..Default::default() },
-            cache: None,
-        });
-        let merge = gpu.pipeline(&module, "merge");
-        Ok(MapIndex { gpu, dim, d4, precision, rows, chunks, scan, merge })
+        let (scan, scan_batched, merge) = pipelines(&gpu, precision, batched_scan_supported(&gpu));
+        Ok(MapIndex { gpu, dim, d4, precision, rows, chunks, scan, scan_batched, merge })
     }
 
     pub fn len(&self) -> usize {
@@ -201,6 +240,19 @@ impl MapIndex {
 
     pub fn precision(&self) -> Precision {
         self.precision
+    }
+
+    /// The pass 1 a batch of `queries` takes: batched for two queries or
+    /// more where the adapter runs it.
+    pub fn scan_kernel(&self, queries: usize) -> ScanKernel {
+        if queries >= 2 && self.scan_batched.is_some() { ScanKernel::Batched } else { ScanKernel::Plain }
+    }
+
+    /// Turns the batched scan off (`false`) or back on where the adapter
+    /// runs it; benchmarks and tests compare the two.
+    pub fn use_batched_scan(&mut self, on: bool) {
+        let (scan, batched, merge) = pipelines(&self.gpu, self.precision, on && batched_scan_supported(&self.gpu));
+        (self.scan, self.scan_batched, self.merge) = (scan, batched, merge);
     }
 
     /// Number of device buffers the map is split into.
@@ -221,7 +273,8 @@ impl MapIndex {
         }
         // As many queries per submission as the candidates' binding and the
         // grid allow; larger batches go in several.
-        let invocations: usize = self.chunks.iter().map(|c| scan_shape(c.rows).0).sum();
+        let batched = self.scan_kernel(queries.len()) == ScanKernel::Batched;
+        let invocations: usize = self.chunks.iter().map(|c| scan_shape(c.rows, batched).0).sum();
         let limit = self.gpu.limits.max_storage_buffer_binding_size.min(self.gpu.limits.max_buffer_size) as usize;
         let per_submission =
             (limit / (invocations * top_n * 8)).clamp(1, crate::gpu::MAX_WORKGROUPS_PER_DIM as usize);
@@ -240,7 +293,9 @@ impl MapIndex {
         let excluded_buf = init_buffer(gpu, "excluded", bytemuck::cast_slice(&excluded));
 
         // Invocation slots per query: each chunk gets its own range.
-        let plans: Vec<(usize, usize)> = self.chunks.iter().map(|c| scan_shape(c.rows)).collect();
+        let kernel = self.scan_kernel(queries.len());
+        let batched = kernel == ScanKernel::Batched;
+        let plans: Vec<(usize, usize)> = self.chunks.iter().map(|c| scan_shape(c.rows, batched)).collect();
         let invocations: usize = plans.iter().map(|p| p.0).sum();
         let candidate_bytes = (queries.len() * invocations * top_n * 8) as u64;
         let candidates = gpu.storage("candidates", candidate_bytes)?;
@@ -255,16 +310,19 @@ impl MapIndex {
                 rows_per_invocation: rows_per_invocation as u32,
                 invocations: invocations as u32,
                 first_invocation: first_invocation as u32,
-                _pad: 0,
+                queries: queries.len() as u32,
             };
             let uniform = gpu.uniform("scan params", &params);
+            let (pipeline, workgroups) = match (&self.scan_batched, batched) {
+                (Some(p), true) => (p, [count as u32, queries.len().div_ceil(BATCH_QUERIES) as u32, 1]),
+                _ => (&self.scan, [count.div_ceil(SCAN_WORKGROUP) as u32, queries.len() as u32, 1]),
+            };
             let bind_group = crate::gpu::bind_buffers(
                 gpu,
-                &self.scan,
+                pipeline,
                 &[&query_buf, &info_buf, &excluded_buf, &chunk.labels, &candidates, &uniform, &chunk.descriptors, &chunk.descriptors],
             );
-            let workgroups = [count.div_ceil(SCAN_WORKGROUP) as u32, queries.len() as u32, 1];
-            dispatches.push(Dispatch { pipeline: self.scan.clone(), bind_group, workgroups });
+            dispatches.push(Dispatch { pipeline: pipeline.clone(), bind_group, workgroups });
             first_invocation += count;
         }
         let out_len = queries.len() * top_n;
@@ -312,9 +370,14 @@ impl MapIndex {
     }
 }
 
-/// (invocations, rows per invocation) for a chunk of `rows`.
-fn scan_shape(rows: usize) -> (usize, usize) {
-    let per = rows.div_ceil(MAX_SCAN_INVOCATIONS).max(MIN_ROWS_PER_INVOCATION);
+/// (invocation slots, rows per slot) for a chunk of `rows`: one slot per
+/// invocation of the plain scan, per subgroup of the batched one (whose
+/// slots hold whole blocks of `BATCH_QUERIES` rows).
+fn scan_shape(rows: usize, batched: bool) -> (usize, usize) {
+    let mut per = rows.div_ceil(MAX_SCAN_INVOCATIONS).max(MIN_ROWS_PER_INVOCATION);
+    if batched {
+        per = per.next_multiple_of(BATCH_QUERIES);
+    }
     (rows.div_ceil(per), per)
 }
 
