@@ -40,9 +40,9 @@ fn retrieval(c: &mut Criterion) {
         for batch in [1usize, 8] {
             let queries: Vec<Query> = qs[..batch].iter().map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
             // Throughput in bytes of map read per query: GB/s; queries/s =
-            // that / bytes per query. Batch 8 with each pass 1.
-            for batched in if batch > 1 { vec![false, true] } else { vec![false] } {
-                index.use_batched_scan(batched);
+            // that / bytes per query. The plain pass 1 beside the subgroup one.
+            for subgroups in [false, true] {
+                index.use_subgroup_scans(subgroups);
                 let kernel = format!("{:?}", index.scan_kernel(batch)).to_lowercase();
                 group.throughput(Throughput::Bytes(index.bytes_per_query() * batch as u64));
                 group.bench_function(format!("M={rows} {precision:?} batch {batch} {kernel} (map bytes per query)"), |b| b.iter(|| index.search(&queries, 5).unwrap()));

@@ -52,3 +52,44 @@ fn consider(acc: vec4<f32>, row: u32, end: u32, info: QueryInfo) {
         offer(score, sp.first_row + row, sp.top_n);
     }
 }
+
+// Pass 1 for a single query: a subgroup splits each row's D4 vec4s over its
+// lanes (lane l takes vec4s l, l + SUBGROUP_WIDTH, ...), each lane holding
+// its share of the query in registers (D4_PER_LANE vec4s, loaded once), and
+// subgroupAdd joins the partial dot products. Every map read is a distinct,
+// contiguous vec4, where the plain scan gathers the query again for every
+// row. All lanes hold the same score, so all keep the same top N; lane 0
+// writes it. D4_PER_LANE is ceil(d4 / SUBGROUP_WIDTH) for the map's width.
+@compute @workgroup_size(SUBGROUP_WIDTH, 1, 1)
+fn scan_split(@builtin(workgroup_id) wg: vec3<u32>, @builtin(subgroup_invocation_id) lane: u32) {
+    let slot = wg.x;
+    let q = wg.y;
+    let start = slot * sp.rows_per_invocation;
+    if (start >= sp.rows) {
+        return; // a whole workgroup past the chunk
+    }
+    let end = min(start + sp.rows_per_invocation, sp.rows);
+    let info = query_info[q];
+    // The lane's share of the query; zero past d4, so that the clamped map
+    // reads there add nothing.
+    //#unroll k D4_PER_LANE
+    let j{k} = {k}u * SUBGROUP_WIDTH + lane;
+    let x{k} = select(vec4<f32>(0.0), queries[q * sp.d4 + min(j{k}, sp.d4 - 1u)], j{k} < sp.d4);
+    let m{k} = min(j{k}, sp.d4 - 1u);
+    //#end
+    clear_top();
+    for (var row = start; row < end; row++) {
+        var acc = vec4<f32>(0.0);
+        let base = row * sp.d4;
+        //#unroll k D4_PER_LANE
+        acc += map_vec4(base + m{k}) * x{k};
+        //#end
+        let score = subgroupAdd(acc.x + acc.y + acc.z + acc.w);
+        if (better(score, sp.first_row + row, top_score[sp.top_n - 1u], top_index[sp.top_n - 1u]) && eligible(info, row)) {
+            offer(score, sp.first_row + row, sp.top_n);
+        }
+    }
+    if (lane == 0u) {
+        write_candidates(q, sp.first_invocation + slot);
+    }
+}

@@ -38,20 +38,22 @@ fn assert_hits(hits: &[Hit], expected: &[(usize, f64)], what: &str) {
     }
 }
 
-/// Both pass-1 kernels in turn: the plain scan, then the batched one (a
-/// named skip where the adapter lacks 8-wide subgroups, a failure where
-/// `PAIRLOC_REQUIRE_ALL_VARIANTS` is set, as scripts/test.sh sets it).
-fn for_each_scan(index: &mut MapIndex, mut check: impl FnMut(&MapIndex, ScanKernel)) {
-    index.use_batched_scan(false);
-    assert_eq!(index.scan_kernel(8), ScanKernel::Plain);
-    check(index, ScanKernel::Plain);
-    index.use_batched_scan(true);
+/// The plain pass 1, then the subgroup scans (batched for several queries,
+/// split for one; a named skip where the adapter lacks 8-wide subgroups, a
+/// failure where `PAIRLOC_REQUIRE_ALL_VARIANTS` is set, as scripts/test.sh
+/// sets it). `check` gets the index and whether the subgroup scans are on.
+fn for_each_scan(index: &mut MapIndex, mut check: impl FnMut(&MapIndex, &str)) {
+    index.use_subgroup_scans(false);
+    assert_eq!((index.scan_kernel(1), index.scan_kernel(8)), (ScanKernel::Plain, ScanKernel::Plain));
+    check(index, "plain");
+    index.use_subgroup_scans(true);
     if index.scan_kernel(8) == ScanKernel::Batched {
-        check(index, ScanKernel::Batched);
+        assert_eq!(index.scan_kernel(1), ScanKernel::Split);
+        check(index, "subgroup");
     } else if std::env::var_os("PAIRLOC_REQUIRE_ALL_VARIANTS").is_some() {
-        panic!("PAIRLOC_REQUIRE_ALL_VARIANTS is set and the adapter cannot run the batched scan");
+        panic!("PAIRLOC_REQUIRE_ALL_VARIANTS is set and the adapter cannot run the subgroup retrieval scans");
     } else {
-        eprintln!("SKIPPED: the batched retrieval scan (no 8-wide subgroups)");
+        eprintln!("SKIPPED: the subgroup retrieval scans (no 8-wide subgroups)");
     }
 }
 
@@ -62,14 +64,14 @@ fn top_n_matches_reference_on_odd_sizes_and_split_maps() {
         let map = random(rows * dim, rows as u64);
         let mut index = MapIndex::with_chunk_rows(gpu.clone(), &map, dim, None, Precision::F32, chunk_rows).unwrap();
         assert_eq!(index.chunk_count(), rows.div_ceil(chunk_rows.min(rows)));
-        // 3 queries, and 11: one subgroup of 8 full, one with 5 idle lanes.
-        for count in [3, 11] {
+        // 1 query (split scan), 3, and 11: one subgroup of 8 full, one with 5 idle lanes.
+        for count in [1, 3, 11] {
             let qs: Vec<Vec<f32>> = (0..count).map(|i| random(dim, 100 + i)).collect();
             let queries: Vec<Query> = qs.iter().map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
             for_each_scan(&mut index, |index, kernel| {
                 let results = index.search(&queries, n).unwrap();
                 for (q, hits) in qs.iter().zip(&results) {
-                    assert_hits(hits, &reference(&map, dim, q, n, |_| true), &format!("{kernel:?} {rows}x{dim} chunks of {chunk_rows}"));
+                    assert_hits(hits, &reference(&map, dim, q, n, |_| true), &format!("{kernel} {rows}x{dim} chunks of {chunk_rows}"));
                 }
             });
         }
@@ -89,9 +91,11 @@ fn ties_go_to_the_lower_index() {
     let mut index = MapIndex::with_chunk_rows(gpu, &map, dim, None, Precision::F32, 17).unwrap();
     let query = Query { descriptor: &best, exclude: &[], scene: None };
     for_each_scan(&mut index, |index, kernel| {
-        for hits in index.search(&[query, query], 4).unwrap() {
-            let got: Vec<u32> = hits.iter().map(|h| h.index).collect();
-            assert_eq!(got, vec![3, 10, 11, 40], "{kernel:?}");
+        for batch in [&[query][..], &[query, query]] {
+            for hits in index.search(batch, 4).unwrap() {
+                let got: Vec<u32> = hits.iter().map(|h| h.index).collect();
+                assert_eq!(got, vec![3, 10, 11, 40], "{kernel} batch {}", batch.len());
+            }
         }
     });
 }
@@ -112,6 +116,8 @@ fn exclusions_and_scene_labels_are_respected() {
         Query { descriptor: &q, exclude: &[], scene: Some(2) },
     ];
     for_each_scan(&mut index, |index, _| {
+        let alone = index.search(&queries[1..2], 6).unwrap();
+        assert_hits(&alone[0], &reference(&map, dim, &q, 6, |i| i != 77 && i != 5 && i % 3 == 2), "alone, excluded, scene 2");
         let results = index.search(&queries, 6).unwrap();
         assert_hits(&results[0], &reference(&map, dim, &q, 6, |i| i != 77 && i != 5), "excluded");
         assert_hits(&results[1], &reference(&map, dim, &q, 6, |i| i != 77 && i != 5 && i % 3 == 2), "excluded, scene 2");
@@ -125,11 +131,13 @@ fn fewer_eligible_rows_than_n_gives_fewer_hits() {
     let gpu = gpu();
     let map = random(10 * 8, 3);
     let labels = [0, 1, 1, 0, 0, 0, 1, 0, 0, 0];
-    let index = MapIndex::new(gpu, &map, 8, Some(&labels), Precision::F32).unwrap();
+    let mut index = MapIndex::new(gpu, &map, 8, Some(&labels), Precision::F32).unwrap();
     let q = random(8, 4);
-    let hits = index.search(&[Query { descriptor: &q, exclude: &[2], scene: Some(1) }], 5).unwrap();
-    assert_hits(&hits[0], &reference(&map, 8, &q, 5, |i| labels[i] == 1 && i != 2), "two eligible");
-    assert_eq!(hits[0].len(), 2);
+    for_each_scan(&mut index, |index, kernel| {
+        let hits = index.search(&[Query { descriptor: &q, exclude: &[2], scene: Some(1) }], 5).unwrap();
+        assert_hits(&hits[0], &reference(&map, 8, &q, 5, |i| labels[i] == 1 && i != 2), &format!("{kernel}: two eligible"));
+        assert_eq!(hits[0].len(), 2);
+    });
 }
 
 #[test]
@@ -142,8 +150,10 @@ fn f16_map_ranks_as_the_rounded_values_do() {
     let qs: Vec<Vec<f32>> = (0..9).map(|i| random(dim, 22 + i)).collect();
     let queries: Vec<Query> = qs.iter().map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
     for_each_scan(&mut index, |index, kernel| {
-        for (q, hits) in qs.iter().zip(index.search(&queries, 10).unwrap()) {
-            assert_hits(&hits, &reference(&rounded, dim, q, 10, |_| true), &format!("f16 {kernel:?}"));
+        for batch in [&queries[..1], &queries[..]] {
+            for (q, hits) in qs.iter().zip(index.search(batch, 10).unwrap()) {
+                assert_hits(&hits, &reference(&rounded, dim, q, 10, |_| true), &format!("f16 {kernel} batch {}", batch.len()));
+            }
         }
     });
 }
@@ -172,7 +182,7 @@ fn large_query_batches_are_split_and_keep_their_order() {
         let results = index.search(&queries, 32).unwrap();
         assert_eq!(results.len(), 300);
         for (i, (q, hits)) in qs.iter().zip(&results).enumerate().step_by(37) {
-            assert_hits(hits, &reference(&map, dim, q, 32, |_| true), &format!("{kernel:?} query {i}"));
+            assert_hits(hits, &reference(&map, dim, q, 32, |_| true), &format!("{kernel} query {i}"));
         }
     });
 }

@@ -18,8 +18,10 @@ fn all_shaders_validate() {
     }
     validate("pool.wgsl", &pairloc::gpu::pool::shader_source());
     validate("winograd.wgsl", &pairloc::gpu::winograd::shader_source());
-    validate("topk.wgsl", &pairloc::retrieval::shader_source(false));
-    validate("topk.wgsl + topk_subgroup.wgsl", &pairloc::retrieval::shader_source(true));
+    for d4 in [1, 9, 128] {
+        validate("topk.wgsl", &pairloc::retrieval::shader_source(false, d4));
+        validate(&format!("topk.wgsl + topk_subgroup.wgsl, {d4} vec4s"), &pairloc::retrieval::shader_source(true, d4));
+    }
     validate("synth.wgsl", include_str!("../shaders/synth.wgsl"));
     validate("copy.wgsl", &pairloc::gpu::wgsl::assemble(&[("COPY_WORKGROUP", 64)], &[include_str!("../shaders/copy.wgsl")]));
     validate("match.wgsl", &pairloc::matching::shader_source());

@@ -46,24 +46,33 @@ pub enum ScanKernel {
     /// (topk_subgroup.wgsl): adapters with 8-wide subgroups, batches of two
     /// queries or more.
     Batched,
+    /// One query per subgroup, each row's vec4s split over the lanes and the
+    /// query held in registers (topk_subgroup.wgsl): the same adapters,
+    /// single queries.
+    Split,
 }
 
-/// `topk.wgsl` as compiled, with the host's constants; with `batched`,
-/// `topk_subgroup.wgsl` after it.
-pub fn shader_source(batched: bool) -> String {
-    let constants = [("MAX_TOP", MAX_TOP as u32), ("SCAN_WORKGROUP", SCAN_WORKGROUP as u32), ("SUBGROUP_WIDTH", BATCH_QUERIES as u32)];
+/// `topk.wgsl` as compiled, with the host's constants; with `subgroups`,
+/// `topk_subgroup.wgsl` after it, for maps of `d4` vec4s per row.
+pub fn shader_source(subgroups: bool, d4: usize) -> String {
+    let constants = [
+        ("MAX_TOP", MAX_TOP as u32),
+        ("SCAN_WORKGROUP", SCAN_WORKGROUP as u32),
+        ("SUBGROUP_WIDTH", BATCH_QUERIES as u32),
+        ("D4_PER_LANE", d4.div_ceil(BATCH_QUERIES) as u32),
+    ];
     let plain = include_str!("../../shaders/topk.wgsl");
-    if batched {
+    if subgroups {
         crate::gpu::wgsl::assemble(&constants, &[plain, include_str!("../../shaders/topk_subgroup.wgsl")])
     } else {
         crate::gpu::wgsl::assemble(&constants, &[plain])
     }
 }
 
-/// The scan, batched scan (where `batched`) and merge pipelines for maps
-/// stored in `precision`.
-fn pipelines(gpu: &Gpu, precision: Precision, batched: bool) -> (wgpu::ComputePipeline, Option<wgpu::ComputePipeline>, wgpu::ComputePipeline) {
-    let module = gpu.shader("topk.wgsl", &shader_source(batched));
+/// The pass-1 pipelines and the merge for maps of `d4` vec4s per row stored
+/// in `precision`: the subgroup scans (batched, split) only where `subgroups`.
+fn pipelines(gpu: &Gpu, precision: Precision, d4: usize, subgroups: bool) -> Pipelines {
+    let module = gpu.shader("topk.wgsl", &shader_source(subgroups, d4));
     let half = [("HALF", if precision == Precision::F16 { 1.0 } else { 0.0 })];
     let scan_pipeline = |entry: &str| {
         gpu.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
@@ -75,12 +84,23 @@ fn pipelines(gpu: &Gpu, precision: Precision, batched: bool) -> (wgpu::ComputePi
             cache: None,
         })
     };
-    (scan_pipeline("scan"), batched.then(|| scan_pipeline("scan_batched")), gpu.pipeline(&module, "merge"))
+    Pipelines {
+        scan: scan_pipeline("scan"),
+        subgroup_scans: subgroups.then(|| (scan_pipeline("scan_batched"), scan_pipeline("scan_split"))),
+        merge: gpu.pipeline(&module, "merge"),
+    }
 }
 
-/// Whether the adapter runs the batched scan: subgroups exactly
-/// `BATCH_QUERIES` wide, as the kernel is written for.
-fn batched_scan_supported(gpu: &Gpu) -> bool {
+struct Pipelines {
+    scan: wgpu::ComputePipeline,
+    /// `scan_batched` and `scan_split`, where the adapter runs them.
+    subgroup_scans: Option<(wgpu::ComputePipeline, wgpu::ComputePipeline)>,
+    merge: wgpu::ComputePipeline,
+}
+
+/// Whether the adapter runs the subgroup scans: subgroups exactly
+/// `BATCH_QUERIES` wide, as the kernels are written for.
+fn subgroup_scans_supported(gpu: &Gpu) -> bool {
     gpu.device.features().contains(wgpu::Features::SUBGROUP)
         && gpu.info.subgroup_min_size as usize == BATCH_QUERIES
         && gpu.info.subgroup_max_size as usize == BATCH_QUERIES
@@ -155,10 +175,7 @@ pub struct MapIndex {
     precision: Precision,
     rows: usize,
     chunks: Vec<Chunk>,
-    scan: wgpu::ComputePipeline,
-    /// The batched scan, where the adapter runs it and it is not turned off.
-    scan_batched: Option<wgpu::ComputePipeline>,
-    merge: wgpu::ComputePipeline,
+    pipelines: Pipelines,
 }
 
 impl MapIndex {
@@ -222,8 +239,8 @@ impl MapIndex {
                 labels: init_buffer(&gpu, "map labels", bytemuck::cast_slice(&chunk_labels)),
             });
         }
-        let (scan, scan_batched, merge) = pipelines(&gpu, precision, batched_scan_supported(&gpu));
-        Ok(MapIndex { gpu, dim, d4, precision, rows, chunks, scan, scan_batched, merge })
+        let pipelines = pipelines(&gpu, precision, d4, subgroup_scans_supported(&gpu));
+        Ok(MapIndex { gpu, dim, d4, precision, rows, chunks, pipelines })
     }
 
     pub fn len(&self) -> usize {
@@ -242,17 +259,20 @@ impl MapIndex {
         self.precision
     }
 
-    /// The pass 1 a batch of `queries` takes: batched for two queries or
-    /// more where the adapter runs it.
+    /// The pass 1 a batch of `queries` takes: where the adapter runs the
+    /// subgroup scans, batched for two queries or more and split for one.
     pub fn scan_kernel(&self, queries: usize) -> ScanKernel {
-        if queries >= 2 && self.scan_batched.is_some() { ScanKernel::Batched } else { ScanKernel::Plain }
+        match (&self.pipelines.subgroup_scans, queries) {
+            (None, _) => ScanKernel::Plain,
+            (Some(_), 1) => ScanKernel::Split,
+            (Some(_), _) => ScanKernel::Batched,
+        }
     }
 
-    /// Turns the batched scan off (`false`) or back on where the adapter
-    /// runs it; benchmarks and tests compare the two.
-    pub fn use_batched_scan(&mut self, on: bool) {
-        let (scan, batched, merge) = pipelines(&self.gpu, self.precision, on && batched_scan_supported(&self.gpu));
-        (self.scan, self.scan_batched, self.merge) = (scan, batched, merge);
+    /// Turns the subgroup scans off (`false`) or back on where the adapter
+    /// runs them; benchmarks and tests compare them with the plain scan.
+    pub fn use_subgroup_scans(&mut self, on: bool) {
+        self.pipelines = pipelines(&self.gpu, self.precision, self.d4, on && subgroup_scans_supported(&self.gpu));
     }
 
     /// Number of device buffers the map is split into.
@@ -313,9 +333,10 @@ impl MapIndex {
                 queries: queries.len() as u32,
             };
             let uniform = gpu.uniform("scan params", &params);
-            let (pipeline, workgroups) = match (&self.scan_batched, batched) {
-                (Some(p), true) => (p, [count as u32, queries.len().div_ceil(BATCH_QUERIES) as u32, 1]),
-                _ => (&self.scan, [count.div_ceil(SCAN_WORKGROUP) as u32, queries.len() as u32, 1]),
+            let (pipeline, workgroups) = match (&self.pipelines.subgroup_scans, kernel) {
+                (Some((p, _)), ScanKernel::Batched) => (p, [count as u32, queries.len().div_ceil(BATCH_QUERIES) as u32, 1]),
+                (Some((_, p)), ScanKernel::Split) => (p, [count as u32, queries.len() as u32, 1]),
+                _ => (&self.pipelines.scan, [count.div_ceil(SCAN_WORKGROUP) as u32, queries.len() as u32, 1]),
             };
             let bind_group = crate::gpu::bind_buffers(
                 gpu,
@@ -329,8 +350,8 @@ impl MapIndex {
         let output = gpu.storage("top n", (out_len * 8) as u64)?;
         let params = MergeParams { invocations: invocations as u32, top_n: top_n as u32, _pad: [0; 2] };
         let uniform = gpu.uniform("merge params", &params);
-        let bind_group = crate::gpu::bind_buffers(gpu, &self.merge, &[&candidates, &output, &uniform]);
-        dispatches.push(Dispatch { pipeline: self.merge.clone(), bind_group, workgroups: [queries.len() as u32, 1, 1] });
+        let bind_group = crate::gpu::bind_buffers(gpu, &self.pipelines.merge, &[&candidates, &output, &uniform]);
+        dispatches.push(Dispatch { pipeline: self.pipelines.merge.clone(), bind_group, workgroups: [queries.len() as u32, 1, 1] });
         let readback = gpu.readback_buffer((out_len * 8) as u64);
         crate::gpu::submit(gpu, &dispatches, |enc| enc.copy_buffer_to_buffer(&output, 0, &readback, 0, (out_len * 8) as u64));
         let raw = gpu.read_f32(&readback, out_len * 2)?;
