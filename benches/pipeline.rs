@@ -213,7 +213,7 @@ fn sift_and_ransac(c: &mut Criterion) {
     // 300 exact correspondences of a random scene, a fifth of them wrong.
     let k = Intrinsics { fx: 525.0, fy: 525.0, cx: 319.5, cy: 239.5 };
     let mut rng = SplitMix64(5);
-    let mut u = || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+    let mut u = || rng.uniform();
     let (map, query) = (Pose::new(Rot::identity(), Vec3::zeros()), Pose::new(Rot::from_euler_angles(0.05, 0.2, -0.1), Vec3::new(0.4, 0.05, 0.1)));
     let (mut a, mut b) = (Vec::new(), Vec::new());
     while a.len() < 300 {
