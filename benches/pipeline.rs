@@ -57,7 +57,7 @@ fn retrieval(c: &mut Criterion) {
 /// plus written), the yardstick for the retrieval scan's map reads.
 fn copy_bandwidth(c: &mut Criterion, gpu: &Arc<Gpu>) {
     const COPY_WORKGROUP: u32 = 64;
-    let bytes = gpu.limits.max_storage_buffer_binding_size.min(128 << 20) as u64;
+    let bytes = gpu.limits.max_storage_buffer_binding_size.min(128 << 20);
     let source = pairloc::gpu::wgsl::assemble(&[("COPY_WORKGROUP", COPY_WORKGROUP)], &[include_str!("../shaders/copy.wgsl")]);
     let module = gpu.shader("copy.wgsl", &source);
     let pipeline = gpu.pipeline(&module, "copy");

@@ -111,7 +111,7 @@ fn mutations_past_the_checksum_have_their_expected_outcome() {
                 // A path length off by 1..=255 either way: misaligned, an error.
                 let old = u32::from_le_bytes(m[path_at..path_at + 4].try_into().unwrap());
                 let delta = 1 + (rng.next_u64() % 255) as u32;
-                let new = if rng.next_u64() % 2 == 0 { old.wrapping_add(delta) } else { old.wrapping_sub(delta) };
+                let new = if rng.next_u64().is_multiple_of(2) { old.wrapping_add(delta) } else { old.wrapping_sub(delta) };
                 m[path_at..path_at + 4].copy_from_slice(&new.to_le_bytes());
                 assert!(Map::decode(&resealed(m)).is_err(), "case {case}: path length {old} -> {new} was read");
             }
@@ -173,7 +173,7 @@ fn decoding_never_panics_on_mutated_bytes() {
             m[i] = rng.next_u64() as u8;
         }
         // Resealed half the time, so that the parser sees the damage too.
-        let m = if rng.next_u64() % 2 == 0 && m.len() > 8 { resealed(m[..m.len() - 8].to_vec()) } else { m };
+        let m = if rng.next_u64().is_multiple_of(2) && m.len() > 8 { resealed(m[..m.len() - 8].to_vec()) } else { m };
         let _ = Map::decode(&m);
     }
 }

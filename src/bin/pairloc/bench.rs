@@ -104,28 +104,35 @@ fn localize(args: &BenchArgs) -> Result<()> {
             per_frame.push((decode, found.times));
         }
     }
-    let total = |d: &Duration, s: &StageTimes| *d + s.preprocess + s.encode + s.retrieve + s.head + s.features + s.matching + s.ransac + s.fuse;
     println!("adapter:          {}", gpu.info.name);
     println!("model:            {spec}");
     println!("map:              {} images (random descriptors), learned relative poses, top {}", map.entries.len(), LocalizerOptions::default().fusion.neighbours);
     println!("frames:           {} timed after {} warm-up, {}x{} renders", per_frame.len(), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
-    let rows: [(&str, Box<dyn Fn(&(Duration, StageTimes)) -> Duration>); 7] = [
+    let rows: [(&str, StageOf); 7] = [
         ("decode", Box::new(|f| f.0)),
         ("preprocess", Box::new(|f| f.1.preprocess)),
         ("encode", Box::new(|f| f.1.encode)),
         ("retrieve", Box::new(|f| f.1.retrieve)),
         ("head", Box::new(|f| f.1.head)),
         ("fuse", Box::new(|f| f.1.fuse)),
-        ("frame", Box::new(|f| total(&f.0, &f.1))),
+        ("frame", Box::new(|f| frame_total(&f.0, &f.1))),
     ];
     for (name, stage) in &rows {
         let (p50, p95) = percentiles(per_frame.iter().map(stage).collect());
         println!("{name:<17} p50 {p50:8.2} ms   p95 {p95:8.2} ms");
     }
-    let (p50, _) = percentiles(per_frame.iter().map(|f| total(&f.0, &f.1)).collect());
+    let (p50, _) = percentiles(per_frame.iter().map(|f| frame_total(&f.0, &f.1)).collect());
     println!("frames/s:         {:.2} (1 / p50)", 1e3 / p50);
     Ok(())
 }
+
+/// A frame's whole time: its decode and every stage of the Localizer.
+fn frame_total(decode: &Duration, s: &StageTimes) -> Duration {
+    *decode + s.preprocess + s.encode + s.retrieve + s.head + s.features + s.matching + s.ransac + s.fuse
+}
+
+/// One stage's time of a timed frame (decode time, the Localizer's times).
+type StageOf = Box<dyn Fn(&(Duration, StageTimes)) -> Duration>;
 
 /// Size of the rendered frames `--localize` decodes (640x480, a phone
 /// camera's preview size).
