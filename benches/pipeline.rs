@@ -12,6 +12,7 @@ use pairloc::nn::head::Head;
 use pairloc::nn::head_weights::HeadWeights;
 use pairloc::nn::synthetic::head_state_dict;
 use pairloc::rng::SplitMix64;
+use pairloc::localizer::{Localizer, StageTimes};
 use pairloc::retrieval::{MapIndex, Precision, Query};
 use std::sync::Arc;
 use std::time::Duration;
@@ -117,7 +118,7 @@ const LOCALIZER_MAP_IMAGES: usize = 10_000;
 
 fn localizer(c: &mut Criterion) {
     use pairloc::data::map_file::{Map, MapEntry};
-    use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode, StageTimes};
+    use pairloc::localizer::{LocalizerOptions, RelPoseMode};
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     // The bundled model, as an app would ship it.
     let model = pairloc::nn::model::Model::load(concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors")).unwrap();
@@ -133,27 +134,35 @@ fn localizer(c: &mut Criterion) {
     let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/images/coffee.png")).unwrap();
     let mut group = c.benchmark_group(format!("localizer per frame, bundled model, {LOCALIZER_MAP_IMAGES}-image map [{}]", gpu.info.name));
     group.sample_size(10).measurement_time(Duration::from_secs(10));
+    time_frames(&mut group, "decode + localize (frames)", &mut loc, std::slice::from_ref(&bytes), &format!("learned, on {}", gpu.info.name));
+    group.finish();
+}
+
+/// Criterion timing of `loc` on encoded `frames` (cycled), decode
+/// included, then the mean per stage on stderr under `label`.
+fn time_frames(group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>, name: &str, loc: &mut Localizer, frames: &[Vec<u8>], label: &str) {
     let mut totals = StageTimes::default();
-    let (mut decode, mut frames) = (Duration::ZERO, 0u32);
-    group.bench_function("decode + localize (frames)", |b| {
+    let (mut decode, mut count) = (Duration::ZERO, 0usize);
+    group.bench_function(name, |b| {
         b.iter(|| {
             let t = std::time::Instant::now();
-            let image = pairloc::nn::preprocess::decode(&bytes).unwrap();
+            let image = pairloc::nn::preprocess::decode(&frames[count % frames.len()]).unwrap();
             decode += t.elapsed();
             totals += loc.localize(&image).unwrap().times;
-            frames += 1;
+            count += 1;
         })
     });
-    group.finish();
-    let ms = |d: Duration| d.as_secs_f64() * 1e3 / frames.max(1) as f64;
+    let ms = |d: Duration| d.as_secs_f64() * 1e3 / count.max(1) as f64;
     eprintln!(
-        "localizer stages on {} (ms per frame, mean of {frames}): decode {:.2}, preprocess {:.2}, encode {:.2}, retrieve {:.2}, head {:.2}, fuse {:.3}",
-        gpu.info.name,
+        "localizer stages, {label} (ms per frame, mean of {count}): decode {:.2}, preprocess {:.2}, encode {:.2}, retrieve {:.2}, head {:.2}, features {:.2}, matching {:.2}, ransac {:.2}, fuse {:.3}",
         ms(decode),
         ms(totals.preprocess),
         ms(totals.encode),
         ms(totals.retrieve),
         ms(totals.head),
+        ms(totals.features),
+        ms(totals.matching),
+        ms(totals.ransac),
         ms(totals.fuse)
     );
 }
@@ -235,7 +244,7 @@ fn sift_and_ransac(c: &mut Criterion) {
 fn geometric_localizer(c: &mut Criterion) {
     use pairloc::data::feature_file::{self, FeatureFile};
     use pairloc::data::seven_scenes::{self, Split};
-    use pairloc::localizer::{Localizer, LocalizerOptions, StageTimes};
+    use pairloc::localizer::LocalizerOptions;
     let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors");
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     let dir = std::env::temp_dir().join(format!("pairloc-bench-geometric-{}", std::process::id()));
@@ -266,33 +275,8 @@ fn geometric_localizer(c: &mut Criterion) {
         let mut loc = Localizer::new(gpu.clone(), backbone, head, &map, options).unwrap().with_features(file).unwrap();
         let mut group = c.benchmark_group(format!("hybrid localizer per 640x480 frame [{}; SIFT, RANSAC on CPU]", gpu.info.name));
         group.sample_size(10).measurement_time(Duration::from_secs(20));
-        let mut totals = StageTimes::default();
-        let (mut decode, mut frames, mut next) = (Duration::ZERO, 0u32, 0usize);
-        group.bench_function(format!("decode + localize, {candidates} candidates"), |b| {
-            b.iter(|| {
-                let t = std::time::Instant::now();
-                let image = pairloc::nn::preprocess::decode(&queries[next % queries.len()]).unwrap();
-                decode += t.elapsed();
-                next += 1;
-                totals += loc.localize(&image).unwrap().times;
-                frames += 1;
-            })
-        });
+        time_frames(&mut group, &format!("decode + localize, {candidates} candidates"), &mut loc, &queries, &format!("hybrid, {candidates} candidates, on {}", gpu.info.name));
         group.finish();
-        let ms = |d: Duration| d.as_secs_f64() * 1e3 / frames.max(1) as f64;
-        eprintln!(
-            "hybrid, {candidates} candidates, on {} (ms per frame, mean of {frames}): decode {:.1}, preprocess {:.1}, encode {:.1}, retrieve {:.1}, head {:.1}, features {:.1}, matching {:.1}, ransac {:.1}, fuse {:.2}",
-            gpu.info.name,
-            ms(decode),
-            ms(totals.preprocess),
-            ms(totals.encode),
-            ms(totals.retrieve),
-            ms(totals.head),
-            ms(totals.features),
-            ms(totals.matching),
-            ms(totals.ransac),
-            ms(totals.fuse)
-        );
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

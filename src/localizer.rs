@@ -112,6 +112,13 @@ impl std::ops::AddAssign for StageTimes {
     }
 }
 
+impl StageTimes {
+    /// Every stage together.
+    pub fn total(&self) -> Duration {
+        self.preprocess + self.encode + self.retrieve + self.head + self.features + self.matching + self.ransac + self.fuse
+    }
+}
+
 /// How the relative pose of one fused pair was made.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PairSource {

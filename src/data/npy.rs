@@ -90,7 +90,7 @@ fn fortran_to_c(values: &[f32], shape: &[usize]) -> Vec<f32> {
     let mut out = vec![0.0; values.len()];
     let mut index = vec![0usize; shape.len()];
     for slot in out.iter_mut() {
-        // `index` is the C-order multi-index of `c`; its Fortran offset:
+        // `index` is the C-order multi-index of `slot`; its Fortran offset:
         let (mut f, mut stride) = (0, 1);
         for (i, &d) in index.iter().zip(shape) {
             f += i * stride;

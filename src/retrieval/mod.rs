@@ -292,9 +292,9 @@ impl MapIndex {
             return Err(Error::Invalid(format!("top N must be 1..={MAX_TOP}, got {top_n}")));
         }
         // As many queries per submission as the candidates' binding and the
-        // grid allow; larger batches go in several.
-        let batched = self.scan_kernel(queries.len()) == ScanKernel::Batched;
-        let invocations: usize = self.chunks.iter().map(|c| scan_shape(c.rows, batched).0).sum();
+        // grid allow; larger batches go in several. The plain shape has the
+        // most slots of any pass 1, so the bound holds for every kernel.
+        let invocations: usize = self.chunks.iter().map(|c| scan_shape(c.rows, false).0).sum();
         let limit = self.gpu.limits.max_storage_buffer_binding_size.min(self.gpu.limits.max_buffer_size) as usize;
         let per_submission =
             (limit / (invocations * top_n * 8)).clamp(1, crate::gpu::MAX_WORKGROUPS_PER_DIM as usize);

@@ -94,7 +94,7 @@ fn localize(args: &BenchArgs) -> Result<()> {
     let options = LocalizerOptions { relpose: Some(RelPoseMode::Learned), ..LocalizerOptions::default() };
     let mut localizer = Localizer::new(gpu.clone(), &model.backbone, Some(head), &map, options)?;
     let frames = rendered_frames(&gpu, args.warmup + args.iters.max(1))?;
-    let mut per_frame: Vec<(Duration, StageTimes)> = Vec::new();
+    let mut per_frame: Vec<TimedFrame> = Vec::new();
     for (i, path) in frames.iter().enumerate() {
         let t = Instant::now();
         let image = pairloc::nn::preprocess::load(path)?;
@@ -108,31 +108,30 @@ fn localize(args: &BenchArgs) -> Result<()> {
     println!("model:            {spec}");
     println!("map:              {} images (random descriptors), learned relative poses, top {}", map.entries.len(), LocalizerOptions::default().fusion.neighbours);
     println!("frames:           {} timed after {} warm-up, {}x{} renders", per_frame.len(), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
-    let rows: [(&str, StageOf); 7] = [
-        ("decode", Box::new(|f| f.0)),
-        ("preprocess", Box::new(|f| f.1.preprocess)),
-        ("encode", Box::new(|f| f.1.encode)),
-        ("retrieve", Box::new(|f| f.1.retrieve)),
-        ("head", Box::new(|f| f.1.head)),
-        ("fuse", Box::new(|f| f.1.fuse)),
-        ("frame", Box::new(|f| frame_total(&f.0, &f.1))),
+    let rows: [(&str, StageOf); 6] = [
+        ("decode", |f| f.0),
+        ("preprocess", |f| f.1.preprocess),
+        ("encode", |f| f.1.encode),
+        ("retrieve", |f| f.1.retrieve),
+        ("head", |f| f.1.head),
+        ("fuse", |f| f.1.fuse),
     ];
-    for (name, stage) in &rows {
+    for (name, stage) in rows {
         let (p50, p95) = percentiles(per_frame.iter().map(stage).collect());
         println!("{name:<17} p50 {p50:8.2} ms   p95 {p95:8.2} ms");
     }
-    let (p50, _) = percentiles(per_frame.iter().map(|f| frame_total(&f.0, &f.1)).collect());
+    // A whole frame: its decode and every stage of the Localizer.
+    let (p50, p95) = percentiles(per_frame.iter().map(|(decode, times)| *decode + times.total()).collect());
+    println!("{:<17} p50 {p50:8.2} ms   p95 {p95:8.2} ms", "frame");
     println!("frames/s:         {:.2} (1 / p50)", 1e3 / p50);
     Ok(())
 }
 
-/// A frame's whole time: its decode and every stage of the Localizer.
-fn frame_total(decode: &Duration, s: &StageTimes) -> Duration {
-    *decode + s.preprocess + s.encode + s.retrieve + s.head + s.features + s.matching + s.ransac + s.fuse
-}
+/// A timed frame: its decode, then the Localizer's stages.
+type TimedFrame = (Duration, StageTimes);
 
-/// One stage's time of a timed frame (decode time, the Localizer's times).
-type StageOf = Box<dyn Fn(&(Duration, StageTimes)) -> Duration>;
+/// One stage's time of a timed frame.
+type StageOf = fn(&TimedFrame) -> Duration;
 
 /// Size of the rendered frames `--localize` decodes (640x480, a phone
 /// camera's preview size).
