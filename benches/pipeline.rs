@@ -110,8 +110,9 @@ fn fusion(c: &mut Criterion) {
     group.finish();
 }
 
-/// Per-frame latency of the real-time API on a 224 x 224 crop of a photo
-/// against a map of 1000 images, with the split by stage printed.
+/// Per-frame latency of the real-time API (decode of a 640x480 photo
+/// included), the GPU-resident path and the staged one, against a map of
+/// `LOCALIZER_MAP_IMAGES`, with the split by stage printed.
 /// Map images in the real-time benchmark (random unit descriptors and
 /// poses: retrieval and fusion cost what a real map of this size costs).
 const LOCALIZER_MAP_IMAGES: usize = 10_000;
@@ -129,12 +130,15 @@ fn localizer(c: &mut Criterion) {
         let pose = Pose::new(Rot::from_euler_angles(f(), f(), f()), Vec3::new(f(), f(), f()) * 5.0);
         map.entries.push(MapEntry { path: format!("{i}.png").into(), scene: "s".into(), pose, descriptor: random(512, i as u64) });
     }
-    let options = LocalizerOptions { relpose: Some(RelPoseMode::Learned), ..LocalizerOptions::default() };
-    let mut loc = Localizer::new(gpu.clone(), &model.backbone, model.head.as_ref(), &map, options).unwrap();
     let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/images/coffee.png")).unwrap();
     let mut group = c.benchmark_group(format!("localizer per frame, bundled model, {LOCALIZER_MAP_IMAGES}-image map [{}]", gpu.info.name));
     group.sample_size(10).measurement_time(Duration::from_secs(10));
-    time_frames(&mut group, "decode + localize (frames)", &mut loc, std::slice::from_ref(&bytes), &format!("learned, on {}", gpu.info.name));
+    for (resident, path) in [(true, "GPU-resident"), (false, "staged")] {
+        let options = LocalizerOptions { relpose: Some(RelPoseMode::Learned), gpu_resident: resident, ..LocalizerOptions::default() };
+        let mut loc = Localizer::new(gpu.clone(), &model.backbone, model.head.as_ref(), &map, options).unwrap();
+        let label = format!("learned, {path}, on {}", gpu.info.name);
+        time_frames(&mut group, &format!("decode + localize, {path} (frames)"), &mut loc, std::slice::from_ref(&bytes), &label);
+    }
     group.finish();
 }
 
@@ -154,12 +158,13 @@ fn time_frames(group: &mut criterion::BenchmarkGroup<'_, criterion::measurement:
     });
     let ms = |d: Duration| d.as_secs_f64() * 1e3 / count.max(1) as f64;
     eprintln!(
-        "localizer stages, {label} (ms per frame, mean of {count}): decode {:.2}, preprocess {:.2}, encode {:.2}, retrieve {:.2}, head {:.2}, features {:.2}, matching {:.2}, ransac {:.2}, fuse {:.3}",
+        "localizer stages, {label} (ms per frame, mean of {count}): decode {:.2}, preprocess {:.2}, encode {:.2}, retrieve {:.2}, head {:.2}, GPU-resident submission {:.2}, features {:.2}, matching {:.2}, ransac {:.2}, fuse {:.3}",
         ms(decode),
         ms(totals.preprocess),
         ms(totals.encode),
         ms(totals.retrieve),
         ms(totals.head),
+        ms(totals.resident),
         ms(totals.features),
         ms(totals.matching),
         ms(totals.ransac),

@@ -16,6 +16,8 @@ cargo test --release "$@"
 # guards miss then reads zero and fails a reference comparison.
 PAIRLOC_SHADER_BOUNDS_CHECKS=1 cargo test --release --test kernels --test parity_torchvision --test head \
     --test retrieval --test matching "$@"
+# And the GPU-resident query path's kernels (normalisation, the head's gather).
+PAIRLOC_SHADER_BOUNDS_CHECKS=1 cargo test --release --test localize "$@" -- gpu_resident
 # The trainer's tests run in a virtual environment (stock Debian 12 and
 # Ubuntu 24.04 refuse pip installs into the system Python, PEP 668); it sees
 # the system's packages, so a torch already installed is not fetched again.

@@ -20,7 +20,7 @@ use crate::features::Gray;
 use crate::fusion::{fuse, Fused, FusionOptions, Neighbour};
 use crate::geometry::{Pose, Rot, Vec3};
 use crate::gpu::Gpu;
-use crate::nn::head::{Head, RelativePose};
+use crate::nn::head::{DeviceRows, Head, RelativePose};
 use crate::nn::head_weights::HeadWeights;
 use crate::nn::preprocess::{Preprocess, Rgb8};
 use crate::nn::resnet::Engine;
@@ -74,11 +74,26 @@ pub struct LocalizerOptions {
     /// head, geometric with features but no head, learned otherwise.
     pub relpose: Option<RelPoseMode>,
     pub geometry: GeometryOptions,
+    /// The GPU-resident query path (default on): backbone, normalisation,
+    /// retrieval and the head recorded into one submission per batch, only
+    /// the top N and the head's outputs read back; one host round trip per
+    /// frame instead of three. Off: one submission per stage, each timed
+    /// apart (benchmarks compare the two). Where the map's raw descriptors
+    /// do not fit one storage binding (the head gathers its rows from
+    /// them), the staged path runs either way.
+    pub gpu_resident: bool,
 }
 
 impl Default for LocalizerOptions {
     fn default() -> Self {
-        LocalizerOptions { top_n: 5, fusion: FusionOptions::default(), precision: Precision::F32, relpose: None, geometry: GeometryOptions::default() }
+        LocalizerOptions {
+            top_n: 5,
+            fusion: FusionOptions::default(),
+            precision: Precision::F32,
+            relpose: None,
+            geometry: GeometryOptions::default(),
+            gpu_resident: true,
+        }
     }
 }
 
@@ -90,6 +105,10 @@ pub struct StageTimes {
     pub encode: Duration,
     pub retrieve: Duration,
     pub head: Duration,
+    /// The GPU-resident path's one submission: backbone, normalisation,
+    /// retrieval and head together, not timed apart (`encode`, `retrieve`
+    /// and `head` stay zero there).
+    pub resident: Duration,
     /// Local features of the query (geometric modes).
     pub features: Duration,
     /// Reading candidates' features and matching them on the GPU.
@@ -105,6 +124,7 @@ impl std::ops::AddAssign for StageTimes {
         self.encode += other.encode;
         self.retrieve += other.retrieve;
         self.head += other.head;
+        self.resident += other.resident;
         self.features += other.features;
         self.matching += other.matching;
         self.ransac += other.ransac;
@@ -115,7 +135,7 @@ impl std::ops::AddAssign for StageTimes {
 impl StageTimes {
     /// Every stage together.
     pub fn total(&self) -> Duration {
-        self.preprocess + self.encode + self.retrieve + self.head + self.features + self.matching + self.ransac + self.fuse
+        self.preprocess + self.encode + self.retrieve + self.head + self.resident + self.features + self.matching + self.ransac + self.fuse
     }
 }
 
@@ -178,6 +198,10 @@ pub struct Localizer {
     map_poses: Vec<Pose>,
     map_paths: Vec<PathBuf>,
     map_descriptors: Vec<f32>,
+    /// The map's raw descriptors on the device, for the head's gather on the
+    /// GPU-resident path; `None` without a head, or where they do not fit
+    /// one binding.
+    device_map: Option<wgpu::Buffer>,
     preprocess: Preprocess,
     options: LocalizerOptions,
 }
@@ -231,6 +255,11 @@ impl Localizer {
         let descriptors = map.descriptors();
         // Retrieval ranks by cosine similarity; the head takes raw features.
         let unit = crate::retrieval::normalized(&descriptors, map.descriptor_len);
+        let fits_binding = (descriptors.len() * 4) as u64 <= gpu.limits.max_storage_buffer_binding_size.min(gpu.limits.max_buffer_size);
+        let device_map = match head {
+            Some(_) if fits_binding => Some(gpu.storage_init("map descriptors (raw)", &descriptors)?),
+            _ => None,
+        };
         Ok(Localizer {
             index: MapIndex::new(gpu.clone(), &unit, map.descriptor_len, None, options.precision)?,
             engine: Engine::new(gpu.clone(), backbone)?,
@@ -240,6 +269,7 @@ impl Localizer {
             map_poses: map.entries.iter().map(|e| e.pose).collect(),
             map_paths: map.entries.iter().map(|e| e.path.clone()).collect(),
             map_descriptors: descriptors,
+            device_map,
             preprocess: map.preprocess,
             options,
         }
@@ -323,6 +353,12 @@ impl Localizer {
     /// encode, one retrieval, one head and one matching submission for the batch.
     pub fn localize_frames(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> Result<Vec<Localization>> {
         let side = self.preprocess.crop;
+        if tensors.len() != n * 3 * side * side {
+            return Err(Error::Invalid(format!("{} floats for {n} frames of 3 x {side} x {side}", tensors.len())));
+        }
+        if self.resident_path_runs() {
+            return self.localize_resident(tensors, grays, n);
+        }
         let t = Instant::now();
         let descriptors = self.engine.embed_nchw(tensors, n, side, side)?;
         let encode = t.elapsed();
@@ -332,8 +368,94 @@ impl Localizer {
         let queries: Vec<Query> = unit.chunks(d).map(|q| Query { descriptor: q, exclude: &[], scene: None }).collect();
         let hits = self.index.search(&queries, self.retrieved_count())?;
         let retrieve = t.elapsed();
+        let t = Instant::now();
+        let learned = match (&self.head, self.mode) {
+            (Some(_), RelPoseMode::Learned | RelPoseMode::Hybrid) => self.predict(&descriptors, &hits)?,
+            _ => hits.iter().map(|_| Vec::new()).collect(),
+        };
         let per = |x: Duration| x / n.max(1) as u32;
-        self.finish(&descriptors, hits, grays, per(encode), per(retrieve))
+        let times = StageTimes { encode: per(encode), retrieve: per(retrieve), head: per(t.elapsed()), ..StageTimes::default() };
+        self.finish(hits, learned, grays, times)
+    }
+
+    /// Whether [`Localizer::localize_frames`] takes the GPU-resident path:
+    /// asked for, and the head (where this mode runs it) has the map's raw
+    /// descriptors on the device.
+    fn resident_path_runs(&self) -> bool {
+        let needs_head = self.head.is_some() && matches!(self.mode, RelPoseMode::Learned | RelPoseMode::Hybrid);
+        self.options.gpu_resident && (!needs_head || self.device_map.is_some())
+    }
+
+    /// The GPU-resident path: per batch one submission of backbone,
+    /// normalisation, retrieval and (where the mode runs it) the head; one
+    /// readback of the top N and the head's outputs.
+    fn localize_resident(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> Result<Vec<Localization>> {
+        let side = self.preprocess.crop;
+        let k = self.retrieved_count();
+        let per_submission = self
+            .engine
+            .max_batch(side, side)?
+            .min(self.index.max_queries_per_search(k))
+            .min(crate::gpu::MAX_WORKGROUPS_PER_DIM as usize / k)
+            .max(1);
+        let (mut hits, mut learned) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let t = Instant::now();
+        for batch in tensors.chunks(per_submission * 3 * side * side) {
+            let (h, l) = self.resident_submission(batch, batch.len() / (3 * side * side), k)?;
+            hits.extend(h);
+            learned.extend(l);
+        }
+        let times = StageTimes { resident: t.elapsed() / n.max(1) as u32, ..StageTimes::default() };
+        self.finish(hits, learned, grays, times)
+    }
+
+    /// One submission for `n` frames; `k` hits each.
+    fn resident_submission(&mut self, tensors: &[f32], n: usize, k: usize) -> Result<(Vec<Vec<Hit>>, Vec<Vec<RelativePose>>)> {
+        let side = self.preprocess.crop;
+        let gpu = self.engine.gpu().clone();
+        let forward = self.engine.record_forward(tensors, n, side, side)?;
+        let (normalize, unit) = self.index.record_normalize(forward.descriptors, n)?;
+        let search = self.index.record_search(&unit, n, k)?;
+        let mut dispatches: Vec<&crate::gpu::Dispatch> = forward.dispatches.iter().chain([&normalize]).chain(&search.dispatches).collect();
+        let hit_bytes = (n * k * 8) as u64;
+        let run_head = matches!(self.mode, RelPoseMode::Learned | RelPoseMode::Hybrid);
+        let head = match (&mut self.head, &self.device_map) {
+            (Some(head), Some(map)) if run_head => {
+                let rows = DeviceRows {
+                    hits: &search.hits,
+                    per_query: k,
+                    map,
+                    map_rows: self.map_poses.len(),
+                    queries: forward.descriptors,
+                    query_stride: forward.row_floats,
+                };
+                Some(head.record_from_hits(rows, n)?)
+            }
+            _ => None,
+        };
+        let head_bytes = (n * k * 8 * 4) as u64;
+        if let Some((head_dispatches, _)) = &head {
+            dispatches.extend(head_dispatches);
+        }
+        let readback = gpu.readback_buffer(hit_bytes + head_bytes);
+        crate::gpu::submit(&gpu, dispatches, |enc| {
+            enc.copy_buffer_to_buffer(&search.hits, 0, &readback, 0, hit_bytes);
+            if let Some((_, output)) = &head {
+                enc.copy_buffer_to_buffer(output, 0, &readback, hit_bytes, head_bytes);
+            }
+        });
+        let floats = gpu.read_f32(&readback, ((hit_bytes + head_bytes) / 4) as usize)?;
+        let (hit_floats, head_floats) = floats.split_at((hit_bytes / 4) as usize);
+        let hits = crate::retrieval::parse_hits(hit_floats, k);
+        let learned = match head {
+            // Pair slots follow the query's k hits; "no hit" slots are dropped with them.
+            Some(_) => {
+                let raw = crate::nn::head::raw_outputs(head_floats);
+                hits.iter().zip(raw.chunks(k)).map(|(h, r)| r[..h.len()].iter().map(RelativePose::from_raw).collect()).collect()
+            }
+            None => hits.iter().map(|_| Vec::new()).collect(),
+        };
+        Ok((hits, learned))
     }
 
     /// Learned mode's batch path (no grey images).
@@ -344,7 +466,11 @@ impl Localizer {
     /// Relative poses and fusion for given candidates of each query
     /// descriptor (the oracle experiment passes the true nearest map images).
     pub fn localize_with_neighbours(&mut self, descriptors: &[f32], neighbours: Vec<Vec<Hit>>, grays: &[Gray]) -> Result<Vec<Localization>> {
-        self.finish(descriptors, neighbours, grays, Duration::ZERO, Duration::ZERO)
+        let learned = match (&self.head, self.mode) {
+            (Some(_), RelPoseMode::Learned | RelPoseMode::Hybrid) => self.predict(descriptors, &neighbours)?,
+            _ => neighbours.iter().map(|_| Vec::new()).collect(),
+        };
+        self.finish(neighbours, learned, grays, StageTimes::default())
     }
 
     /// Map images retrieved per query: N, or the geometric candidates.
@@ -355,17 +481,14 @@ impl Localizer {
         }
     }
 
-    fn finish(&mut self, descriptors: &[f32], hits: Vec<Vec<Hit>>, grays: &[Gray], encode: Duration, retrieve: Duration) -> Result<Vec<Localization>> {
+    /// Geometric checks (where the mode runs them), pair choice and fusion,
+    /// per query; `learned` holds the head's prediction per hit (empty where
+    /// the mode runs no head); `times` the batch's stages so far, per frame.
+    fn finish(&mut self, hits: Vec<Vec<Hit>>, learned: Vec<Vec<RelativePose>>, grays: &[Gray], times: StageTimes) -> Result<Vec<Localization>> {
         if self.mode == RelPoseMode::Learned && self.head.is_none() {
             return Err(Error::Invalid("learned relative poses need a model with a head (head.* tensors)".into()));
         }
         let n = hits.len().max(1) as u32;
-        let t = Instant::now();
-        let learned = match (&self.head, self.mode) {
-            (Some(_), RelPoseMode::Learned | RelPoseMode::Hybrid) => self.predict(descriptors, &hits)?,
-            _ => hits.iter().map(|_| Vec::new()).collect(),
-        };
-        let head_time = t.elapsed() / n;
         let (checks, geometry_times) = match (&mut self.verifier, self.mode) {
             (_, RelPoseMode::Learned) => (Vec::new(), Default::default()),
             (None, _) => return Err(Error::Invalid(format!("{} relative poses need the map's local features", self.mode.name()))),
@@ -384,14 +507,11 @@ impl Localizer {
             let neighbours: Vec<Neighbour> = pairs.iter().map(|p| Neighbour::new(self.map_poses[p.hit.index as usize], p.pose.rotation, p.pose.translation)).collect();
             let fused = fuse(&neighbours, &self.options.fusion).map_err(|e| Error::Invalid(e.to_string()))?;
             let times = StageTimes {
-                preprocess: Duration::ZERO,
-                encode,
-                retrieve,
-                head: head_time,
                 features: geometry_times.features / n,
                 matching: geometry_times.matching / n,
                 ransac: geometry_times.ransac / n,
                 fuse: t.elapsed(),
+                ..times
             };
             out.push(Localization {
                 pose: fused.pose,

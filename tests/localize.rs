@@ -234,3 +234,44 @@ fn ctrl_c_leaves_a_valid_file_that_resume_completes() {
     let (_, all) = complete_records(ResultFormat::Jsonl, &text);
     assert_eq!((all.len(), text.lines().count()), (60, 60), "every image once (had {} before resuming)", done.len());
 }
+
+/// The GPU-resident path (one submission: backbone, normalisation,
+/// retrieval, head gathered on the device) gives the staged path's
+/// retrieval and relative poses, on a batch of frames, and on a map with
+/// fewer images than the hits asked for (the "no hit" slots of the gather).
+#[test]
+fn gpu_resident_path_matches_the_staged_path() {
+    let full = fixture_map();
+    let mut small = full.clone();
+    small.entries.truncate(3);
+    let test = dataset::load(&fixture("datasets/seven_scenes"), Split::Test, None, None).unwrap();
+    let Model { backbone, head, .. } = Model::load(WEIGHTS).unwrap();
+    let tensors: Vec<f32> = test.iter().flat_map(|t| full.preprocess.tensor(&pairloc::nn::preprocess::load(&t.path).unwrap()).unwrap()).collect();
+    for map in [&full, &small] {
+        let run = |resident: bool| {
+            let options = LocalizerOptions { gpu_resident: resident, ..LocalizerOptions::default() };
+            let mut localizer = Localizer::new(gpu(), &backbone, head.as_ref(), map, options).unwrap();
+            localizer.localize_tensors(&tensors, test.len()).unwrap()
+        };
+        let (resident, staged) = (run(true), run(false));
+        assert_eq!(resident.len(), test.len());
+        let (mut score, mut pose) = (0f64, 0f64);
+        for (r, s) in resident.iter().zip(&staged) {
+            assert!(r.times.resident > std::time::Duration::ZERO && r.times.encode.is_zero() && !s.times.encode.is_zero());
+            assert_eq!(r.retrieved.iter().map(|h| h.index).collect::<Vec<_>>(), s.retrieved.iter().map(|h| h.index).collect::<Vec<_>>());
+            assert_eq!(r.retrieved.len(), map.entries.len().min(5));
+            for (a, b) in r.retrieved.iter().zip(&s.retrieved) {
+                score = score.max((a.score - b.score).abs() as f64);
+            }
+            assert_eq!(r.predictions.len(), s.predictions.len());
+            for (a, b) in r.predictions.iter().zip(&s.predictions) {
+                pose = pose.max((a.rotation.coords - b.rotation.coords).norm()).max((a.translation - b.translation).norm());
+            }
+        }
+        // Scores: the device's normalisation sums in another order than the
+        // host's (measured 4.8e-7). The head: the gather copies the very
+        // floats the host path uploads, so its outputs are the same (0).
+        eprintln!("{} map images: resident vs staged, score {score:.2e}, head outputs {pose:.2e}", map.entries.len());
+        assert!(score < 2e-6 && pose < 1e-12, "score {score}, head {pose}");
+    }
+}

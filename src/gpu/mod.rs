@@ -26,7 +26,9 @@ pub fn elementwise_constants() -> [(&'static str, u32); 2] {
     [("LANES", ELEMENTWISE_LANES), ("ROWS", ELEMENTWISE_ROWS)]
 }
 
-/// One recorded kernel launch: pipeline, its bind group and the grid.
+/// One recorded kernel launch: pipeline, its bind group and the grid
+/// (cloning shares the device objects).
+#[derive(Clone)]
 pub struct Dispatch {
     pub pipeline: wgpu::ComputePipeline,
     pub bind_group: wgpu::BindGroup,
@@ -51,7 +53,7 @@ pub fn split_blocks(blocks: u32) -> (u32, u32) {
 }
 
 /// Records the dispatches into one compute pass and submits them.
-pub fn submit(gpu: &Gpu, dispatches: &[Dispatch], after: impl FnOnce(&mut wgpu::CommandEncoder)) {
+pub fn submit<'a>(gpu: &Gpu, dispatches: impl IntoIterator<Item = &'a Dispatch>, after: impl FnOnce(&mut wgpu::CommandEncoder)) {
     let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("pairloc") });
     {
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("forward"), timestamp_writes: None });

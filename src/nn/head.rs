@@ -10,7 +10,7 @@ use super::head_weights::HeadWeights;
 use crate::error::{Error, Result};
 use crate::geometry::{Rot, Vec3};
 use crate::gpu::conv::{ConvKernel, ConvLayer, Epilogue};
-use crate::gpu::{submit, ActivationShape, Gpu};
+use crate::gpu::{bind_buffers, submit, ActivationShape, Dispatch, Gpu};
 use nalgebra::{Quaternion, UnitQuaternion};
 use std::sync::Arc;
 
@@ -49,7 +49,42 @@ pub struct Head {
     fc_i: ConvLayer,
     fc_out: ConvLayer,
     descriptor_len: usize,
+    gather: wgpu::ComputePipeline,
     plan: Option<(usize, HeadPlan)>,
+}
+
+/// Invocations per workgroup of `head_input.wgsl` (vec4s of one pair).
+const GATHER_WORKGROUP: u32 = 64;
+
+/// `head_input.wgsl` as compiled, with the host's constants.
+pub fn gather_source() -> String {
+    crate::gpu::wgsl::assemble(&[("GATHER_WORKGROUP", GATHER_WORKGROUP)], &[include_str!("../../shaders/head_input.wgsl")])
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GatherParams {
+    pairs: u32,
+    per_query: u32,
+    dim: u32,
+    map_rows: u32,
+    query_stride: u32,
+    out_c4: u32,
+    _pad: [u32; 2],
+}
+
+/// Where [`Head::record_from_hits`] finds its inputs on the device.
+pub struct DeviceRows<'a> {
+    /// Retrieval's top-N output: `queries x per_query` (score, index) pairs.
+    pub hits: &'a wgpu::Buffer,
+    pub per_query: usize,
+    /// The map's raw descriptors, `map_rows` rows of D floats.
+    pub map: &'a wgpu::Buffer,
+    pub map_rows: usize,
+    /// The queries' raw descriptors, one row of `query_stride` floats each
+    /// (D of them used).
+    pub queries: &'a wgpu::Buffer,
+    pub query_stride: usize,
 }
 
 impl Head {
@@ -60,6 +95,7 @@ impl Head {
             fc_i: ConvLayer::upload(&gpu, "head.fc_i", fc_i)?,
             fc_out: ConvLayer::upload(&gpu, "head.fc_t+fc_r", fc_out)?,
             descriptor_len: weights.descriptor_len,
+            gather: gpu.pipeline(&gpu.shader("head_input.wgsl", &gather_source()), "gather_pairs"),
             plan: None,
             gpu,
         })
@@ -86,8 +122,44 @@ impl Head {
         self.gpu.queue.write_buffer(&plan.input, 0, bytemuck::cast_slice(&padded));
         let bytes = (pairs * 8 * 4) as u64;
         submit(&self.gpu, &plan.dispatches, |enc| enc.copy_buffer_to_buffer(&plan.output, 0, &plan.readback, 0, bytes));
-        let out = self.gpu.read_f32(&plan.readback, pairs * 8)?;
-        Ok(out.chunks(8).map(|c| [c[0], c[1], c[2], c[3], c[4], c[5], c[6]]).collect())
+        Ok(raw_outputs(&self.gpu.read_f32(&plan.readback, pairs * 8)?))
+    }
+
+    /// Records the head on every retrieved pair without leaving the device:
+    /// the pairs' rows gathered from `rows` (a "no hit" slot gives zeros),
+    /// then both layers. Returns the dispatches and the output buffer,
+    /// `queries x per_query` pixels of 8 floats (`[t; 3, q; 4]`, padding),
+    /// for [`raw_outputs`].
+    pub fn record_from_hits(&mut self, rows: DeviceRows<'_>, queries: usize) -> Result<(Vec<Dispatch>, &wgpu::Buffer)> {
+        let d = self.descriptor_len;
+        let pairs = queries * rows.per_query;
+        if pairs == 0 || pairs > crate::gpu::MAX_WORKGROUPS_PER_DIM as usize || rows.query_stride < d {
+            return Err(Error::Invalid(format!("{pairs} head pairs with {}-float query rows", rows.query_stride)));
+        }
+        if self.plan.as_ref().map(|p| p.0) != Some(pairs) {
+            self.plan = Some((pairs, self.build_plan(pairs)?));
+        }
+        let plan = &self.plan.as_ref().expect("plan built above").1;
+        let out_c4 = plan.input_shape.c4();
+        let params = GatherParams {
+            pairs: pairs as u32,
+            per_query: rows.per_query as u32,
+            dim: d as u32,
+            map_rows: rows.map_rows as u32,
+            query_stride: rows.query_stride as u32,
+            out_c4: out_c4 as u32,
+            _pad: [0; 2],
+        };
+        let uniform = self.gpu.uniform("gather params", &params);
+        let bind_group = bind_buffers(&self.gpu, &self.gather, &[rows.hits, rows.map, rows.queries, &plan.input, &uniform]);
+        let gather = Dispatch {
+            pipeline: self.gather.clone(),
+            bind_group,
+            workgroups: [(out_c4 as u32).div_ceil(GATHER_WORKGROUP), pairs as u32, 1],
+        };
+        let mut dispatches = vec![gather];
+        dispatches.extend(plan.dispatches.iter().cloned());
+        Ok((dispatches, &plan.output))
     }
 
     /// Relative poses of the query against each map descriptor.
@@ -115,4 +187,9 @@ impl Head {
         let readback = gpu.readback_buffer(out_shape.bytes());
         Ok(HeadPlan { input, input_shape, output, readback, dispatches: vec![d1, d2], _hidden: hidden })
     }
+}
+
+/// The head's output pixels (8 floats each, as read back) as raw 7-vectors.
+pub fn raw_outputs(pixels: &[f32]) -> Vec<[f32; 7]> {
+    pixels.chunks_exact(8).map(|c| [c[0], c[1], c[2], c[3], c[4], c[5], c[6]]).collect()
 }

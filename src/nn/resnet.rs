@@ -56,6 +56,15 @@ struct Plan {
     _activations: Vec<wgpu::Buffer>,
 }
 
+/// A forward recorded by [`Engine::record_forward`].
+pub struct RecordedForward<'a> {
+    pub dispatches: &'a [Dispatch],
+    /// The batch's descriptors: one row of `row_floats` floats per image
+    /// (the descriptor, then zeros up to whole vec4s).
+    pub descriptors: &'a wgpu::Buffer,
+    pub row_floats: usize,
+}
+
 /// ResNet descriptor engine on one GPU device.
 pub struct Engine {
     gpu: Arc<Gpu>,
@@ -161,6 +170,33 @@ impl Engine {
     }
 
     fn forward(&mut self, input: &[f32], n: usize, h: usize, w: usize) -> Result<Vec<f32>> {
+        let gpu = self.gpu.clone();
+        let plan = self.upload(input, n, h, w)?;
+        let bytes = (plan.descriptor_floats * 4) as u64;
+        submit(&gpu, &plan.dispatches, |enc| enc.copy_buffer_to_buffer(&plan.descriptors, 0, &plan.readback, 0, bytes));
+        let padded = gpu.read_f32(&plan.readback, plan.descriptor_floats)?;
+        let stride = plan.descriptor_floats / n;
+        let d = self.descriptor_len;
+        Ok(padded.chunks(stride).flat_map(|row| row[..d].iter().copied()).collect())
+    }
+
+    /// Uploads a batch of `n` NCHW images (at most [`Engine::max_batch`])
+    /// and records its forward for the caller's own submission, which may
+    /// go on with the descriptors on the device (the GPU-resident query
+    /// path: normalisation, retrieval and the head after it).
+    pub fn record_forward(&mut self, input: &[f32], n: usize, h: usize, w: usize) -> Result<RecordedForward<'_>> {
+        if input.len() != n * 3 * h * w || n == 0 {
+            return Err(Error::Invalid(format!("input holds {} floats, expected {n} x 3 x {h} x {w}", input.len())));
+        }
+        if n > self.max_batch(h, w)? {
+            return Err(Error::Invalid(format!("a batch of {n} {h}x{w} images is more than one forward holds ({})", self.max_batch(h, w)?)));
+        }
+        let plan = self.upload(input, n, h, w)?;
+        Ok(RecordedForward { dispatches: &plan.dispatches, descriptors: &plan.descriptors, row_floats: plan.descriptor_floats / n })
+    }
+
+    /// The plan for this shape (built on first use), its input uploaded.
+    fn upload(&mut self, input: &[f32], n: usize, h: usize, w: usize) -> Result<&Plan> {
         if !self.plans.contains_key(&(n, h, w)) {
             if self.plans.len() >= MAX_PLANS {
                 self.plans.clear();
@@ -171,11 +207,7 @@ impl Engine {
         let plan = &self.plans[&(n, h, w)];
         let nhwc = nchw_to_nhwc4(input, plan.input_shape);
         self.gpu.queue.write_buffer(&plan.input, 0, bytemuck::cast_slice(&nhwc));
-        let bytes = (plan.descriptor_floats * 4) as u64;
-        submit(&self.gpu, &plan.dispatches, |enc| enc.copy_buffer_to_buffer(&plan.descriptors, 0, &plan.readback, 0, bytes));
-        let padded = self.gpu.read_f32(&plan.readback, plan.descriptor_floats)?;
-        let stride = plan.descriptor_floats / n;
-        Ok(padded.chunks(stride).flat_map(|row| row[..self.descriptor_len].iter().copied()).collect())
+        Ok(plan)
     }
 
     /// Calls `visit` with each convolution, its input and its output shape,

@@ -88,7 +88,18 @@ fn pipelines(gpu: &Gpu, precision: Precision, d4: usize, subgroups: bool) -> Pip
         scan: scan_pipeline("scan"),
         subgroup_scans: subgroups.then(|| (scan_pipeline("scan_batched"), scan_pipeline("scan_split"))),
         merge: gpu.pipeline(&module, "merge"),
+        normalize: gpu.pipeline(&gpu.shader("normalize.wgsl", &normalize_source()), "normalize_rows"),
     }
+}
+
+/// Invocations that normalise one descriptor row (a power of two: the
+/// reduction halves it).
+const NORMALIZE_WORKGROUP: u32 = 64;
+const _: () = assert!(NORMALIZE_WORKGROUP.is_power_of_two());
+
+/// `normalize.wgsl` as compiled, with the host's constants.
+pub fn normalize_source() -> String {
+    crate::gpu::wgsl::assemble(&[("NORMALIZE_WORKGROUP", NORMALIZE_WORKGROUP)], &[include_str!("../../shaders/normalize.wgsl")])
 }
 
 struct Pipelines {
@@ -96,6 +107,8 @@ struct Pipelines {
     /// `scan_batched` and `scan_split`, where the adapter runs them.
     subgroup_scans: Option<(wgpu::ComputePipeline, wgpu::ComputePipeline)>,
     merge: wgpu::ComputePipeline,
+    /// Unit length for queries on the device (`normalize.wgsl`).
+    normalize: wgpu::ComputePipeline,
 }
 
 /// Whether the adapter runs the subgroup scans: subgroups exactly
@@ -130,6 +143,22 @@ pub struct Hit {
     pub score: f32,
 }
 
+/// A search recorded for the caller's submission.
+pub struct RecordedSearch {
+    pub dispatches: Vec<Dispatch>,
+    /// `queries x top_n` (score: f32, index: u32) pairs, best first per
+    /// query; index `u32::MAX` where fewer rows were eligible.
+    pub hits: wgpu::Buffer,
+}
+
+/// Hits per query from a [`RecordedSearch::hits`] buffer read back as
+/// floats (`top_n` pairs per query); the "no hit" slots left out.
+pub fn parse_hits(raw: &[f32], top_n: usize) -> Vec<Vec<Hit>> {
+    raw.chunks(top_n * 2)
+        .map(|q| q.chunks(2).map(|c| Hit { score: c[0], index: c[1].to_bits() }).filter(|h| h.index != NO_INDEX).collect())
+        .collect()
+}
+
 struct Chunk {
     first_row: usize,
     rows: usize,
@@ -152,6 +181,14 @@ struct ScanParams {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct NormalizeParams {
+    rows: u32,
+    d4: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct MergeParams {
     invocations: u32,
     top_n: u32,
@@ -159,7 +196,7 @@ struct MergeParams {
 }
 
 #[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 struct QueryInfo {
     label: u32,
     exclude_offset: u32,
@@ -291,13 +328,7 @@ impl MapIndex {
         if top_n == 0 || top_n > MAX_TOP {
             return Err(Error::Invalid(format!("top N must be 1..={MAX_TOP}, got {top_n}")));
         }
-        // As many queries per submission as the candidates' binding and the
-        // grid allow; larger batches go in several. The plain shape has the
-        // most slots of any pass 1, so the bound holds for every kernel.
-        let invocations: usize = self.chunks.iter().map(|c| scan_shape(c.rows, false).0).sum();
-        let limit = self.gpu.limits.max_storage_buffer_binding_size.min(self.gpu.limits.max_buffer_size) as usize;
-        let per_submission =
-            (limit / (invocations * top_n * 8)).clamp(1, crate::gpu::MAX_WORKGROUPS_PER_DIM as usize);
+        let per_submission = self.max_queries_per_search(top_n);
         let mut out = Vec::with_capacity(queries.len());
         for batch in queries.chunks(per_submission) {
             out.extend(self.search_batch(batch, top_n)?);
@@ -309,15 +340,68 @@ impl MapIndex {
         let gpu = &self.gpu;
         let (query_data, infos, excluded) = self.encode_queries(queries)?;
         let query_buf = init_buffer(gpu, "queries", bytemuck::cast_slice(&query_data));
-        let info_buf = init_buffer(gpu, "query info", bytemuck::cast_slice(&infos));
-        let excluded_buf = init_buffer(gpu, "excluded", bytemuck::cast_slice(&excluded));
+        let search = self.record_scan(&query_buf, &infos, &excluded, top_n)?;
+        let bytes = search.hits.size();
+        let readback = gpu.readback_buffer(bytes);
+        crate::gpu::submit(gpu, &search.dispatches, |enc| enc.copy_buffer_to_buffer(&search.hits, 0, &readback, 0, bytes));
+        Ok(parse_hits(&gpu.read_f32(&readback, queries.len() * top_n * 2)?, top_n))
+    }
+
+    /// The most queries one search submission takes: as many as the
+    /// candidates' binding and the grid allow (the plain scan's shape has the
+    /// most slots of any pass 1, so the bound holds for every kernel).
+    pub fn max_queries_per_search(&self, top_n: usize) -> usize {
+        let invocations: usize = self.chunks.iter().map(|c| scan_shape(c.rows, false).0).sum();
+        let limit = self.gpu.limits.max_storage_buffer_binding_size.min(self.gpu.limits.max_buffer_size) as usize;
+        (limit / (invocations * top_n.max(1) * 8)).clamp(1, crate::gpu::MAX_WORKGROUPS_PER_DIM as usize)
+    }
+
+    /// Records the normalisation of `rows` descriptors that lie on the
+    /// device (`descriptors`: rows of [`MapIndex::dim`] floats padded to
+    /// whole vec4s, as the engine's pooling writes them) into a new query
+    /// buffer, for [`MapIndex::record_search`].
+    pub fn record_normalize(&self, descriptors: &wgpu::Buffer, rows: usize) -> Result<(Dispatch, wgpu::Buffer)> {
+        let gpu = &self.gpu;
+        let bytes = (rows * self.d4 * 16) as u64;
+        if rows == 0 || rows > crate::gpu::MAX_WORKGROUPS_PER_DIM as usize || descriptors.size() < bytes {
+            return Err(Error::Invalid(format!("{rows} descriptor rows to normalise in a {}-byte buffer", descriptors.size())));
+        }
+        let queries = gpu.storage("unit queries", bytes)?;
+        let params = NormalizeParams { rows: rows as u32, d4: self.d4 as u32, _pad: [0; 2] };
+        let uniform = gpu.uniform("normalize params", &params);
+        let pipeline = &self.pipelines.normalize;
+        let bind_group = crate::gpu::bind_buffers(gpu, pipeline, &[descriptors, &queries, &uniform]);
+        Ok((Dispatch { pipeline: pipeline.clone(), bind_group, workgroups: [rows as u32, 1, 1] }, queries))
+    }
+
+    /// Records a search of `queries` unit descriptors already on the device
+    /// (from [`MapIndex::record_normalize`]), no exclusions or scene labels:
+    /// the top `top_n` per query stay on the device as (score, index) pairs
+    /// for the caller's submission; [`parse_hits`] reads them back.
+    pub fn record_search(&self, unit_queries: &wgpu::Buffer, queries: usize, top_n: usize) -> Result<RecordedSearch> {
+        if top_n == 0 || top_n > MAX_TOP {
+            return Err(Error::Invalid(format!("top N must be 1..={MAX_TOP}, got {top_n}")));
+        }
+        if queries == 0 || queries > self.max_queries_per_search(top_n) {
+            return Err(Error::Invalid(format!("{queries} queries in one search; at most {}", self.max_queries_per_search(top_n))));
+        }
+        let infos = vec![QueryInfo { label: ANY_LABEL, exclude_offset: 0, exclude_count: 0, _pad: 0 }; queries];
+        self.record_scan(unit_queries, &infos, &[NO_INDEX], top_n)
+    }
+
+    /// Pass 1 over every chunk and the merge, for `infos.len()` queries.
+    fn record_scan(&self, query_buf: &wgpu::Buffer, infos: &[QueryInfo], excluded: &[u32], top_n: usize) -> Result<RecordedSearch> {
+        let gpu = &self.gpu;
+        let n_queries = infos.len();
+        let info_buf = init_buffer(gpu, "query info", bytemuck::cast_slice(infos));
+        let excluded_buf = init_buffer(gpu, "excluded", bytemuck::cast_slice(excluded));
 
         // Invocation slots per query: each chunk gets its own range.
-        let kernel = self.scan_kernel(queries.len());
+        let kernel = self.scan_kernel(n_queries);
         let batched = kernel == ScanKernel::Batched;
         let plans: Vec<(usize, usize)> = self.chunks.iter().map(|c| scan_shape(c.rows, batched)).collect();
         let invocations: usize = plans.iter().map(|p| p.0).sum();
-        let candidate_bytes = (queries.len() * invocations * top_n * 8) as u64;
+        let candidate_bytes = (n_queries * invocations * top_n * 8) as u64;
         let candidates = gpu.storage("candidates", candidate_bytes)?;
         let mut dispatches = Vec::new();
         let mut first_invocation = 0;
@@ -330,40 +414,28 @@ impl MapIndex {
                 rows_per_invocation: rows_per_invocation as u32,
                 invocations: invocations as u32,
                 first_invocation: first_invocation as u32,
-                queries: queries.len() as u32,
+                queries: n_queries as u32,
             };
             let uniform = gpu.uniform("scan params", &params);
             let (pipeline, workgroups) = match (&self.pipelines.subgroup_scans, kernel) {
-                (Some((p, _)), ScanKernel::Batched) => (p, [count as u32, queries.len().div_ceil(BATCH_QUERIES) as u32, 1]),
-                (Some((_, p)), ScanKernel::Split) => (p, [count as u32, queries.len() as u32, 1]),
-                _ => (&self.pipelines.scan, [count.div_ceil(SCAN_WORKGROUP) as u32, queries.len() as u32, 1]),
+                (Some((p, _)), ScanKernel::Batched) => (p, [count as u32, n_queries.div_ceil(BATCH_QUERIES) as u32, 1]),
+                (Some((_, p)), ScanKernel::Split) => (p, [count as u32, n_queries as u32, 1]),
+                _ => (&self.pipelines.scan, [count.div_ceil(SCAN_WORKGROUP) as u32, n_queries as u32, 1]),
             };
             let bind_group = crate::gpu::bind_buffers(
                 gpu,
                 pipeline,
-                &[&query_buf, &info_buf, &excluded_buf, &chunk.labels, &candidates, &uniform, &chunk.descriptors, &chunk.descriptors],
+                &[query_buf, &info_buf, &excluded_buf, &chunk.labels, &candidates, &uniform, &chunk.descriptors, &chunk.descriptors],
             );
             dispatches.push(Dispatch { pipeline: pipeline.clone(), bind_group, workgroups });
             first_invocation += count;
         }
-        let out_len = queries.len() * top_n;
-        let output = gpu.storage("top n", (out_len * 8) as u64)?;
+        let hits = gpu.storage("top n", (n_queries * top_n * 8) as u64)?;
         let params = MergeParams { invocations: invocations as u32, top_n: top_n as u32, _pad: [0; 2] };
         let uniform = gpu.uniform("merge params", &params);
-        let bind_group = crate::gpu::bind_buffers(gpu, &self.pipelines.merge, &[&candidates, &output, &uniform]);
-        dispatches.push(Dispatch { pipeline: self.pipelines.merge.clone(), bind_group, workgroups: [queries.len() as u32, 1, 1] });
-        let readback = gpu.readback_buffer((out_len * 8) as u64);
-        crate::gpu::submit(gpu, &dispatches, |enc| enc.copy_buffer_to_buffer(&output, 0, &readback, 0, (out_len * 8) as u64));
-        let raw = gpu.read_f32(&readback, out_len * 2)?;
-        Ok(raw
-            .chunks(top_n * 2)
-            .map(|q| {
-                q.chunks(2)
-                    .map(|c| Hit { score: c[0], index: c[1].to_bits() })
-                    .filter(|h| h.index != NO_INDEX)
-                    .collect()
-            })
-            .collect())
+        let bind_group = crate::gpu::bind_buffers(gpu, &self.pipelines.merge, &[&candidates, &hits, &uniform]);
+        dispatches.push(Dispatch { pipeline: self.pipelines.merge.clone(), bind_group, workgroups: [n_queries as u32, 1, 1] });
+        Ok(RecordedSearch { dispatches, hits })
     }
 
     fn encode_queries(&self, queries: &[Query<'_>]) -> Result<(Vec<f32>, Vec<QueryInfo>, Vec<u32>)> {

@@ -91,40 +91,55 @@ fn localize(args: &BenchArgs) -> Result<()> {
     let head = model.require_head(&spec)?;
     let gpu = args.device.open()?;
     let map = random_map(&model, args.map_size);
-    let options = LocalizerOptions { relpose: Some(RelPoseMode::Learned), ..LocalizerOptions::default() };
-    let mut localizer = Localizer::new(gpu.clone(), &model.backbone, Some(head), &map, options)?;
     let frames = rendered_frames(&gpu, args.warmup + args.iters.max(1))?;
-    let mut per_frame: Vec<TimedFrame> = Vec::new();
-    for (i, path) in frames.iter().enumerate() {
-        let t = Instant::now();
-        let image = pairloc::nn::preprocess::load(path)?;
-        let decode = t.elapsed();
-        let found = localizer.localize(&image)?;
-        if i >= args.warmup {
-            per_frame.push((decode, found.times));
-        }
-    }
     println!("adapter:          {}", gpu.info.name);
     println!("model:            {spec}");
     println!("map:              {} images (random descriptors), learned relative poses, top {}", map.entries.len(), LocalizerOptions::default().fusion.neighbours);
-    println!("frames:           {} timed after {} warm-up, {}x{} renders", per_frame.len(), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
-    let rows: [(&str, StageOf); 6] = [
-        ("decode", |f| f.0),
-        ("preprocess", |f| f.1.preprocess),
-        ("encode", |f| f.1.encode),
-        ("retrieve", |f| f.1.retrieve),
-        ("head", |f| f.1.head),
-        ("fuse", |f| f.1.fuse),
-    ];
+    println!("frames:           {} timed after {} warm-up, {}x{} renders", args.iters.max(1), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
+    // The default path first, then the staged one, which times each stage apart.
+    for resident in [true, false] {
+        let options = LocalizerOptions { relpose: Some(RelPoseMode::Learned), gpu_resident: resident, ..LocalizerOptions::default() };
+        let mut localizer = Localizer::new(gpu.clone(), &model.backbone, Some(head), &map, options)?;
+        let mut per_frame: Vec<TimedFrame> = Vec::new();
+        for (i, path) in frames.iter().enumerate() {
+            let t = Instant::now();
+            let image = pairloc::nn::preprocess::load(path)?;
+            let decode = t.elapsed();
+            let found = localizer.localize(&image)?;
+            if i >= args.warmup {
+                per_frame.push((decode, found.times));
+            }
+        }
+        if resident {
+            println!("GPU-resident path (backbone, normalisation, retrieval and head in one submission):");
+            print_stages(&per_frame, &[("decode", |f| f.0), ("preprocess", |f| f.1.preprocess), ("gpu submission", |f| f.1.resident), ("fuse", |f| f.1.fuse)]);
+        } else {
+            println!("staged path (one submission per stage):");
+            print_stages(
+                &per_frame,
+                &[
+                    ("decode", |f| f.0),
+                    ("preprocess", |f| f.1.preprocess),
+                    ("encode", |f| f.1.encode),
+                    ("retrieve", |f| f.1.retrieve),
+                    ("head", |f| f.1.head),
+                    ("fuse", |f| f.1.fuse),
+                ],
+            );
+        }
+    }
+    Ok(())
+}
+
+/// p50 and p95 of each stage, then of whole frames (decode and every stage) and frames/s.
+fn print_stages(per_frame: &[TimedFrame], rows: &[(&str, StageOf)]) {
     for (name, stage) in rows {
         let (p50, p95) = percentiles(per_frame.iter().map(stage).collect());
-        println!("{name:<17} p50 {p50:8.2} ms   p95 {p95:8.2} ms");
+        println!("  {name:<15} p50 {p50:8.2} ms   p95 {p95:8.2} ms");
     }
-    // A whole frame: its decode and every stage of the Localizer.
     let (p50, p95) = percentiles(per_frame.iter().map(|(decode, times)| *decode + times.total()).collect());
-    println!("{:<17} p50 {p50:8.2} ms   p95 {p95:8.2} ms", "frame");
-    println!("frames/s:         {:.2} (1 / p50)", 1e3 / p50);
-    Ok(())
+    println!("  {:<15} p50 {p50:8.2} ms   p95 {p95:8.2} ms", "frame");
+    println!("  frames/s:       {:.2} (1 / p50)", 1e3 / p50);
 }
 
 /// A timed frame: its decode, then the Localizer's stages.
