@@ -410,7 +410,7 @@ impl Localizer {
     }
 
     /// One submission for `n` frames; `k` hits each.
-    fn resident_submission(&mut self, tensors: &[f32], n: usize, k: usize) -> Result<(Vec<Vec<Hit>>, Vec<Vec<RelativePose>>)> {
+    fn resident_submission(&mut self, tensors: &[f32], n: usize, k: usize) -> Result<HitsAndPredictions> {
         let side = self.preprocess.crop;
         let gpu = self.engine.gpu().clone();
         let forward = self.engine.record_forward(tensors, n, side, side)?;
@@ -610,6 +610,10 @@ impl Localizer {
         self.engine.embed_nchw(tensors, n, side, side)
     }
 }
+
+/// Per query: its retrieved hits, and the head's predictions for them
+/// (empty where the mode runs no head).
+type HitsAndPredictions = (Vec<Vec<Hit>>, Vec<Vec<RelativePose>>);
 
 struct ChosenPair {
     hit: Hit,
