@@ -36,7 +36,7 @@ fn max_pool(
     let ow = m % p.out_w;
     let oh = (m / p.out_w) % p.out_h;
     let n = m / (p.out_w * p.out_h);
-    var best = vec4<f32>(-3.4028235e38);
+    var best = vec4<f32>(-0x1.fffffep+127f); // the lowest f32 (hex: exact, as browsers require)
     for (var kh = 0u; kh < p.kernel; kh++) {
         let ih = i32(oh * p.stride + kh) - i32(p.pad);
         if (ih < 0 || ih >= i32(p.in_h)) {

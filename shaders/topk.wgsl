@@ -75,7 +75,7 @@ var<private> top_index: array<u32, MAX_TOP>;
 
 fn clear_top() {
     for (var k = 0u; k < MAX_TOP; k++) {
-        top_score[k] = -3.4028235e38; // lowest f32: a real score ties it and wins on index
+        top_score[k] = -0x1.fffffep+127f; // the lowest f32 (hex: exact): a real score ties it and wins on index
         top_index[k] = NO_INDEX;
     }
 }

@@ -11,6 +11,12 @@ pub enum Error {
     )]
     NoAdapter { filter: String },
 
+    #[error(
+        "this browser offers no WebGPU adapter ({reason}); pairloc in a page needs WebGPU: \
+         Chrome or Edge 113 or later, Firefox 141 or later, or Chromium started with --enable-unsafe-webgpu"
+    )]
+    NoWebGpu { reason: String },
+
     #[error("no Vulkan adapter matches {filter:?}; available: {available}")]
     AdapterNotFound { filter: String, available: String },
 

@@ -53,6 +53,7 @@ pub mod localizer;
 pub mod mapping;
 pub mod matching;
 pub mod nn;
+pub mod par;
 pub mod relpose;
 pub mod retrieval;
 pub mod rng;

@@ -30,7 +30,9 @@ use crate::relpose::{keep_rotation_consensus, select_spread, Candidate, Geometry
 use crate::retrieval::{Hit, MapIndex, Precision, Query};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
+// std's Instant panics in a browser (wasm32 has no clock); web-time's is std's on native.
+use web_time::Instant;
 
 /// Where relative poses come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -326,6 +328,12 @@ impl Localizer {
         &self.map_poses
     }
 
+    /// A map image's descriptor as the map stores it (raw, not normalised).
+    pub fn map_descriptor(&self, index: u32) -> &[f32] {
+        let d = self.engine.descriptor_len();
+        &self.map_descriptors[index as usize * d..][..d]
+    }
+
     /// A map image's path as the map stores it.
     pub fn map_path(&self, index: u32) -> &Path {
         &self.map_paths[index as usize]
@@ -336,13 +344,21 @@ impl Localizer {
         self.mode != RelPoseMode::Learned
     }
 
-    /// Localizes one decoded frame.
+    /// Localizes one decoded frame. Blocking: native builds (in a browser,
+    /// [`Localizer::localize_async`]).
     pub fn localize(&mut self, image: &Rgb8) -> Result<Localization> {
+        crate::gpu::block_on(self.localize_async(image))
+    }
+
+    /// [`Localizer::localize`], awaiting the device. In a browser only the
+    /// GPU-resident path awaits: the staged path and the geometric modes
+    /// read back blocking, so there they are an error.
+    pub async fn localize_async(&mut self, image: &Rgb8) -> Result<Localization> {
         let t = Instant::now();
         let tensor = self.preprocess.tensor(image)?;
         let gray: Vec<Gray> = if self.needs_gray() { vec![Gray::from_rgb(image)] } else { Vec::new() };
         let prep = t.elapsed();
-        let mut out = self.localize_frames(&tensor, &gray, 1)?;
+        let mut out = self.localize_frames_async(&tensor, &gray, 1).await?;
         let mut one = out.pop().expect("one frame in, one out");
         one.times.preprocess = prep;
         Ok(one)
@@ -352,15 +368,21 @@ impl Localizer {
     /// their grey images (geometric modes; empty in learned mode): one
     /// encode, one retrieval, one head and one matching submission for the batch.
     pub fn localize_frames(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> Result<Vec<Localization>> {
+        crate::gpu::block_on(self.localize_frames_async(tensors, grays, n))
+    }
+
+    /// [`Localizer::localize_frames`], awaiting the device (see
+    /// [`Localizer::localize_async`]).
+    pub async fn localize_frames_async(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> Result<Vec<Localization>> {
         let side = self.preprocess.crop;
         if tensors.len() != n * 3 * side * side {
             return Err(Error::Invalid(format!("{} floats for {n} frames of 3 x {side} x {side}", tensors.len())));
         }
         if self.resident_path_runs() {
-            return self.localize_resident(tensors, grays, n);
+            return self.localize_resident(tensors, grays, n).await;
         }
         let t = Instant::now();
-        let descriptors = self.engine.embed_nchw(tensors, n, side, side)?;
+        let descriptors = self.engine.embed_nchw_async(tensors, n, side, side).await?;
         let encode = t.elapsed();
         let d = self.engine.descriptor_len();
         let t = Instant::now();
@@ -389,7 +411,7 @@ impl Localizer {
     /// The GPU-resident path: per batch one submission of backbone,
     /// normalisation, retrieval and (where the mode runs it) the head; one
     /// readback of the top N and the head's outputs.
-    fn localize_resident(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> Result<Vec<Localization>> {
+    async fn localize_resident(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> Result<Vec<Localization>> {
         let side = self.preprocess.crop;
         let k = self.retrieved_count();
         let per_submission = self
@@ -401,7 +423,7 @@ impl Localizer {
         let (mut hits, mut learned) = (Vec::with_capacity(n), Vec::with_capacity(n));
         let t = Instant::now();
         for batch in tensors.chunks(per_submission * 3 * side * side) {
-            let (h, l) = self.resident_submission(batch, batch.len() / (3 * side * side), k)?;
+            let (h, l) = self.resident_submission(batch, batch.len() / (3 * side * side), k).await?;
             hits.extend(h);
             learned.extend(l);
         }
@@ -410,7 +432,7 @@ impl Localizer {
     }
 
     /// One submission for `n` frames; `k` hits each.
-    fn resident_submission(&mut self, tensors: &[f32], n: usize, k: usize) -> Result<HitsAndPredictions> {
+    async fn resident_submission(&mut self, tensors: &[f32], n: usize, k: usize) -> Result<HitsAndPredictions> {
         let side = self.preprocess.crop;
         let gpu = self.engine.gpu().clone();
         let forward = self.engine.record_forward(tensors, n, side, side)?;
@@ -444,7 +466,7 @@ impl Localizer {
                 enc.copy_buffer_to_buffer(output, 0, &readback, hit_bytes, head_bytes);
             }
         });
-        let floats = gpu.read_f32(&readback, ((hit_bytes + head_bytes) / 4) as usize)?;
+        let floats = gpu.read_f32_async(&readback, ((hit_bytes + head_bytes) / 4) as usize).await?;
         let (hit_floats, head_floats) = floats.split_at((hit_bytes / 4) as usize);
         let hits = crate::retrieval::parse_hits(hit_floats, k);
         let learned = match head {
@@ -606,8 +628,13 @@ impl Localizer {
 
     /// Descriptors of preprocessed frames (for evaluation's oracle runs).
     pub fn encode(&mut self, tensors: &[f32], n: usize) -> Result<Vec<f32>> {
+        crate::gpu::block_on(self.encode_async(tensors, n))
+    }
+
+    /// [`Localizer::encode`], awaiting the device.
+    pub async fn encode_async(&mut self, tensors: &[f32], n: usize) -> Result<Vec<f32>> {
         let side = self.preprocess.crop;
-        self.engine.embed_nchw(tensors, n, side, side)
+        self.engine.embed_nchw_async(tensors, n, side, side).await
     }
 }
 

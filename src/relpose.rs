@@ -26,7 +26,9 @@ use crate::gpu::Gpu;
 use crate::matching::{MatchOptions, Matcher};
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
+// std's Instant panics in a browser (wasm32 has no clock); web-time's is std's on native.
+use web_time::Instant;
 
 /// Settings of the geometric path.
 #[derive(Clone, Copy, Debug, PartialEq)]

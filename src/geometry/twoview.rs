@@ -17,8 +17,11 @@
 
 use super::camera::Intrinsics;
 use super::{Pose, Rot, Vec3};
+#[cfg(not(target_arch = "wasm32"))]
 use kornia_3d::pose::{EssentialNister5ptSolver, RansacParams, TwoViewError, TwoViewEstimator, TwoViewModel};
+#[cfg(not(target_arch = "wasm32"))]
 use kornia_algebra::{Mat3F64, Vec2F64};
+#[cfg(not(target_arch = "wasm32"))]
 use nalgebra::{Matrix3, Rotation3};
 
 /// RANSAC and acceptance settings.
@@ -86,6 +89,8 @@ pub enum Rejection {
     Ambiguous,
     /// Non-finite input or a failed decomposition.
     Numerical,
+    /// A build without two-view geometry (the browser's: see Cargo.toml).
+    Unavailable,
 }
 
 impl Rejection {
@@ -95,6 +100,7 @@ impl Rejection {
             Rejection::NoModel => "no_model",
             Rejection::Ambiguous => "ambiguous",
             Rejection::Numerical => "numerical",
+            Rejection::Unavailable => "unavailable",
         }
     }
 }
@@ -102,10 +108,17 @@ impl Rejection {
 /// A reusable estimator (kornia's builder, configured once).
 pub struct TwoView {
     options: TwoViewOptions,
+    #[cfg(not(target_arch = "wasm32"))]
     estimator: TwoViewEstimator,
 }
 
 impl TwoView {
+    #[cfg(target_arch = "wasm32")]
+    pub fn new(options: TwoViewOptions) -> Self {
+        TwoView { options }
+    }
+
+    #[cfg(not(target_arch = "wasm32"))]
     pub fn new(options: TwoViewOptions) -> Self {
         let ransac = RansacParams {
             max_iterations: options.max_iterations,
@@ -144,6 +157,17 @@ impl TwoView {
         if !all_finite || !map_camera.is_valid() || !query_camera.is_valid() {
             return Err(Rejection::Numerical);
         }
+        self.solve(map_points, query_points, map_camera, query_camera)
+    }
+
+    #[cfg(target_arch = "wasm32")]
+    fn solve(&self, _: &[[f64; 2]], _: &[[f64; 2]], _: &Intrinsics, _: &Intrinsics) -> Result<RelativeGeometry, Rejection> {
+        Err(Rejection::Unavailable)
+    }
+
+    /// RANSAC, model selection and the decomposition (kornia-3d), on checked input.
+    #[cfg(not(target_arch = "wasm32"))]
+    fn solve(&self, map_points: &[[f64; 2]], query_points: &[[f64; 2]], map_camera: &Intrinsics, query_camera: &Intrinsics) -> Result<RelativeGeometry, Rejection> {
         let x1: Vec<Vec2F64> = map_points.iter().map(|p| Vec2F64::new(p[0], p[1])).collect();
         let x2: Vec<Vec2F64> = query_points.iter().map(|p| Vec2F64::new(p[0], p[1])).collect();
         let (k1, k2) = (kornia_k(map_camera), kornia_k(query_camera));
@@ -174,11 +198,13 @@ impl TwoView {
     }
 }
 
+#[cfg(not(target_arch = "wasm32"))]
 fn kornia_k(k: &Intrinsics) -> Mat3F64 {
     // Column-major.
     Mat3F64::from_cols_array(&[k.fx, 0.0, 0.0, 0.0, k.fy, 0.0, k.cx, k.cy, 1.0])
 }
 
+#[cfg(not(target_arch = "wasm32"))]
 fn to_nalgebra(m: &Mat3F64) -> Matrix3<f64> {
     let c = m.to_cols_array();
     Matrix3::from_column_slice(&c)
@@ -187,6 +213,7 @@ fn to_nalgebra(m: &Mat3F64) -> Matrix3<f64> {
 /// Median angle between the two bearings of each inlier, the map's rotated
 /// into the query's frame (`R b_map` against `b_query`): what is left is
 /// the baseline's parallax alone (a pure rotation gives 0).
+#[cfg(not(target_arch = "wasm32"))]
 fn median_parallax_deg(x1: &[Vec2F64], x2: &[Vec2F64], inliers: &[bool], k1: &Intrinsics, k2: &Intrinsics, r: &Matrix3<f64>) -> f64 {
     let bearing = |p: &Vec2F64, k: &Intrinsics| Vec3::new((p.x - k.cx) / k.fx, (p.y - k.cy) / k.fy, 1.0).normalize();
     let mut angles: Vec<f64> = x1

@@ -100,6 +100,7 @@ pub struct Gpu {
 /// release build; debug builds always keep them.
 pub const BOUNDS_CHECKS_ENV: &str = "PAIRLOC_SHADER_BOUNDS_CHECKS";
 
+#[cfg(not(target_arch = "wasm32"))]
 fn type_rank(t: wgpu::DeviceType) -> u8 {
     match t {
         wgpu::DeviceType::DiscreteGpu => 0,
@@ -113,14 +114,44 @@ fn type_rank(t: wgpu::DeviceType) -> u8 {
 impl Gpu {
     /// Opens the best Vulkan adapter: discrete GPU, then integrated, then CPU
     /// (lavapipe). `filter` (or else `$PAIRLOC_ADAPTER`) picks the first adapter
-    /// whose name contains it, case-insensitively.
+    /// whose name contains it, case-insensitively. Blocking: native builds
+    /// (in a browser, [`Gpu::open`]).
     pub fn new(filter: Option<&str>) -> Result<Self> {
+        super::block_on(Self::open(filter))
+    }
+
+    /// As [`Gpu::new`], awaiting the adapter and device; in a browser
+    /// (wasm32) the page's WebGPU adapter (`filter` is not used there).
+    pub async fn open(filter: Option<&str>) -> Result<Self> {
+        #[cfg(target_arch = "wasm32")]
+        {
+            let _ = filter;
+            Self::open_browser().await
+        }
+        #[cfg(not(target_arch = "wasm32"))]
+        {
+            Self::open_vulkan(filter).await
+        }
+    }
+
+    #[cfg(target_arch = "wasm32")]
+    async fn open_browser() -> Result<Self> {
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        desc.backends = wgpu::Backends::BROWSER_WEBGPU;
+        let instance = wgpu::Instance::new(desc);
+        let options = wgpu::RequestAdapterOptions { power_preference: wgpu::PowerPreference::HighPerformance, ..Default::default() };
+        let adapter = instance.request_adapter(&options).await.map_err(|e| Error::NoWebGpu { reason: e.to_string() })?;
+        Self::from_adapter(adapter).await
+    }
+
+    #[cfg(not(target_arch = "wasm32"))]
+    async fn open_vulkan(filter: Option<&str>) -> Result<Self> {
         let env_filter = std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty());
         let filter = filter.map(str::to_string).or(env_filter);
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
         desc.backends = wgpu::Backends::VULKAN;
         let instance = wgpu::Instance::new(desc);
-        let mut adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::VULKAN));
+        let mut adapters = instance.enumerate_adapters(wgpu::Backends::VULKAN).await;
         if adapters.is_empty() {
             return Err(Error::NoAdapter { filter: String::new() });
         }
@@ -139,11 +170,15 @@ impl Gpu {
                 }
             }
         };
-        Self::from_adapter(adapter)
+        Self::from_adapter(adapter).await
     }
 
-    fn from_adapter(adapter: wgpu::Adapter) -> Result<Self> {
-        let info = adapter.get_info();
+    async fn from_adapter(adapter: wgpu::Adapter) -> Result<Self> {
+        let mut info = adapter.get_info();
+        if info.name.is_empty() {
+            // WebGPU hides the name unless asked; say what is known.
+            info.name = ["WebGPU", &info.driver, &info.driver_info].iter().filter(|s| !s.is_empty()).copied().collect::<Vec<_>>().join(" ");
+        }
         // Ask for what the adapter really has: wgpu's defaults are WebGPU's
         // (16 KiB workgroup memory, 128 MiB bindings), lavapipe has more.
         let limits = adapter.limits();
@@ -155,7 +190,9 @@ impl Gpu {
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         };
-        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
+        let (device, queue) = adapter
+            .request_device(&desc)
+            .await
             .map_err(|e| Error::Device { adapter: info.name.clone(), reason: e.to_string() })?;
         let conv_variant = match std::env::var(CONV_VARIANT_ENV) {
             Ok(name) if !name.is_empty() => ConvVariant::parse(&name)
@@ -209,6 +246,11 @@ impl Gpu {
             self.conv_variant.describe(self.subgroup_pixels),
             if self.bounds_checks { "on" } else { "off (release build)" },
         )
+    }
+
+    /// Whether the device runs subgroup operations (WebGPU's `subgroups`).
+    pub fn has_subgroups(&self) -> bool {
+        self.device.features().contains(wgpu::Features::SUBGROUP)
     }
 
     /// Blocks until all submitted work is done.

@@ -5,10 +5,12 @@
 pub mod conv;
 pub mod device;
 pub mod pool;
+pub mod readback;
 pub mod winograd;
 pub mod wgsl;
 
 pub use device::{ConvVariant, Gpu, ADAPTER_ENV};
+pub use readback::block_on;
 
 use crate::error::{Error, Result};
 use wgpu::util::DeviceExt;
@@ -147,26 +149,6 @@ impl Gpu {
             )));
         }
         Ok(())
-    }
-
-    /// Maps a readback buffer (already copied into and submitted) and returns
-    /// its first `len` floats.
-    pub fn read_f32(&self, buffer: &wgpu::Buffer, len: usize) -> Result<Vec<f32>> {
-        let slice = buffer.slice(..);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        self.wait()?;
-        rx.recv()
-            .map_err(|e| Error::Gpu(e.to_string()))?
-            .map_err(|e| Error::Gpu(format!("mapping the readback buffer failed: {e}")))?;
-        let out = {
-            let view = slice.get_mapped_range().map_err(|e| Error::Gpu(format!("reading the readback buffer failed: {e}")))?;
-            bytemuck::cast_slice::<u8, f32>(&view)[..len].to_vec()
-        };
-        buffer.unmap();
-        Ok(out)
     }
 
     /// Copies `len` floats out of a storage buffer (tests and tools).

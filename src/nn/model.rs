@@ -6,7 +6,7 @@
 use super::head_weights::HeadWeights;
 use super::preprocess::Preprocess;
 use super::synthetic;
-use super::tensor::{read_safetensors, Metadata, TensorMap};
+use super::tensor::{parse_safetensors, read_safetensors, Metadata, TensorMap};
 use super::weights::BackboneWeights;
 use crate::error::{Error, Result};
 use crate::gpu::conv::ConvHost;
@@ -44,10 +44,24 @@ impl Model {
     /// trying the pipeline, meaningless as descriptors).
     pub fn load(spec: &str) -> Result<Self> {
         let (map, metadata) = read_spec(spec)?;
-        let backbone = BackboneWeights::from_tensors(&map).map_err(|e| in_file(spec, e))?;
-        let head = if HeadWeights::present(&map) { Some(HeadWeights::from_tensors(&map).map_err(|e| in_file(spec, e))?) } else { None };
+        Self::from_tensors(spec, &map, &metadata)
+    }
+
+    /// From the bytes of a safetensors file (a browser's download or file
+    /// input); `name` names it in errors.
+    pub fn from_safetensors_bytes(name: &str, bytes: &[u8]) -> Result<Self> {
+        let (map, metadata) = parse_safetensors(bytes).map_err(|e| match e {
+            Error::Invalid(reason) => Error::WeightsFile { path: name.into(), reason },
+            other => other,
+        })?;
+        Self::from_tensors(name, &map, &metadata)
+    }
+
+    fn from_tensors(spec: &str, map: &TensorMap, metadata: &Metadata) -> Result<Self> {
+        let backbone = BackboneWeights::from_tensors(map).map_err(|e| in_file(spec, e))?;
+        let head = if HeadWeights::present(map) { Some(HeadWeights::from_tensors(map).map_err(|e| in_file(spec, e))?) } else { None };
         let fingerprint = fingerprint(&backbone, head.as_ref());
-        Ok(Model { backbone, head, preprocess: preprocess_of(&metadata), train_scenes: train_scenes_of(&metadata), fingerprint })
+        Ok(Model { backbone, head, preprocess: preprocess_of(metadata), train_scenes: train_scenes_of(metadata), fingerprint })
     }
 
     /// The file's preprocessing, each size overridable, else the default.

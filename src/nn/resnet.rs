@@ -101,18 +101,13 @@ impl Engine {
         };
         // Blocks are laid out (Winograd filter transforms) and uploaded in
         // parallel: start-up is paid by every command-line run.
-        let stages = std::thread::scope(|scope| {
-            let handles: Vec<Vec<_>> = weights
-                .stages
-                .iter()
-                .enumerate()
-                .map(|(s, blocks)| blocks.iter().enumerate().map(|(b, w)| scope.spawn(move || upload_block(s, b, w))).collect())
-                .collect();
-            handles
-                .into_iter()
-                .map(|stage| stage.into_iter().map(|h| h.join().expect("upload does not panic")).collect::<Result<Vec<_>>>())
-                .collect::<Result<Vec<_>>>()
-        })?;
+        let jobs = weights.stages.iter().enumerate().flat_map(|(s, blocks)| blocks.iter().enumerate().map(move |(b, w)| (s, b, w)));
+        let mut uploaded = crate::par::map(jobs, |(s, b, w)| upload_block(s, b, w)).into_iter();
+        let stages = weights
+            .stages
+            .iter()
+            .map(|blocks| uploaded.by_ref().take(blocks.len()).collect::<Result<Vec<_>>>())
+            .collect::<Result<Vec<_>>>()?;
         Ok(Engine {
             conv: ConvKernel::new(&gpu),
             winograd: WinogradKernels::new(&gpu),
@@ -155,8 +150,14 @@ impl Engine {
 
     /// Descriptors of a batch of images given as NCHW floats (`n` x 3 x `h`
     /// x `w`, already normalised); returns `n` x [`Self::descriptor_len`]
-    /// floats, row by row.
+    /// floats, row by row. Blocking: native builds (in a browser,
+    /// [`Engine::embed_nchw_async`]).
     pub fn embed_nchw(&mut self, input: &[f32], n: usize, h: usize, w: usize) -> Result<Vec<f32>> {
+        crate::gpu::block_on(self.embed_nchw_async(input, n, h, w))
+    }
+
+    /// [`Engine::embed_nchw`], awaiting each readback.
+    pub async fn embed_nchw_async(&mut self, input: &[f32], n: usize, h: usize, w: usize) -> Result<Vec<f32>> {
         let per_image = 3 * h * w;
         if input.len() != n * per_image {
             return Err(Error::Invalid(format!("input holds {} floats, expected {n} x 3 x {h} x {w}", input.len())));
@@ -164,18 +165,19 @@ impl Engine {
         let chunk = self.max_batch(h, w)?;
         let mut out = Vec::with_capacity(n * self.descriptor_len);
         for images in input.chunks(chunk * per_image) {
-            out.extend(self.forward(images, images.len() / per_image, h, w)?);
+            out.extend(self.forward(images, images.len() / per_image, h, w).await?);
         }
         Ok(out)
     }
 
-    fn forward(&mut self, input: &[f32], n: usize, h: usize, w: usize) -> Result<Vec<f32>> {
+    async fn forward(&mut self, input: &[f32], n: usize, h: usize, w: usize) -> Result<Vec<f32>> {
         let gpu = self.gpu.clone();
         let plan = self.upload(input, n, h, w)?;
         let bytes = (plan.descriptor_floats * 4) as u64;
         submit(&gpu, &plan.dispatches, |enc| enc.copy_buffer_to_buffer(&plan.descriptors, 0, &plan.readback, 0, bytes));
-        let padded = gpu.read_f32(&plan.readback, plan.descriptor_floats)?;
-        let stride = plan.descriptor_floats / n;
+        let (readback, floats) = (plan.readback.clone(), plan.descriptor_floats);
+        let padded = gpu.read_f32_async(&readback, floats).await?;
+        let stride = floats / n;
         let d = self.descriptor_len;
         Ok(padded.chunks(stride).flat_map(|row| row[..d].iter().copied()).collect())
     }

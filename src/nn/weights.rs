@@ -57,10 +57,7 @@ impl BackboneWeights {
                 return Err(Error::tensor(&format!("layer{stage}.0.conv3.weight"), "bottleneck blocks (resnet50+) are not supported"));
             }
             // Blocks fold and lay out independently: one thread each.
-            let blocks = std::thread::scope(|scope| {
-                let handles: Vec<_> = (0..count).map(|b| scope.spawn(move || block(map, stage, b))).collect();
-                handles.into_iter().map(|h| h.join().expect("weight folding does not panic")).collect::<Result<Vec<_>>>()
-            })?;
+            let blocks = crate::par::map(0..count, |b| block(map, stage, b)).into_iter().collect::<Result<Vec<_>>>()?;
             for (b, blk) in blocks.iter().enumerate() {
                 check_chain(&format!("layer{stage}.{b}"), channels, &blk.conv1, &blk.conv2, blk.downsample.as_ref())?;
                 channels = blk.conv2.geometry.out_channels;

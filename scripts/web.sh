@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# Builds the browser page into target/web: the library for wasm32 through
+# wasm-bindgen, beside web/index.html and web/app.js.
+#
+#   scripts/web.sh            build, and bundle a small map and the bundled model
+#   scripts/web.sh --serve    the same, then serve it on http://localhost:8000
+#                             (PORT=... to change; open it in a WebGPU browser)
+#
+# The bundle: models/pairloc-synth-r18.safetensors and a map of the test
+# fixtures' 7-Scenes layout (six 80x60 images, built here by the native
+# `pairloc map build`), listed in bundle.json so that the page loads them
+# at start; any other model and map can be chosen in the page.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+# wasm-bindgen's CLI must match the crate web/Cargo.toml pins.
+WASM_BINDGEN_VERSION=0.2.130
+MODEL=models/pairloc-synth-r18.safetensors
+DATASET=tests/fixtures/datasets/seven_scenes
+out=target/web
+
+if ! rustup target list --installed | grep -qx wasm32-unknown-unknown; then
+    rustup target add wasm32-unknown-unknown
+fi
+if ! wasm-bindgen --version 2>/dev/null | grep -qx "wasm-bindgen $WASM_BINDGEN_VERSION"; then
+    cargo install -q wasm-bindgen-cli --version "$WASM_BINDGEN_VERSION"
+fi
+cargo build -q --manifest-path web/Cargo.toml --lib --release --target wasm32-unknown-unknown --target-dir target
+rm -rf "$out"
+mkdir -p "$out"
+wasm-bindgen --target web --out-dir "$out/pkg" target/wasm32-unknown-unknown/release/pairloc_web.wasm
+cp web/index.html web/app.js "$out/"
+
+# The bundle, made by the native build of the same sources.
+cargo build -q --release --bin pairloc
+bash scripts/ensure-vulkan.sh
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
+cp "$MODEL" "$out/model.safetensors"
+target/release/pairloc map build --weights "$MODEL" --dataset "$DATASET" --no-features --out "$out/fixture.map" >/dev/null
+mkdir -p "$out/map-images"
+cp -r "$DATASET"/. "$out/map-images/"
+printf '{"model": "model.safetensors", "map": "fixture.map", "images": "map-images/"}\n' > "$out/bundle.json"
+echo "built $out (page, wasm $(du -h "$out/pkg/pairloc_web_bg.wasm" | cut -f1), bundled model and map)"
+
+if [ "${1:-}" = "--serve" ]; then
+    port="${PORT:-8000}"
+    echo "serving http://localhost:$port (Ctrl-C to stop)"
+    exec python3 -m http.server "$port" --bind 127.0.0.1 --directory "$out"
+fi

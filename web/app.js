@@ -1,0 +1,151 @@
+// The page: loads a model and a map (chosen by the user, or served beside
+// the page as listed in bundle.json), localizes photos, shows the result.
+// `window.pairloc` is the same thing for scripts (the end-to-end test).
+import init, { WebLocalizer } from "./pkg/pairloc_web.js";
+
+const $ = (id) => document.getElementById(id);
+const state = { localizer: null, model: null, map: null, imagesBase: null };
+
+function status(text, kind = "") {
+  const el = $("status");
+  el.textContent = text;
+  el.className = kind;
+}
+
+function fail(what, err) {
+  const message = `${what}: ${err && err.message ? err.message : err}`;
+  status(message, "error");
+  console.error(message);
+  return message;
+}
+
+async function fetchBytes(url) {
+  const response = await fetch(url);
+  if (!response.ok) throw new Error(`${url}: HTTP ${response.status}`);
+  return new Uint8Array(await response.arrayBuffer());
+}
+
+async function open() {
+  if (!state.model || !state.map) return;
+  status(`Opening ${state.model.name} and ${state.map.name} on WebGPU…`);
+  state.localizer = null;
+  $("bench").disabled = true;
+  state.localizer = await WebLocalizer.open(state.model.bytes, state.model.name, state.map.bytes, state.map.name);
+  const info = JSON.parse(state.localizer.info());
+  $("loaded").textContent = `${state.model.name} · ${state.map.name}: ${info.map_images} map images, crop ${info.crop} · adapter ${info.adapter} · ${info.conv_kernel}`;
+  $("bench").disabled = false;
+  status(`Ready on ${info.adapter}. Choose a photo.`, "ok");
+  return info;
+}
+
+function row(cells, header = false) {
+  const tr = document.createElement("tr");
+  for (const c of cells) {
+    const td = document.createElement(header ? "th" : "td");
+    td.textContent = c;
+    tr.append(td);
+  }
+  return tr;
+}
+
+function show(result, photoUrl) {
+  $("query").src = photoUrl || "";
+  const p = result.position.map((v) => v.toFixed(3)).join(", ");
+  const q = result.rotation.map((v) => v.toFixed(4)).join(", ");
+  $("pose").replaceChildren(
+    row(["photo", result.image]),
+    row(["camera centre (m)", p]),
+    row(["rotation (w, x, y, z)", q]),
+    row(["translation inliers", String(result.translation_inliers)]),
+    row(["rotation inliers", String(result.rotation_inliers)]),
+    row(["relative poses", result.relpose]),
+  );
+  $("times").replaceChildren(...Object.entries(result.times_ms).map(([k, v]) => row([k.replace("_", " "), v.toFixed(2)])));
+  const fused = new Set(result.neighbours.map((n) => n.path));
+  $("retrieved").replaceChildren(...result.retrieved.map((hit, i) => {
+    const fig = document.createElement("figure");
+    if (state.imagesBase) {
+      const img = document.createElement("img");
+      img.src = state.imagesBase + hit.path;
+      img.alt = hit.path;
+      img.onerror = () => img.remove();
+      fig.append(img);
+    }
+    const caption = document.createElement("figcaption");
+    caption.textContent = `${i + 1}. ${hit.path} · ${hit.score.toFixed(3)}${fused.has(hit.path) ? " · fused" : ""}`;
+    fig.append(caption);
+    return fig;
+  }));
+}
+
+async function localize(name, bytes, photoUrl) {
+  if (!state.localizer) throw new Error("load a model and a map first");
+  status(`Localizing ${name}…`);
+  const result = JSON.parse(await state.localizer.localize(name, bytes));
+  show(result, photoUrl);
+  status(`${name}: camera at (${result.position.map((v) => v.toFixed(3)).join(", ")}) m, ` +
+    `${result.translation_inliers} translation and ${result.rotation_inliers} rotation inliers, ${result.times_ms.total.toFixed(1)} ms.`, "ok");
+  return result;
+}
+
+async function bench(iters = 10) {
+  if (!state.localizer) throw new Error("load a model and a map first");
+  const result = JSON.parse(await state.localizer.bench(iters));
+  $("bench-result").textContent = `${result.median_ms.toFixed(2)} ms per forward (median of ${result.forwards}, ${result.size}x${result.size}, ${result.adapter})`;
+  return result;
+}
+
+function onFile(input, slot) {
+  $(input).addEventListener("change", async (e) => {
+    const file = e.target.files[0];
+    if (!file) return;
+    try {
+      state[slot] = { name: file.name, bytes: new Uint8Array(await file.arrayBuffer()) };
+      await open();
+    } catch (err) {
+      fail(`Could not open ${file.name}`, err);
+    }
+  });
+}
+
+async function main() {
+  if (!("gpu" in navigator)) {
+    throw new Error("this browser has no WebGPU (navigator.gpu is missing): use Chrome or Edge 113 or later, or start Chromium with --enable-unsafe-webgpu");
+  }
+  await init();
+  onFile("model-file", "model");
+  onFile("map-file", "map");
+  $("photo-file").addEventListener("change", async (e) => {
+    const file = e.target.files[0];
+    if (!file) return;
+    try {
+      await localize(file.name, new Uint8Array(await file.arrayBuffer()), URL.createObjectURL(file));
+    } catch (err) {
+      fail(`Could not localize ${file.name}`, err);
+    }
+  });
+  $("bench").addEventListener("click", () => bench().catch((err) => fail("Benchmark", err)));
+  // A model and a map served beside the page (scripts/web.sh --bundle).
+  const bundle = await fetch("bundle.json").then((r) => (r.ok ? r.json() : null)).catch(() => null);
+  if (bundle) {
+    state.imagesBase = bundle.images || null;
+    state.model = { name: bundle.model, bytes: await fetchBytes(bundle.model) };
+    state.map = { name: bundle.map, bytes: await fetchBytes(bundle.map) };
+    await open();
+  } else {
+    status("Choose a model (.safetensors) and a map (.map) built with it.");
+  }
+}
+
+const ready = main().catch((err) => {
+  fail("pairloc could not start", err);
+  throw err;
+});
+
+window.pairloc = {
+  ready,
+  info: () => JSON.parse(state.localizer.info()),
+  localizeUrl: async (name, url) => localize(name, await fetchBytes(url), url),
+  descriptorUrl: async (url) => Array.from(await state.localizer.descriptor(await fetchBytes(url))),
+  bench,
+};
