@@ -22,7 +22,9 @@ if ! rustup target list --installed | grep -qx wasm32-unknown-unknown; then
     rustup target add wasm32-unknown-unknown
 fi
 if ! wasm-bindgen --version 2>/dev/null | grep -qx "wasm-bindgen $WASM_BINDGEN_VERSION"; then
-    cargo install -q wasm-bindgen-cli --version "$WASM_BINDGEN_VERSION"
+    # A debug build: a third of the release build's time, and it
+    # processes pairloc's module in seconds either way.
+    cargo install -q --debug wasm-bindgen-cli --version "$WASM_BINDGEN_VERSION"
 fi
 cargo build -q --manifest-path web/Cargo.toml --lib --release --target wasm32-unknown-unknown --target-dir target
 rm -rf "$out"

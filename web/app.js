@@ -25,6 +25,13 @@ async function fetchBytes(url) {
   return new Uint8Array(await response.arrayBuffer());
 }
 
+// WebGPU names an adapter by vendor and architecture (wgpu sees neither).
+async function adapterName() {
+  const adapter = await navigator.gpu.requestAdapter();
+  const info = adapter && adapter.info;
+  return info ? `WebGPU: ${info.vendor} ${info.architecture} ${info.description}`.trim() : "WebGPU";
+}
+
 async function open() {
   if (!state.model || !state.map) return;
   status(`Opening ${state.model.name} and ${state.map.name} on WebGPU…`);
@@ -32,9 +39,9 @@ async function open() {
   $("bench").disabled = true;
   state.localizer = await WebLocalizer.open(state.model.bytes, state.model.name, state.map.bytes, state.map.name);
   const info = JSON.parse(state.localizer.info());
-  $("loaded").textContent = `${state.model.name} · ${state.map.name}: ${info.map_images} map images, crop ${info.crop} · adapter ${info.adapter} · ${info.conv_kernel}`;
+  $("loaded").textContent = `${state.model.name} · ${state.map.name}: ${info.map_images} map images, crop ${info.crop} · adapter ${await adapterName()} · ${info.conv_kernel}`;
   $("bench").disabled = false;
-  status(`Ready on ${info.adapter}. Choose a photo.`, "ok");
+  status(`Ready on ${await adapterName()}. Choose a photo.`, "ok");
   return info;
 }
 
@@ -60,7 +67,8 @@ function show(result, photoUrl) {
     row(["rotation inliers", String(result.rotation_inliers)]),
     row(["relative poses", result.relpose]),
   );
-  $("times").replaceChildren(...Object.entries(result.times_ms).map(([k, v]) => row([k.replace("_", " "), v.toFixed(2)])));
+  const stages = [["decode", "decode"], ["preprocess", "preprocess"], ["gpu_submission", "GPU: encode, retrieve, head"], ["fuse", "fuse"], ["total", "whole photo"]];
+  $("times").replaceChildren(...stages.map(([key, label]) => row([label, result.times_ms[key].toFixed(2)])));
   const fused = new Set(result.neighbours.map((n) => n.path));
   $("retrieved").replaceChildren(...result.retrieved.map((hit, i) => {
     const fig = document.createElement("figure");
@@ -91,7 +99,7 @@ async function localize(name, bytes, photoUrl) {
 async function bench(iters = 10) {
   if (!state.localizer) throw new Error("load a model and a map first");
   const result = JSON.parse(await state.localizer.bench(iters));
-  $("bench-result").textContent = `${result.median_ms.toFixed(2)} ms per forward (median of ${result.forwards}, ${result.size}x${result.size}, ${result.adapter})`;
+  $("bench-result").textContent = `${result.median_ms.toFixed(2)} ms per forward (median of ${result.forwards}, ${result.size}x${result.size}, ${await adapterName()})`;
   return result;
 }
 
@@ -145,6 +153,19 @@ const ready = main().catch((err) => {
 window.pairloc = {
   ready,
   info: () => JSON.parse(state.localizer.info()),
+  mapPath: (i) => state.localizer.map_path(i),
+  mapDescriptor: (i) => Array.from(state.localizer.map_descriptor(i)),
+  // Opens a model (by URL) and a map given as bytes, as the file inputs do:
+  // an error is shown in the page and rejects.
+  openBytes: async (modelUrl, mapName, mapBytes) => {
+    try {
+      state.model = { name: modelUrl, bytes: await fetchBytes(modelUrl) };
+      state.map = { name: mapName, bytes: mapBytes };
+      return await open();
+    } catch (err) {
+      throw new Error(fail(`Could not open ${mapName}`, err));
+    }
+  },
   localizeUrl: async (name, url) => localize(name, await fetchBytes(url), url),
   descriptorUrl: async (url) => Array.from(await state.localizer.descriptor(await fetchBytes(url))),
   bench,

@@ -8,6 +8,12 @@
 //! and the adapter, so the page and the end-to-end test compare it with
 //! the native result field by field.
 
+// The page has one thread: the library's `Arc<Gpu>` is never shared across
+// threads here, and a call's `RefCell` borrow is held across its awaits on
+// purpose, so that a second call while one is in flight is refused ("busy")
+// rather than interleaved.
+#![allow(clippy::arc_with_non_send_sync, clippy::await_holding_refcell_ref)]
+
 use pairloc::data::map_file::Map;
 use pairloc::data::results::{format_record, NeighbourRecord, Record, ResultFormat};
 use pairloc::gpu::Gpu;

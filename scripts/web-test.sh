@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# End-to-end test of the browser page (web/e2e/test.mjs): builds the page
+# and its bundle (scripts/web.sh), localizes committed photos with the
+# native CLI, then drives the page in headless Chromium and checks its
+# descriptors and poses against the native ones. Installs Chromium (apt)
+# and playwright-core (npm, the locked version) when missing. Leaves the
+# screenshot, both results and the benchmarks in target/web-e2e.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=target/web-e2e
+mkdir -p "$out"
+
+if ! command -v chromium >/dev/null; then
+    apt-get update -q >/dev/null
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null
+fi
+if [ ! -d web/e2e/node_modules/playwright-core ]; then
+    npm ci --prefix web/e2e --no-audit --no-fund --silent
+fi
+bash scripts/web.sh
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
+
+# Committed photos: the fixture dataset's frames (map images among them)
+# and three unrelated pictures (a JPEG among them).
+mapfile -t queries < <(find tests/fixtures/datasets/seven_scenes -name '*.color.png' | sort; ls tests/fixtures/images/*.png tests/fixtures/images/*.jpg)
+rm -f "$out/native.jsonl"
+target/release/pairloc localize --map target/web/fixture.map --weights target/web/model.safetensors --relpose learned \
+    --out "$out/native.jsonl" "${queries[@]}" 2>/dev/null
+node web/e2e/test.mjs "$out/native.jsonl" "$out" "${queries[@]}"
+# The native engine's speed at the same size, in the same run.
+target/release/pairloc bench --weights target/web/model.safetensors --size "$(node -p "JSON.parse(require('fs').readFileSync('$out/browser-bench.json')).size")" --iters 20 | tee "$out/native-bench.txt"
