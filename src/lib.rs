@@ -40,6 +40,10 @@
 //! # }
 //! ```
 
+// In a browser the `Arc<Gpu>` that stages share never crosses a thread
+// (there is one), though wgpu's types are not `Send` there.
+#![cfg_attr(target_arch = "wasm32", allow(clippy::arc_with_non_send_sync))]
+
 pub mod batch;
 pub mod data;
 pub mod error;

@@ -96,12 +96,15 @@ fn localize(args: &BenchArgs) -> Result<()> {
     println!("model:            {spec}");
     println!("map:              {} images (random descriptors), learned relative poses, top {}", map.entries.len(), LocalizerOptions::default().fusion.neighbours);
     println!("frames:           {} timed after {} warm-up, {}x{} renders", args.iters.max(1), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
-    // The default path first, then the staged one, which times each stage apart.
-    for resident in [true, false] {
+    // The default path and the staged one (which times each stage apart),
+    // frame by frame in turn, so that the machine's drift hits both alike.
+    let open = |resident: bool| {
         let options = LocalizerOptions { relpose: Some(RelPoseMode::Learned), gpu_resident: resident, ..LocalizerOptions::default() };
-        let mut localizer = Localizer::new(gpu.clone(), &model.backbone, Some(head), &map, options)?;
-        let mut per_frame: Vec<TimedFrame> = Vec::new();
-        for (i, path) in frames.iter().enumerate() {
+        Localizer::new(gpu.clone(), &model.backbone, Some(head), &map, options)
+    };
+    let mut paths = [(open(true)?, Vec::new()), (open(false)?, Vec::new())];
+    for (i, path) in frames.iter().enumerate() {
+        for (localizer, per_frame) in paths.iter_mut() {
             let t = Instant::now();
             let image = pairloc::nn::preprocess::load(path)?;
             let decode = t.elapsed();
@@ -110,24 +113,22 @@ fn localize(args: &BenchArgs) -> Result<()> {
                 per_frame.push((decode, found.times));
             }
         }
-        if resident {
-            println!("GPU-resident path (backbone, normalisation, retrieval and head in one submission):");
-            print_stages(&per_frame, &[("decode", |f| f.0), ("preprocess", |f| f.1.preprocess), ("gpu submission", |f| f.1.resident), ("fuse", |f| f.1.fuse)]);
-        } else {
-            println!("staged path (one submission per stage):");
-            print_stages(
-                &per_frame,
-                &[
-                    ("decode", |f| f.0),
-                    ("preprocess", |f| f.1.preprocess),
-                    ("encode", |f| f.1.encode),
-                    ("retrieve", |f| f.1.retrieve),
-                    ("head", |f| f.1.head),
-                    ("fuse", |f| f.1.fuse),
-                ],
-            );
-        }
     }
+    let [(_, resident), (_, staged)] = &paths;
+    println!("GPU-resident path (backbone, normalisation, retrieval and head in one submission):");
+    print_stages(resident, &[("decode", |f| f.0), ("preprocess", |f| f.1.preprocess), ("gpu submission", |f| f.1.resident), ("fuse", |f| f.1.fuse)]);
+    println!("staged path (one submission per stage), the same frames in turn:");
+    print_stages(
+        staged,
+        &[
+            ("decode", |f| f.0),
+            ("preprocess", |f| f.1.preprocess),
+            ("encode", |f| f.1.encode),
+            ("retrieve", |f| f.1.retrieve),
+            ("head", |f| f.1.head),
+            ("fuse", |f| f.1.fuse),
+        ],
+    );
     Ok(())
 }
 
