@@ -15,6 +15,7 @@
 
 use crate::data::feature_file::{self, FeatureFile};
 use crate::data::map_file::Map;
+use crate::data::results::{NeighbourRecord, Record};
 use crate::error::{Error, Result};
 use crate::features::Gray;
 use crate::fusion::{fuse, Fused, FusionOptions, Neighbour};
@@ -326,6 +327,25 @@ impl Localizer {
     /// Every map image's pose, in map order.
     pub fn map_poses(&self) -> &[Pose] {
         &self.map_poses
+    }
+
+    /// The result record of `found` (the `pairloc localize` outputs' row):
+    /// `index` is the photo's position in its input, `image` its name.
+    pub fn record<'a>(&self, found: &Localization, index: usize, image: &'a str) -> Record<'a> {
+        Record {
+            index,
+            image,
+            pose: found.pose,
+            translation_inliers: found.fused.translation_inliers,
+            rotation_inliers: found.fused.rotation_inliers,
+            relpose: found.mode.name(),
+            neighbours: found
+                .neighbours
+                .iter()
+                .zip(&found.evidence)
+                .map(|(h, e)| NeighbourRecord { path: self.map_path(h.index).display().to_string(), score: h.score, source: e.source.name(), inliers: e.inliers })
+                .collect(),
+        }
     }
 
     /// A map image's descriptor as the map stores it (raw, not normalised).

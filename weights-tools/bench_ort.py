@@ -7,16 +7,15 @@ times (shared machines drift between runs).
     pip install onnxruntime onnx
     python weights-tools/bench_ort.py [--threads 2] [--size 224] [--batch 1] [--iters 20]
 """
-import argparse
 import os
-import statistics
 import tempfile
-import time
 
 import numpy as np
 import onnxruntime as ort
 import torch
 import torchvision
+
+from peer_bench import arguments, report, time_forwards
 
 
 def export(path, size, batch):
@@ -29,13 +28,7 @@ def export(path, size, batch):
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--size", type=int, default=224)
-    ap.add_argument("--batch", type=int, default=1)
-    ap.add_argument("--iters", type=int, default=20)
-    ap.add_argument("--warmup", type=int, default=3)
-    args = ap.parse_args()
+    args = arguments()
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "resnet34.onnx")
         export(path, args.size, args.batch)
@@ -45,16 +38,8 @@ def main():
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         session = ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
     x = np.random.default_rng(0).standard_normal((args.batch, 3, args.size, args.size), dtype=np.float32)
-    for _ in range(args.warmup):
-        session.run(None, {"x": x})
-    ms = []
-    for _ in range(args.iters):
-        t = time.perf_counter()
-        session.run(None, {"x": x})
-        ms.append((time.perf_counter() - t) * 1e3 / args.batch)
-    median = statistics.median(ms)
-    print(f"onnxruntime {ort.__version__} CPU, {args.threads} threads, batch {args.batch}, {args.size}x{args.size}")
-    print(f"ms per image: median {median:.2f}, min {min(ms):.2f}, max {max(ms):.2f}; images/s {1e3 / median:.2f}")
+    ms = time_forwards(lambda: session.run(None, {"x": x}), args)
+    report(f"onnxruntime {ort.__version__} CPU, {args.threads} threads, batch {args.batch}, {args.size}x{args.size}", ms)
 
 
 if __name__ == "__main__":

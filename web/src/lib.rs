@@ -15,7 +15,7 @@
 #![allow(clippy::arc_with_non_send_sync, clippy::await_holding_refcell_ref)]
 
 use pairloc::data::map_file::Map;
-use pairloc::data::results::{format_record, NeighbourRecord, Record, ResultFormat};
+use pairloc::data::results::{format_record, ResultFormat};
 use pairloc::gpu::Gpu;
 use pairloc::localizer::{Localization, Localizer, LocalizerOptions, StageTimes};
 use pairloc::nn::model::Model;
@@ -174,20 +174,7 @@ fn check_index(loc: &Localizer, index: u32) -> Result<(), JsValue> {
 /// The JSONL record of `pairloc localize`, with `retrieved`, `times_ms`
 /// and `stages` added.
 fn result_json(loc: &Localizer, name: &str, found: &Localization, decode_ms: f64) -> String {
-    let record = Record {
-        index: 0,
-        image: name,
-        pose: found.pose,
-        translation_inliers: found.fused.translation_inliers,
-        rotation_inliers: found.fused.rotation_inliers,
-        relpose: found.mode.name(),
-        neighbours: found
-            .neighbours
-            .iter()
-            .zip(&found.evidence)
-            .map(|(h, e)| NeighbourRecord { path: loc.map_path(h.index).display().to_string(), score: h.score, source: e.source.name(), inliers: e.inliers })
-            .collect(),
-    };
+    let record = loc.record(found, 0, name);
     let line = format_record(ResultFormat::Jsonl, &record);
     let mut value: serde_json::Value = serde_json::from_str(&line).expect("format_record writes JSON");
     let retrieved: Vec<serde_json::Value> = found

@@ -3,7 +3,7 @@
 use crate::{DeviceArgs, FusionArgs, RelPoseArgs};
 use clap::Args;
 use pairloc::batch::{for_each_batch, OnBadImage, Prepare};
-use pairloc::data::results::{complete_records, format_record, NeighbourRecord, Record, ResultFormat};
+use pairloc::data::results::{complete_records, format_record, ResultFormat};
 use pairloc::localizer::Localizer;
 use pairloc::{Error, Result};
 use std::io::{IsTerminal, Write};
@@ -105,26 +105,12 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
         bar.suspend(|| eprintln!("skipped {}: {e}", p.display()));
     };
     let prepare = if localizer.needs_gray() { Prepare::TensorAndGray } else { Prepare::Tensor };
-    let relpose = localizer.mode().name();
     for_each_batch(&paths, localizer.preprocess(), prepare, args.batch, OnBadImage::Skip(&mut report), &stop, |tensors, batch, grays| {
         let results = localizer.localize_frames(tensors, grays, batch.len())?;
         let mut text = String::new();
         for (path, loc) in batch.iter().zip(&results) {
             let name = path.display().to_string();
-            let record = Record {
-                index: index_of[path.as_path()],
-                image: &name,
-                pose: loc.pose,
-                translation_inliers: loc.fused.translation_inliers,
-                rotation_inliers: loc.fused.rotation_inliers,
-                relpose,
-                neighbours: loc
-                    .neighbours
-                    .iter()
-                    .zip(&loc.evidence)
-                    .map(|(h, e)| NeighbourRecord { path: localizer.map_path(h.index).display().to_string(), score: h.score, source: e.source.name(), inliers: e.inliers })
-                    .collect(),
-            };
+            let record = localizer.record(loc, index_of[path.as_path()], &name);
             text.push_str(&format_record(format, &record));
         }
         file.write_all(text.as_bytes()).and_then(|_| file.flush()).map_err(|e| Error::io(&args.out, e))?;
