@@ -58,6 +58,23 @@ fn convs(c: &mut Criterion) {
             })
         });
     }
+    // conv1 as the engine runs it: a 4x4 stride-1 convolution on the
+    // input's space-to-depth (nn::stem), counted in conv1's own FLOP.
+    let geometry = ConvGeometry { in_channels: 3, out_channels: 64, kernel: 7, stride: 2, pad: 3 };
+    let host = pairloc::nn::stem::weights(&ConvHost::from_oihw(geometry, &values(64 * 3 * 49, 1), &values(64, 2)));
+    let layer = ConvLayer::upload(&gpu, "conv1 s2d", &host).unwrap();
+    let shape = pairloc::nn::stem::input_shape(1, 224, 224);
+    let input = gpu.storage_init("input", &values(shape.padded_len(), 3)).unwrap();
+    let output = gpu.storage("output", ActivationShape { n: 1, h: 112, w: 112, c: 64 }.bytes()).unwrap();
+    let (dispatch, out) = kernel.dispatch(&gpu, &layer, (&input, shape), &output, Epilogue { relu: true, residual: None }).unwrap();
+    assert_eq!((out.h, out.w), (112, 112));
+    group.throughput(Throughput::Elements(2 * geometry.macs_per_pixel() * 112 * 112));
+    group.bench_function("conv1 7x7/2 as 4x4 on space-to-depth @224 (conv1's FLOP)", |b| {
+        b.iter(|| {
+            submit(&gpu, std::slice::from_ref(&dispatch), |_| {});
+            gpu.wait().unwrap();
+        })
+    });
     group.finish();
 }
 

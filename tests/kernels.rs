@@ -150,6 +150,34 @@ fn conv7x7_stride2_like_the_stem() {
     check_conv(&ConvCase { n: 3, h: 13, w: 10, geometry: geometry(3, 6, 7, 2, 3), residual: false, relu: true }, 20);
 }
 
+/// The stem as the engine runs it (`nn::stem`: a 4x4 stride-1 convolution
+/// on the input's space-to-depth), on even and odd sizes, against the
+/// reference 7x7 stride-2 convolution, through every variant.
+#[test]
+fn stem_on_space_to_depth_equals_the_7x7_stride2_convolution() {
+    let g = geometry(3, 20, 7, 2, 3);
+    for (n, h, w, seed) in [(2, 16, 12, 40), (1, 13, 9, 50), (1, 1, 2, 60)] {
+        let shape = ActivationShape { n, h, w, c: 3 };
+        let x = random(n * 3 * h * w, seed);
+        let (wt, b) = (random(20 * 3 * 49, seed + 1), random(20, seed + 2));
+        let (expected, out_shape) = conv_reference(&x, shape, g, &wt, &b, None, true);
+        let host = pairloc::nn::stem::weights(&ConvHost::from_oihw(g, &wt, &b));
+        for (variant, gpu) in variants() {
+            let kernel = ConvKernel::new(&gpu);
+            let layer = ConvLayer::upload(&gpu, "stem", &host).unwrap();
+            let input = gpu.storage_init("x", &pairloc::nn::stem::input(&x, n, h, w)).unwrap();
+            let output = gpu.storage("y", out_shape.bytes()).unwrap();
+            let epilogue = Epilogue { relu: true, residual: None };
+            let (d, got_shape) = kernel.dispatch(&gpu, &layer, (&input, pairloc::nn::stem::input_shape(n, h, w)), &output, epilogue).unwrap();
+            assert_eq!(got_shape, out_shape, "{variant:?} {h}x{w}");
+            submit(&gpu, &[d], |_| {});
+            let got = nhwc4_to_nchw(&gpu.download(&output, out_shape.padded_len()).unwrap(), out_shape);
+            let err = max_rel_err(&got, &expected);
+            assert!(err <= KERNEL_MAX_REL, "{variant:?} {n}x{h}x{w}: max rel err {err:.3e}");
+        }
+    }
+}
+
 #[test]
 fn conv1x1_stride2_shortcut() {
     check_conv(&ConvCase { n: 2, h: 9, w: 9, geometry: geometry(6, 10, 1, 2, 0), residual: false, relu: false }, 30);

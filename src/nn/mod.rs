@@ -8,6 +8,7 @@ pub mod head_weights;
 pub mod model;
 pub mod preprocess;
 pub mod resnet;
+pub mod stem;
 pub mod synthetic;
 pub mod tensor;
 pub mod weights;

@@ -22,6 +22,9 @@ const ACTIVATION_SLOTS: usize = 4;
 
 /// Environment variable: `0` turns the Winograd path off (for comparisons).
 pub const WINOGRAD_ENV: &str = "PAIRLOC_WINOGRAD";
+/// Environment variable: `0` runs the stem as the 7x7 stride-2 convolution
+/// it is instead of its space-to-depth form (`super::stem`; comparisons).
+pub const STEM_S2D_ENV: &str = "PAIRLOC_STEM_S2D";
 
 /// A convolution as the adapter runs it.
 enum Layer {
@@ -72,6 +75,11 @@ pub struct Engine {
     pool: PoolKernels,
     winograd: WinogradKernels,
     stem: Layer,
+    /// The stem runs on the input's space-to-depth (`super::stem`).
+    stem_s2d: bool,
+    /// The network's stem, as the weights define it (its multiply-adds are
+    /// the ones reported, whichever form runs).
+    stem_geometry: ConvGeometry,
     stages: Vec<Vec<BlockLayers>>,
     descriptor_len: usize,
     plans: HashMap<(usize, usize, usize), Plan>,
@@ -90,7 +98,9 @@ impl Engine {
                 Ok(Layer::Direct(ConvLayer::upload(&gpu, name, host)?))
             }
         };
-        let stem = upload("conv1", &weights.stem)?;
+        let stem_s2d = super::stem::eligible(&weights.stem.geometry) && std::env::var(STEM_S2D_ENV).map_or(true, |v| v != "0");
+        let s2d_weights = stem_s2d.then(|| super::stem::weights(&weights.stem));
+        let stem = upload("conv1", s2d_weights.as_ref().unwrap_or(&weights.stem))?;
         let upload_block = |s: usize, b: usize, w: &BlockWeights| -> Result<BlockLayers> {
             let p = format!("layer{}.{b}", s + 1);
             Ok(BlockLayers {
@@ -113,6 +123,8 @@ impl Engine {
             winograd: WinogradKernels::new(&gpu),
             pool: PoolKernels::new(&gpu),
             stem,
+            stem_s2d,
+            stem_geometry: weights.stem.geometry,
             stages,
             descriptor_len: weights.descriptor_len(),
             plans: HashMap::new(),
@@ -133,7 +145,8 @@ impl Engine {
     pub fn macs_per_image(&self, h: usize, w: usize) -> Result<u64> {
         let mut total = 0u64;
         self.walk_shapes(ActivationShape { n: 1, h, w, c: 3 }, |layer, _, out| {
-            total += layer.geometry().macs_per_pixel() * (out.h * out.w) as u64;
+            let g = if std::ptr::eq(layer, &self.stem) { self.stem_geometry } else { layer.geometry() };
+            total += g.macs_per_pixel() * (out.h * out.w) as u64;
         })?;
         Ok(total)
     }
@@ -207,7 +220,7 @@ impl Engine {
             self.plans.insert((n, h, w), plan);
         }
         let plan = &self.plans[&(n, h, w)];
-        let nhwc = nchw_to_nhwc4(input, plan.input_shape);
+        let nhwc = if self.stem_s2d { super::stem::input(input, n, h, w) } else { nchw_to_nhwc4(input, plan.input_shape) };
         self.gpu.queue.write_buffer(&plan.input, 0, bytemuck::cast_slice(&nhwc));
         Ok(plan)
     }
@@ -220,8 +233,9 @@ impl Engine {
             let (h, w) = g.output_size(s.h, s.w)?;
             Ok(ActivationShape { h, w, c: g.out_channels, ..s })
         };
-        let mut s = step(&self.stem, input)?;
-        visit(&self.stem, input, s);
+        let stem_input = self.stem_input_shape(input);
+        let mut s = step(&self.stem, stem_input)?;
+        visit(&self.stem, stem_input, s);
         let (h, w) = STEM_POOL.output_size(s.h, s.w)?;
         s = ActivationShape { h, w, ..s };
         for block in self.stages.iter().flatten() {
@@ -235,6 +249,16 @@ impl Engine {
             s = out;
         }
         Ok(())
+    }
+
+    /// What the stem reads for images of `image`'s shape: the images, or
+    /// their space-to-depth.
+    fn stem_input_shape(&self, image: ActivationShape) -> ActivationShape {
+        if self.stem_s2d {
+            super::stem::input_shape(image.n, image.h, image.w)
+        } else {
+            image
+        }
     }
 
     /// Records one convolution, direct or Winograd.
@@ -271,7 +295,8 @@ impl Engine {
             scratch_v = scratch_v.max(v);
             scratch_m = scratch_m.max(m);
         })?;
-        let input = gpu.storage("input", input_shape.bytes())?;
+        let stem_input = self.stem_input_shape(input_shape);
+        let input = gpu.storage("input", stem_input.bytes())?;
         let mut slots = (0..ACTIVATION_SLOTS).map(|_| gpu.storage("activation", largest)).collect::<Result<Vec<_>>>()?;
         let v = gpu.storage("winograd input tiles", scratch_v)?;
         let m = gpu.storage("winograd output tiles", scratch_m)?;
@@ -286,7 +311,7 @@ impl Engine {
         let mut dispatches = Vec::new();
 
         let x = alloc(&mut busy);
-        let shape = self.record(&self.stem, (&input, input_shape), scratch, &slots[x], relu, &mut dispatches)?;
+        let shape = self.record(&self.stem, (&input, stem_input), scratch, &slots[x], relu, &mut dispatches)?;
         let pooled = alloc(&mut busy);
         let (d, mut shape) = self.pool.max_pool(gpu, STEM_POOL, (&slots[x], shape), &slots[pooled])?;
         dispatches.push(d);
