@@ -49,6 +49,8 @@ pub fn input_shape(n: usize, h: usize, w: usize) -> ActivationShape {
 
 /// NCHW images (3 channels) to their space-to-depth input, NHWC (12
 /// channels: whole vec4s, no padding).
+// `(r + 1) / 2` and `(r + 1) % 2` invert `r = 2Y + d - 1` as the module doc writes it.
+#[allow(clippy::manual_div_ceil)]
 pub fn input(nchw: &[f32], n: usize, h: usize, w: usize) -> Vec<f32> {
     let s = input_shape(n, h, w);
     let mut out = vec![0.0f32; s.padded_len()];
