@@ -5,12 +5,13 @@
 # descriptors and poses against the native ones. Installs Chromium (apt)
 # and playwright-core (npm, the locked version) when missing. Leaves the
 # screenshot, both results and the benchmarks in target/web-e2e.
+# CHROMIUM=/path/to/chromium picks another browser binary than Debian's.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=target/web-e2e
 mkdir -p "$out"
 
-if ! command -v chromium >/dev/null; then
+if [ -z "${CHROMIUM:-}" ] && ! command -v chromium >/dev/null; then
     apt-get update -q >/dev/null
     DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null
 fi

@@ -26,14 +26,15 @@ const chromiumPath = process.env.CHROMIUM || "/usr/bin/chromium";
 // accumulation order; browser and native decode alike, both Rust's).
 const DESCRIPTOR_MAX_REL = 1.5e-5;
 const DESCRIPTOR_MIN_COSINE = 1 - 1e-9;
-// Measured on SwiftShader (Chromium 156) against llvmpipe: descriptors
-// 6.3e-7 and 1 - cosine 1.6e-13; scores 2.4e-7, centres 4.9e-5 m, rotations
-// 1.3e-5 deg over 13 photos. About 10x those:
+// Measured on SwiftShader (Chromium 156) against llvmpipe, two builds
+// (before and after the space-to-depth stem): descriptors 6.2-6.3e-7 and
+// 1 - cosine 1.6-1.8e-13; scores 2.4e-7, centres 4.9e-5 and 1.7e-4 m,
+// rotations 1.3-1.7e-5 deg over 13 photos. About 10x the worst:
 // retrieval scores (cosines of those descriptors),
 const SCORE_MAX_ABS = 2e-6;
 // the fused centre (metres; the triangulation amplifies the head's
 // differences) and rotation (degrees).
-const POSITION_MAX_M = 5e-4;
+const POSITION_MAX_M = 1.5e-3;
 const ROTATION_MAX_DEG = 2e-4;
 
 const types = { ".html": "text/html", ".js": "text/javascript", ".mjs": "text/javascript", ".wasm": "application/wasm", ".json": "application/json", ".png": "image/png", ".jpg": "image/jpeg" };
