@@ -110,13 +110,13 @@ fn fusion(c: &mut Criterion) {
     group.finish();
 }
 
-/// Per-frame latency of the real-time API (decode of a 640x480 photo
-/// included), the GPU-resident path and the staged one, against a map of
-/// `LOCALIZER_MAP_IMAGES`, with the split by stage printed.
 /// Map images in the real-time benchmark (random unit descriptors and
 /// poses: retrieval and fusion cost what a real map of this size costs).
 const LOCALIZER_MAP_IMAGES: usize = 10_000;
 
+/// Per-frame latency of the real-time API (decode of a photo included),
+/// the GPU-resident path and the staged one, against a map of
+/// `LOCALIZER_MAP_IMAGES`, with the split by stage printed.
 fn localizer(c: &mut Criterion) {
     use pairloc::data::map_file::{Map, MapEntry};
     use pairloc::localizer::{LocalizerOptions, RelPoseMode};

@@ -260,7 +260,7 @@ impl Localizer {
         let unit = crate::retrieval::normalized(&descriptors, map.descriptor_len);
         let fits_binding = (descriptors.len() * 4) as u64 <= gpu.limits.max_storage_buffer_binding_size.min(gpu.limits.max_buffer_size);
         let device_map = match head {
-            Some(_) if fits_binding => Some(gpu.storage_init("map descriptors (raw)", &descriptors)?),
+            Some(_) if options.gpu_resident && fits_binding => Some(gpu.storage_init("map descriptors (raw)", &descriptors)?),
             _ => None,
         };
         Ok(Localizer {
@@ -411,10 +411,7 @@ impl Localizer {
         let hits = self.index.search(&queries, self.retrieved_count())?;
         let retrieve = t.elapsed();
         let t = Instant::now();
-        let learned = match (&self.head, self.mode) {
-            (Some(_), RelPoseMode::Learned | RelPoseMode::Hybrid) => self.predict(&descriptors, &hits)?,
-            _ => hits.iter().map(|_| Vec::new()).collect(),
-        };
+        let learned = self.predict(&descriptors, &hits)?;
         let per = |x: Duration| x / n.max(1) as u32;
         let times = StageTimes { encode: per(encode), retrieve: per(retrieve), head: per(t.elapsed()), ..StageTimes::default() };
         self.finish(hits, learned, grays, times)
@@ -424,8 +421,13 @@ impl Localizer {
     /// asked for, and the head (where this mode runs it) has the map's raw
     /// descriptors on the device.
     fn resident_path_runs(&self) -> bool {
-        let needs_head = self.head.is_some() && matches!(self.mode, RelPoseMode::Learned | RelPoseMode::Hybrid);
-        self.options.gpu_resident && (!needs_head || self.device_map.is_some())
+        self.options.gpu_resident && (!self.runs_head() || self.device_map.is_some())
+    }
+
+    /// Whether this mode asks the head (learned, and hybrid where pairs do
+    /// not verify) and there is one.
+    fn runs_head(&self) -> bool {
+        self.head.is_some() && matches!(self.mode, RelPoseMode::Learned | RelPoseMode::Hybrid)
     }
 
     /// The GPU-resident path: per batch one submission of backbone,
@@ -455,12 +457,12 @@ impl Localizer {
     async fn resident_submission(&mut self, tensors: &[f32], n: usize, k: usize) -> Result<HitsAndPredictions> {
         let side = self.preprocess.crop;
         let gpu = self.engine.gpu().clone();
+        let run_head = self.runs_head();
         let forward = self.engine.record_forward(tensors, n, side, side)?;
         let (normalize, unit) = self.index.record_normalize(forward.descriptors, n)?;
         let search = self.index.record_search(&unit, n, k)?;
         let mut dispatches: Vec<&crate::gpu::Dispatch> = forward.dispatches.iter().chain([&normalize]).chain(&search.dispatches).collect();
         let hit_bytes = (n * k * 8) as u64;
-        let run_head = matches!(self.mode, RelPoseMode::Learned | RelPoseMode::Hybrid);
         let head = match (&mut self.head, &self.device_map) {
             (Some(head), Some(map)) if run_head => {
                 let rows = DeviceRows {
@@ -475,7 +477,8 @@ impl Localizer {
             }
             _ => None,
         };
-        let head_bytes = (n * k * 8 * 4) as u64;
+        // The head's output pixels: 8 floats per pair.
+        let head_bytes = if head.is_some() { (n * k * 8 * 4) as u64 } else { 0 };
         if let Some((head_dispatches, _)) = &head {
             dispatches.extend(head_dispatches);
         }
@@ -508,10 +511,7 @@ impl Localizer {
     /// Relative poses and fusion for given candidates of each query
     /// descriptor (the oracle experiment passes the true nearest map images).
     pub fn localize_with_neighbours(&mut self, descriptors: &[f32], neighbours: Vec<Vec<Hit>>, grays: &[Gray]) -> Result<Vec<Localization>> {
-        let learned = match (&self.head, self.mode) {
-            (Some(_), RelPoseMode::Learned | RelPoseMode::Hybrid) => self.predict(descriptors, &neighbours)?,
-            _ => neighbours.iter().map(|_| Vec::new()).collect(),
-        };
+        let learned = self.predict(descriptors, &neighbours)?;
         self.finish(neighbours, learned, grays, StageTimes::default())
     }
 
@@ -569,8 +569,12 @@ impl Localizer {
         Ok(out)
     }
 
-    /// The head's predictions for every retrieved pair of the batch, in one submission.
+    /// The head's predictions for every retrieved pair of the batch, in one
+    /// submission; empty per query where this mode runs no head.
     fn predict(&mut self, descriptors: &[f32], hits: &[Vec<Hit>]) -> Result<Vec<Vec<RelativePose>>> {
+        if !self.runs_head() {
+            return Ok(hits.iter().map(|_| Vec::new()).collect());
+        }
         let d = self.engine.descriptor_len();
         let mut rows = Vec::new();
         for (q, h) in descriptors.chunks(d).zip(hits) {
@@ -580,7 +584,7 @@ impl Localizer {
             }
         }
         let pairs = rows.len() / (2 * d);
-        let head = self.head.as_mut().expect("predict runs with a head");
+        let head = self.head.as_mut().expect("runs_head: there is a head");
         let raw = if pairs > 0 { head.predict_raw(&rows, pairs)? } else { Vec::new() };
         let mut predictions = raw.iter().map(RelativePose::from_raw);
         Ok(hits.iter().map(|h| predictions.by_ref().take(h.len()).collect()).collect())

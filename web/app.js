@@ -25,11 +25,16 @@ async function fetchBytes(url) {
   return new Uint8Array(await response.arrayBuffer());
 }
 
-// WebGPU names an adapter by vendor and architecture (wgpu sees neither).
+// WebGPU names an adapter by vendor and architecture (wgpu sees neither);
+// asked once.
+let adapterLabel = null;
 async function adapterName() {
-  const adapter = await navigator.gpu.requestAdapter();
-  const info = adapter && adapter.info;
-  return info ? `WebGPU: ${info.vendor} ${info.architecture} ${info.description}`.trim() : "WebGPU";
+  if (adapterLabel === null) {
+    const adapter = await navigator.gpu.requestAdapter();
+    const info = adapter && adapter.info;
+    adapterLabel = info ? `WebGPU: ${info.vendor} ${info.architecture} ${info.description}`.trim() : "WebGPU";
+  }
+  return adapterLabel;
 }
 
 async function open() {
@@ -39,16 +44,17 @@ async function open() {
   $("bench").disabled = true;
   state.localizer = await WebLocalizer.open(state.model.bytes, state.model.name, state.map.bytes, state.map.name);
   const info = JSON.parse(state.localizer.info());
-  $("loaded").textContent = `${state.model.name} · ${state.map.name}: ${info.map_images} map images, crop ${info.crop} · adapter ${await adapterName()} · ${info.conv_kernel}`;
+  const adapter = await adapterName();
+  $("loaded").textContent = `${state.model.name} · ${state.map.name}: ${info.map_images} map images, crop ${info.crop} · adapter ${adapter} · ${info.conv_kernel}`;
   $("bench").disabled = false;
-  status(`Ready on ${await adapterName()}. Choose a photo.`, "ok");
+  status(`Ready on ${adapter}. Choose a photo.`, "ok");
   return info;
 }
 
-function row(cells, header = false) {
+function row(cells) {
   const tr = document.createElement("tr");
   for (const c of cells) {
-    const td = document.createElement(header ? "th" : "td");
+    const td = document.createElement("td");
     td.textContent = c;
     tr.append(td);
   }

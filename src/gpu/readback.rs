@@ -47,19 +47,14 @@ pub fn oneshot<T>() -> (Sender<T>, Receiver<T>) {
 }
 
 impl<T> Sender<T> {
+    /// Fills the slot; dropping `self` right after wakes the receiver.
     pub fn send(self, value: T) {
-        let waker = {
-            let mut slot = self.0.lock().unwrap_or_else(|p| p.into_inner());
-            slot.value = Some(value);
-            slot.waker.take()
-        };
-        if let Some(w) = waker {
-            w.wake();
-        }
-        // Drop marks the slot closed, after the value: the receiver takes the value first.
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).value = Some(value);
     }
 }
 
+// The one wake-up, whether a value was sent or not: the receiver takes a
+// value before it looks at `closed`.
 impl<T> Drop for Sender<T> {
     fn drop(&mut self) {
         let waker = {

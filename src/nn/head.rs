@@ -112,10 +112,8 @@ impl Head {
         if rows.len() != pairs * width || pairs == 0 {
             return Err(Error::Invalid(format!("head input holds {} floats, expected {pairs} pairs x {width}", rows.len())));
         }
-        if self.plan.as_ref().map(|p| p.0) != Some(pairs) {
-            self.plan = Some((pairs, self.build_plan(pairs)?));
-        }
-        let plan = &self.plan.as_ref().expect("plan built above").1;
+        self.ensure_plan(pairs)?;
+        let plan = &self.plan.as_ref().expect("ensure_plan built it").1;
         let shape = plan.input_shape;
         // Rows of features are an NCHW batch of 1x1 images as they stand.
         let padded = crate::gpu::nchw_to_nhwc4(rows, shape);
@@ -136,10 +134,8 @@ impl Head {
         if pairs == 0 || pairs > crate::gpu::MAX_WORKGROUPS_PER_DIM as usize || rows.query_stride < d {
             return Err(Error::Invalid(format!("{pairs} head pairs with {}-float query rows", rows.query_stride)));
         }
-        if self.plan.as_ref().map(|p| p.0) != Some(pairs) {
-            self.plan = Some((pairs, self.build_plan(pairs)?));
-        }
-        let plan = &self.plan.as_ref().expect("plan built above").1;
+        self.ensure_plan(pairs)?;
+        let plan = &self.plan.as_ref().expect("ensure_plan built it").1;
         let out_c4 = plan.input_shape.c4();
         let params = GatherParams {
             pairs: pairs as u32,
@@ -170,6 +166,14 @@ impl Head {
         }
         let rows: Vec<f32> = map_descriptors.iter().flat_map(|m| m.iter().chain(query).copied()).collect();
         Ok(self.predict_raw(&rows, map_descriptors.len())?.iter().map(RelativePose::from_raw).collect())
+    }
+
+    /// Builds the plan for `pairs` pairs where the last one was for another count.
+    fn ensure_plan(&mut self, pairs: usize) -> Result<()> {
+        if self.plan.as_ref().map(|p| p.0) != Some(pairs) {
+            self.plan = Some((pairs, self.build_plan(pairs)?));
+        }
+        Ok(())
     }
 
     fn build_plan(&self, pairs: usize) -> Result<HeadPlan> {

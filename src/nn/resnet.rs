@@ -184,15 +184,12 @@ impl Engine {
     }
 
     async fn forward(&mut self, input: &[f32], n: usize, h: usize, w: usize) -> Result<Vec<f32>> {
-        let gpu = self.gpu.clone();
+        let (gpu, d) = (self.gpu.clone(), self.descriptor_len);
         let plan = self.upload(input, n, h, w)?;
         let bytes = (plan.descriptor_floats * 4) as u64;
         submit(&gpu, &plan.dispatches, |enc| enc.copy_buffer_to_buffer(&plan.descriptors, 0, &plan.readback, 0, bytes));
-        let (readback, floats) = (plan.readback.clone(), plan.descriptor_floats);
-        let padded = gpu.read_f32_async(&readback, floats).await?;
-        let stride = floats / n;
-        let d = self.descriptor_len;
-        Ok(padded.chunks(stride).flat_map(|row| row[..d].iter().copied()).collect())
+        let padded = gpu.read_f32_async(&plan.readback, plan.descriptor_floats).await?;
+        Ok(padded.chunks(plan.descriptor_floats / n).flat_map(|row| row[..d].iter().copied()).collect())
     }
 
     /// Uploads a batch of `n` NCHW images (at most [`Engine::max_batch`])
@@ -203,8 +200,9 @@ impl Engine {
         if input.len() != n * 3 * h * w || n == 0 {
             return Err(Error::Invalid(format!("input holds {} floats, expected {n} x 3 x {h} x {w}", input.len())));
         }
-        if n > self.max_batch(h, w)? {
-            return Err(Error::Invalid(format!("a batch of {n} {h}x{w} images is more than one forward holds ({})", self.max_batch(h, w)?)));
+        let most = self.max_batch(h, w)?;
+        if n > most {
+            return Err(Error::Invalid(format!("a batch of {n} {h}x{w} images is more than one forward holds ({most})")));
         }
         let plan = self.upload(input, n, h, w)?;
         Ok(RecordedForward { dispatches: &plan.dispatches, descriptors: &plan.descriptors, row_floats: plan.descriptor_floats / n })

@@ -196,7 +196,7 @@ struct MergeParams {
 }
 
 #[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct QueryInfo {
     label: u32,
     exclude_offset: u32,
@@ -382,8 +382,9 @@ impl MapIndex {
         if top_n == 0 || top_n > MAX_TOP {
             return Err(Error::Invalid(format!("top N must be 1..={MAX_TOP}, got {top_n}")));
         }
-        if queries == 0 || queries > self.max_queries_per_search(top_n) {
-            return Err(Error::Invalid(format!("{queries} queries in one search; at most {}", self.max_queries_per_search(top_n))));
+        let most = self.max_queries_per_search(top_n);
+        if queries == 0 || queries > most {
+            return Err(Error::Invalid(format!("{queries} queries in one search; at most {most}")));
         }
         let infos = vec![QueryInfo { label: ANY_LABEL, exclude_offset: 0, exclude_count: 0, _pad: 0 }; queries];
         self.record_scan(unit_queries, &infos, &[NO_INDEX], top_n)

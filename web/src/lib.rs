@@ -98,7 +98,7 @@ impl WebLocalizer {
             let t = Instant::now();
             let rgb = pairloc::nn::preprocess::decode(&image).map_err(|reason| js_error(format!("image {name}: {reason}")))?;
             let decode = t.elapsed();
-            let mut loc = inner.try_borrow_mut().map_err(|_| js_error("the localizer is busy with another photo"))?;
+            let mut loc = exclusive(&inner)?;
             let found = loc.localize_async(&rgb).await.map_err(js_error)?;
             Ok(JsValue::from_str(&result_json(&loc, &name, &found, decode.as_secs_f64() * 1e3)))
         })
@@ -110,7 +110,7 @@ impl WebLocalizer {
         let inner = self.inner.clone();
         wasm_bindgen_futures::future_to_promise(async move {
             let rgb = pairloc::nn::preprocess::decode(&image).map_err(js_error)?;
-            let mut loc = inner.try_borrow_mut().map_err(|_| js_error("the localizer is busy with another photo"))?;
+            let mut loc = exclusive(&inner)?;
             let tensor = loc.preprocess().tensor(&rgb).map_err(js_error)?;
             let d = loc.encode_async(&tensor, 1).await.map_err(js_error)?;
             Ok(js_sys::Float32Array::from(d.as_slice()).into())
@@ -139,7 +139,7 @@ impl WebLocalizer {
         let inner = self.inner.clone();
         let adapter = self.adapter.clone();
         wasm_bindgen_futures::future_to_promise(async move {
-            let mut loc = inner.try_borrow_mut().map_err(|_| js_error("the localizer is busy with another photo"))?;
+            let mut loc = exclusive(&inner)?;
             let side = loc.preprocess().crop;
             let input: Vec<f32> = (0..3 * side * side).map(|i| ((i % 97) as f32 / 48.0) - 1.0).collect();
             loc.encode_async(&input, 1).await.map_err(js_error)?;
@@ -161,6 +161,11 @@ impl WebLocalizer {
             Ok(JsValue::from_str(&json.to_string()))
         })
     }
+}
+
+/// The localizer for one call, or an error while another call is in flight.
+fn exclusive(inner: &RefCell<Localizer>) -> Result<std::cell::RefMut<'_, Localizer>, JsValue> {
+    inner.try_borrow_mut().map_err(|_| js_error("the localizer is busy with another photo"))
 }
 
 fn check_index(loc: &Localizer, index: u32) -> Result<(), JsValue> {
