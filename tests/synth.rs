@@ -110,3 +110,34 @@ fn a_seed_gives_the_same_images() {
     assert_eq!(read(&a), read(&b));
     assert_ne!(read(&a), read(&c));
 }
+
+/// `train_stride` (the demo renders only its map's frames): the kept frames
+/// are the full render's, byte for byte, with the same poses and frame
+/// numbers; the frames between are absent; test walks stay whole.
+#[test]
+fn a_train_stride_renders_the_same_frames_and_skips_the_rest() {
+    let (full, sparse) = (temp_dir("synth_stride_full"), temp_dir("synth_stride_sparse"));
+    let options = small_set(&full, 3);
+    generate(&gpu(), &sparse, &SynthOptions { train_stride: 5, ..options }, |_, _| {}).unwrap();
+    let relative = |root: &std::path::Path, images: Vec<pairloc::data::poses::PosedImage>| {
+        images.into_iter().map(|i| (i.path.strip_prefix(root).unwrap().to_path_buf(), i.pose)).collect::<Vec<_>>()
+    };
+    let train_full = relative(&full, seven_scenes::read(&full, Split::Train).unwrap());
+    let train_sparse = relative(&sparse, seven_scenes::read(&sparse, Split::Train).unwrap());
+    // 2 rooms x 2 walks of 12 frames: frames 0, 5, 10 of each.
+    let kept: Vec<_> = train_full.iter().filter(|(p, _)| {
+        let name = p.file_name().unwrap().to_string_lossy();
+        ["frame-000000", "frame-000005", "frame-000010"].iter().any(|f| name.starts_with(f))
+    }).cloned().collect();
+    assert_eq!(kept.len(), 2 * 2 * 3);
+    assert_eq!(train_sparse.len(), kept.len());
+    for ((a, pa), (b, pb)) in kept.iter().zip(&train_sparse) {
+        assert_eq!(a, b);
+        assert_eq!(pa.center, pb.center, "{}", a.display());
+        assert_eq!(std::fs::read(full.join(a)).unwrap(), std::fs::read(sparse.join(b)).unwrap(), "{}", a.display());
+    }
+    let test_full = relative(&full, seven_scenes::read(&full, Split::Test).unwrap());
+    let test_sparse = relative(&sparse, seven_scenes::read(&sparse, Split::Test).unwrap());
+    assert_eq!(test_full.iter().map(|t| &t.0).collect::<Vec<_>>(), test_sparse.iter().map(|t| &t.0).collect::<Vec<_>>());
+    assert_eq!(test_sparse.len(), 2 * 12);
+}

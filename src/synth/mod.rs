@@ -24,19 +24,24 @@ pub struct SynthOptions {
     pub train_sequences: usize,
     pub test_sequences: usize,
     pub depth: bool,
+    /// Render frames 0, n, 2n, ... of each training walk, 1 = all. The walk
+    /// (poses and frame numbers) is the same whatever n is; the frames
+    /// between are not rendered, for a consumer that reads every n-th frame
+    /// only (`pairloc demo`'s map). Test walks are always whole.
+    pub train_stride: usize,
 }
 
 impl Default for SynthOptions {
     fn default() -> Self {
-        SynthOptions { rooms: 5, frames: 300, width: 320, height: 240, seed: 1, train_sequences: 2, test_sequences: 1, depth: false }
+        SynthOptions { rooms: 5, frames: 300, width: 320, height: 240, seed: 1, train_sequences: 2, test_sequences: 1, depth: false, train_stride: 1 }
     }
 }
 
 /// Renders the building and writes it under `out`; `progress` gets
 /// (frames done, frames in all).
 pub fn generate(gpu: &Gpu, out: &Path, options: &SynthOptions, mut progress: impl FnMut(usize, usize)) -> Result<()> {
-    if options.rooms == 0 || options.frames == 0 || options.train_sequences + options.test_sequences == 0 {
-        return Err(Error::Invalid("synth needs at least one room, one frame and one sequence".into()));
+    if options.rooms == 0 || options.frames == 0 || options.train_sequences + options.test_sequences == 0 || options.train_stride == 0 {
+        return Err(Error::Invalid("synth needs at least one room, one frame, one sequence and a train stride of at least 1".into()));
     }
     let scene = scene::building(options.rooms, options.seed);
     let intrinsics = Intrinsics::default_for(options.width, options.height);
@@ -48,7 +53,8 @@ pub fn generate(gpu: &Gpu, out: &Path, options: &SynthOptions, mut progress: imp
     std::fs::write(out.join("intrinsics.txt"), text).map_err(|e| io(out, e))?;
     let sequences = options.train_sequences + options.test_sequences;
     let per_sequence = options.frames.div_ceil(sequences);
-    let total = options.rooms * per_sequence * sequences;
+    let stride_of = |s: usize| if s < options.train_sequences { options.train_stride } else { 1 };
+    let total = options.rooms * (0..sequences).map(|s| per_sequence.div_ceil(stride_of(s))).sum::<usize>();
     let mut done = 0;
     // PNG encoding on a second thread while the next frame renders.
     let (tx, rx) = std::sync::mpsc::sync_channel::<(std::path::PathBuf, render::Frame, bool)>(4);
@@ -74,7 +80,7 @@ pub fn generate(gpu: &Gpu, out: &Path, options: &SynthOptions, mut progress: imp
                 let seed = options.seed ^ ((r as u64) << 32) ^ ((s as u64 + 1) << 48);
                 let poses = trajectory::walk(room, per_sequence, seed);
                 let lighting = render::Lighting::for_sequence(room, seed);
-                for (f, pose) in poses.iter().enumerate() {
+                for (f, pose) in poses.iter().enumerate().step_by(stride_of(s)) {
                     let frame = renderer.render(gpu, pose, &intrinsics, &lighting)?;
                     let stem = seq_dir.join(format!("frame-{f:06}"));
                     write_pose(&stem.with_extension("pose.txt"), pose)?;

@@ -69,9 +69,10 @@ fn cache_dir(args: &DemoArgs) -> PathBuf {
 /// frames per room make the map (the room seen from all around), one more
 /// walk is the test. The first walks are the same as `pairloc synth`'s
 /// defaults, so the bundled model's training walks (see its model card)
-/// never include the test walk (the 17th).
+/// never include the test walk (the 17th). Only the map's frames of the
+/// mapping walks are rendered (every MAP_STRIDE-th: 2 500 frames, not 8 500).
 fn demo_capture() -> SynthOptions {
-    SynthOptions { frames: 1700, train_sequences: 16, test_sequences: 1, ..SynthOptions::default() }
+    SynthOptions { frames: 1700, train_sequences: 16, test_sequences: 1, train_stride: MAP_STRIDE, ..SynthOptions::default() }
 }
 
 fn weights_of(args: &DemoArgs) -> Result<String> {
@@ -101,8 +102,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let gpu = args.device.open()?;
     let options = demo_capture();
     let building = cache_dir(args).join(format!(
-        "synth-{}rooms-{}frames-{}x{}-seed{}-{}train-{}test",
-        options.rooms, options.frames, options.width, options.height, options.seed, options.train_sequences, options.test_sequences
+        "synth-{}rooms-{}frames-{}x{}-seed{}-{}train-{}test-every{}",
+        options.rooms, options.frames, options.width, options.height, options.seed, options.train_sequences, options.test_sequences, options.train_stride
     ));
     let marker = building.join(".complete");
     if !marker.exists() {
@@ -113,7 +114,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let model = Model::load(&weights)?;
     let head = model.require_head(&weights)?;
     let prep = model.preprocess_or(args.resize, args.crop);
-    let train: Vec<PosedImage> = every_nth_frame(seven_scenes::read(&building, Split::Train)?, MAP_STRIDE);
+    // Only the map's frames were rendered: the map is every training frame there.
+    let train: Vec<PosedImage> = seven_scenes::read(&building, Split::Train)?;
     let test = seven_scenes::read(&building, Split::Test)?;
     eprintln!("mapping {} training frames, localizing {} test frames on {}", train.len(), test.len(), gpu.info.name);
     let map = build_map(gpu.clone(), &model, prep, &train, &building, 8, OnBadImage::Fail)?;
@@ -135,20 +137,6 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         }
     }
     write_outputs(args, &building, &reports)
-}
-
-/// Frames 0, n, 2n, ... of each walk (the reader lists them in order).
-fn every_nth_frame(images: Vec<PosedImage>, n: usize) -> Vec<PosedImage> {
-    let mut seen = std::collections::HashMap::<PathBuf, usize>::new();
-    images
-        .into_iter()
-        .filter(|i| {
-            let walk = i.path.parent().map(Path::to_path_buf).unwrap_or_default();
-            let k = seen.entry(walk).or_insert(0);
-            *k += 1;
-            (*k - 1).is_multiple_of(n)
-        })
-        .collect()
 }
 
 /// The map's features, computed once per feature settings and kept in the cache.

@@ -28,6 +28,10 @@ pub struct SynthArgs {
     /// Also write `frame-XXXXXX.depth.png` (16-bit, millimetres).
     #[arg(long)]
     pub depth: bool,
+    /// Render every N-th frame of the training walks only (the walks and the
+    /// frame numbers are unchanged; `pairloc demo` maps every 4th).
+    #[arg(long, default_value_t = 1)]
+    pub train_stride: usize,
     #[command(flatten)]
     pub device: DeviceArgs,
 }
@@ -47,6 +51,7 @@ pub fn run(args: &SynthArgs) -> Result<()> {
         train_sequences: args.train_sequences,
         test_sequences: args.test_sequences,
         depth: args.depth,
+        train_stride: args.train_stride,
     };
     let gpu = args.device.open()?;
     let bar = if std::io::stderr().is_terminal() { indicatif::ProgressBar::new(0) } else { indicatif::ProgressBar::hidden() };
