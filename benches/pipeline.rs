@@ -184,9 +184,9 @@ fn random_features(n: usize, seed: u64) -> pairloc::features::Features {
 }
 
 fn matching(c: &mut Criterion) {
-    use pairloc::matching::{MatchOptions, Matcher};
+    use pairloc::matching::{MatchKernel, MatchOptions, Matcher};
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
-    let matcher = Matcher::new(gpu.clone());
+    let mut matcher = Matcher::new(gpu.clone());
     let mut group = c.benchmark_group(format!("matching, mutual + ratio 0.8 [{}; CPU: kornia, 2 threads]", gpu.info.name));
     group.sample_size(10).measurement_time(Duration::from_secs(5)).warm_up_time(Duration::from_millis(500));
     for keypoints in [512usize, 1024, 2048] {
@@ -194,12 +194,19 @@ fn matching(c: &mut Criterion) {
         let maps: Vec<_> = (0..5).map(|i| random_features(keypoints, 10 + i)).collect();
         let mut sets = vec![&query];
         sets.extend(maps.iter());
-        for pairs in [1usize, 5] {
-            let list: Vec<(usize, usize)> = (1..=pairs).map(|m| (m, 0)).collect();
-            group.throughput(Throughput::Elements(pairs as u64));
-            group.bench_function(format!("GPU {keypoints} kp, {pairs} pairs per submission"), |b| {
-                b.iter(|| matcher.match_pairs(&sets, &list, &MatchOptions::default()).unwrap())
-            });
+        // Each kernel the adapter runs, in the same run.
+        for subgroup in [true, false] {
+            matcher.use_subgroup_kernel(subgroup);
+            if subgroup && matcher.kernel() != MatchKernel::Subgroup {
+                continue;
+            }
+            for pairs in [1usize, 5] {
+                let list: Vec<(usize, usize)> = (1..=pairs).map(|m| (m, 0)).collect();
+                group.throughput(Throughput::Elements(pairs as u64));
+                group.bench_function(format!("GPU {:?} {keypoints} kp, {pairs} pairs per submission", matcher.kernel()), |b| {
+                    b.iter(|| matcher.match_pairs(&sets, &list, &MatchOptions::default()).unwrap())
+                });
+            }
         }
         // kornia's brute-force f32 matcher on the dequantised descriptors.
         let f32s = |f: &pairloc::features::Features| f.descriptors.iter().map(|&v| pairloc::features::dequantize(v)).collect::<Vec<f32>>();

@@ -9,7 +9,7 @@ use crate::batch::{for_each_batch, OnBadImage, Prepare};
 use crate::data::poses::PosedImage;
 use crate::error::Result;
 use crate::geometry::{rotation_angle_deg, Pose};
-use crate::localizer::{Localization, Localizer, PairSource};
+use crate::localizer::{Localization, Localizer, PairSource, StageTimes};
 use crate::retrieval::Hit;
 use serde::Serialize;
 use std::collections::HashMap;
@@ -86,6 +86,30 @@ pub struct Report {
     pub overall: SceneReport,
     /// Test images that could not be read.
     pub skipped: Vec<String>,
+    /// Mean time per test image of each stage that ran, in pipeline order.
+    pub stage_ms: Vec<StageMs>,
+}
+
+/// A stage's mean time per image.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct StageMs {
+    pub stage: &'static str,
+    pub ms: f64,
+}
+
+fn mean_stage_ms(results: &[&Localization]) -> Vec<StageMs> {
+    let mut sum = StageTimes::default();
+    for r in results {
+        sum += r.times;
+    }
+    let n = results.len().max(1) as f64;
+    sum.stages().into_iter().filter(|s| !s.1.is_zero()).map(|(stage, t)| StageMs { stage, ms: t.as_secs_f64() * 1e3 / n }).collect()
+}
+
+/// The stage line under a table: "ms per image: encode 12.1, features 150.3, ...".
+pub fn stage_line(report: &Report) -> String {
+    let parts: Vec<String> = report.stage_ms.iter().map(|s| format!("{} {:.1}", s.stage, s.ms)).collect();
+    format!("ms per image: {}\n", parts.join(", "))
 }
 
 /// (translation m, rotation deg).
@@ -196,6 +220,7 @@ pub fn evaluate(localizer: &mut Localizer, test: &[PosedImage], map_poses: &[Pos
         scenes: per_scene.iter().map(|(n, o, b, r)| scene(n, o, b, &r.iter().collect::<Vec<_>>())).collect(),
         overall: scene("overall", &all_ours, &all_base, &all_results),
         skipped,
+        stage_ms: mean_stage_ms(&all_results),
     })
 }
 

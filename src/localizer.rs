@@ -138,7 +138,22 @@ impl std::ops::AddAssign for StageTimes {
 impl StageTimes {
     /// Every stage together.
     pub fn total(&self) -> Duration {
-        self.preprocess + self.encode + self.retrieve + self.head + self.resident + self.features + self.matching + self.ransac + self.fuse
+        self.stages().iter().map(|s| s.1).sum()
+    }
+
+    /// (name, time) of every stage, in pipeline order.
+    pub fn stages(&self) -> [(&'static str, Duration); 9] {
+        [
+            ("preprocess", self.preprocess),
+            ("encode", self.encode),
+            ("retrieve", self.retrieve),
+            ("head", self.head),
+            ("gpu submission", self.resident),
+            ("features", self.features),
+            ("matching", self.matching),
+            ("ransac", self.ransac),
+            ("fuse", self.fuse),
+        ]
     }
 }
 

@@ -3,11 +3,29 @@
 //! on sets whose sizes are not multiples of the workgroup (64) or the tile
 //! (32), empty and one-row sets, duplicated rows (ties to the lower index),
 //! and many pairs in one submission; ratio test and mutual check on top.
+//! Both kernels: the tiled one, then the subgroup one (a named skip where
+//! the adapter lacks 8-wide subgroups, a failure where
+//! `PAIRLOC_REQUIRE_ALL_VARIANTS` is set, as scripts/test.sh sets it).
 
 mod common;
 
 use pairloc::features::{root_sift_u8, Features, DESCRIPTOR_LEN};
-use pairloc::matching::{nearest_two_cpu, select_matches, MatchOptions, Matcher};
+use pairloc::matching::{nearest_two_cpu, select_matches, MatchKernel, MatchOptions, Matcher};
+
+fn for_each_kernel(mut check: impl FnMut(&Matcher, &str)) {
+    let mut matcher = Matcher::new(common::gpu());
+    matcher.use_subgroup_kernel(false);
+    assert_eq!(matcher.kernel(), MatchKernel::Tiled);
+    check(&matcher, "tiled");
+    matcher.use_subgroup_kernel(true);
+    if matcher.kernel() == MatchKernel::Subgroup {
+        check(&matcher, "subgroup");
+    } else if std::env::var_os("PAIRLOC_REQUIRE_ALL_VARIANTS").is_some() {
+        panic!("PAIRLOC_REQUIRE_ALL_VARIANTS is set and the adapter cannot run the subgroup matching kernel");
+    } else {
+        eprintln!("SKIPPED: the subgroup matching kernel (no 8-wide subgroups)");
+    }
+}
 use pairloc::rng::SplitMix64;
 
 /// Random RootSIFT-like descriptors: sparse non-negative histograms.
@@ -49,19 +67,20 @@ fn gpu_nearest_two_equals_cpu_reference() {
             pairs.push((a, b));
         }
     }
-    let matcher = Matcher::new(common::gpu());
-    let gpu = matcher.nearest_two(&refs, &pairs).unwrap();
-    let mut compared = 0;
-    for (&(a, b), got) in pairs.iter().zip(&gpu) {
-        let want = nearest_two_cpu(&sets[a], &sets[b]);
-        assert_eq!(got, &want, "pair ({a}, {b}): {} x {} rows", sets[a].len(), sets[b].len());
-        compared += want.len();
-    }
-    assert_eq!(compared, 697 * 9, "every row of every pair compared");
-    // The duplicated row of set 8 matched against itself: index 5 (the lower), best == second.
-    let self_pair = pairs.iter().position(|&p| p == (8, 8)).unwrap();
-    assert_eq!(gpu[self_pair][40].index, 5);
-    assert_eq!(gpu[self_pair][40].best, gpu[self_pair][40].second);
+    for_each_kernel(|matcher, kernel| {
+        let gpu = matcher.nearest_two(&refs, &pairs).unwrap();
+        let mut compared = 0;
+        for (&(a, b), got) in pairs.iter().zip(&gpu) {
+            let want = nearest_two_cpu(&sets[a], &sets[b]);
+            assert_eq!(got, &want, "{kernel}: pair ({a}, {b}): {} x {} rows", sets[a].len(), sets[b].len());
+            compared += want.len();
+        }
+        assert_eq!(compared, 697 * 9, "{kernel}: every row of every pair compared");
+        // The duplicated row of set 8 matched against itself: index 5 (the lower), best == second.
+        let self_pair = pairs.iter().position(|&p| p == (8, 8)).unwrap();
+        assert_eq!(gpu[self_pair][40].index, 5, "{kernel}");
+        assert_eq!(gpu[self_pair][40].best, gpu[self_pair][40].second, "{kernel}");
+    });
 }
 
 #[test]
@@ -69,17 +88,18 @@ fn ratio_and_mutual_check_keep_true_matches() {
     let mut rng = SplitMix64(4);
     let query = random_features(&mut rng, 150);
     let map = related(&mut rng, &query, 90, 77);
-    let matcher = Matcher::new(common::gpu());
     let options = MatchOptions::default();
-    let got = matcher.match_pairs(&[&map, &query], &[(0, 1)], &options).unwrap();
     let want = select_matches(&nearest_two_cpu(&map, &query), &nearest_two_cpu(&query, &map), &options);
-    assert_eq!(got[0], want);
     // The 90 shared rows (map i <-> query i) survive; nothing else does.
     assert_eq!(want.len(), 90, "{want:?}");
     assert!(want.iter().all(|&(a, b)| a == b && a < 90));
-    // Without the mutual check, a ratio of 1 keeps one match per map row.
-    let loose = MatchOptions { ratio: 1.0, mutual: false };
-    assert_eq!(matcher.match_pairs(&[&map, &query], &[(0, 1)], &loose).unwrap()[0].len(), map.len());
+    for_each_kernel(|matcher, kernel| {
+        let got = matcher.match_pairs(&[&map, &query], &[(0, 1)], &options).unwrap();
+        assert_eq!(got[0], want, "{kernel}");
+        // Without the mutual check, a ratio of 1 keeps one match per map row.
+        let loose = MatchOptions { ratio: 1.0, mutual: false };
+        assert_eq!(matcher.match_pairs(&[&map, &query], &[(0, 1)], &loose).unwrap()[0].len(), map.len(), "{kernel}");
+    });
 }
 
 #[test]

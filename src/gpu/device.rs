@@ -73,11 +73,7 @@ impl ConvVariant {
     /// Whether the adapter can run this variant.
     pub fn supported(&self, gpu: &Gpu) -> bool {
         match self {
-            ConvVariant::Subgroup => {
-                gpu.device.features().contains(wgpu::Features::SUBGROUP)
-                    && gpu.info.subgroup_min_size == SUBGROUP_WIDTH
-                    && gpu.info.subgroup_max_size == SUBGROUP_WIDTH
-            }
+            ConvVariant::Subgroup => gpu.has_subgroups_of_width(SUBGROUP_WIDTH),
             _ => true,
         }
     }
@@ -251,6 +247,12 @@ impl Gpu {
     /// Whether the device runs subgroup operations (WebGPU's `subgroups`).
     pub fn has_subgroups(&self) -> bool {
         self.device.features().contains(wgpu::Features::SUBGROUP)
+    }
+
+    /// Whether subgroups are exactly `width` lanes wide, as the subgroup
+    /// kernels (conv, retrieval scans, matching) are written for.
+    pub fn has_subgroups_of_width(&self, width: u32) -> bool {
+        self.has_subgroups() && self.info.subgroup_min_size == width && self.info.subgroup_max_size == width
     }
 
     /// Blocks until all submitted work is done.

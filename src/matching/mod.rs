@@ -1,4 +1,5 @@
-//! Feature matching on the GPU (`shaders/match.wgsl`): for every keypoint
+//! Feature matching on the GPU (`shaders/match.wgsl`, and
+//! `shaders/match_subgroup.wgsl` on adapters with 8-wide subgroups): for every keypoint
 //! of one image, its two nearest descriptors in another, both directions,
 //! every pair of a batch in one submission; then Lowe's ratio test and the
 //! mutual check on the host.
@@ -11,6 +12,7 @@
 
 use crate::error::{Error, Result};
 use crate::features::{Features, DESCRIPTOR_LEN};
+use crate::gpu::conv::SUBGROUP_WIDTH;
 use crate::gpu::{bind_buffers, split_blocks, submit, Dispatch, Gpu};
 use std::sync::Arc;
 use wgpu::util::DeviceExt;
@@ -26,10 +28,36 @@ const TILE_ROWS: usize = 64;
 /// Largest score: 128 products of bytes.
 const FULL_SCORE: f32 = 255.0 * 255.0;
 
-/// The WGSL as the matcher compiles it: the shared constants, then the kernel.
-pub fn shader_source() -> String {
-    let constants = [("D4", D4 as u32), ("TILE_ROWS", TILE_ROWS as u32), ("WORKGROUP", WORKGROUP as u32)];
-    crate::gpu::wgsl::assemble(&constants, &[include_str!("../../shaders/match.wgsl")])
+/// The WGSL as the matcher compiles it: the shared constants, then the
+/// tiled kernel; with `subgroups`, the subgroup kernel after it.
+pub fn shader_source(subgroups: bool) -> String {
+    let constants = [("D4", D4 as u32), ("TILE_ROWS", TILE_ROWS as u32), ("WORKGROUP", WORKGROUP as u32), ("SUBGROUP_WIDTH", SUBGROUP_WIDTH)];
+    let tiled = include_str!("../../shaders/match.wgsl");
+    if subgroups {
+        crate::gpu::wgsl::assemble(&constants, &[tiled, include_str!("../../shaders/match_subgroup.wgsl")])
+    } else {
+        crate::gpu::wgsl::assemble(&constants, &[tiled])
+    }
+}
+
+/// Which kernel scores the pairs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MatchKernel {
+    /// WORKGROUP rows of A per workgroup, B staged in workgroup memory (any adapter).
+    Tiled,
+    /// SUBGROUP_WIDTH rows of A per subgroup, each B row gathered by one
+    /// lane and broadcast (adapters with 8-wide subgroups: llvmpipe).
+    Subgroup,
+}
+
+impl MatchKernel {
+    /// Rows of A one task (one workgroup) serves.
+    fn rows_per_task(self) -> usize {
+        match self {
+            MatchKernel::Tiled => WORKGROUP,
+            MatchKernel::Subgroup => SUBGROUP_WIDTH as usize,
+        }
+    }
 }
 
 /// The two best scores of one descriptor against a set.
@@ -124,17 +152,38 @@ pub fn select_matches(forward: &[NearestTwo], backward: &[NearestTwo], options: 
         .collect()
 }
 
-/// The GPU matcher: one pipeline, built once.
+/// The GPU matcher: its pipelines, built once.
 pub struct Matcher {
     gpu: Arc<Gpu>,
-    pipeline: wgpu::ComputePipeline,
+    tiled: wgpu::ComputePipeline,
+    /// Where the adapter has 8-wide subgroups.
+    subgroup: Option<wgpu::ComputePipeline>,
+    use_subgroup: bool,
 }
 
 impl Matcher {
+    /// The subgroup kernel where the adapter runs it (measured faster on
+    /// llvmpipe, see docs/performance.md), else the tiled one.
     pub fn new(gpu: Arc<Gpu>) -> Self {
-        let module = gpu.shader("match", &shader_source());
-        let pipeline = gpu.pipeline(&module, "nearest_two");
-        Matcher { gpu, pipeline }
+        let subgroups = gpu.has_subgroups_of_width(SUBGROUP_WIDTH);
+        let module = gpu.shader("match", &shader_source(subgroups));
+        let tiled = gpu.pipeline(&module, "nearest_two");
+        let subgroup = subgroups.then(|| gpu.pipeline(&module, "nearest_two_subgroup"));
+        Matcher { gpu, tiled, subgroup, use_subgroup: true }
+    }
+
+    /// Whether the subgroup kernel runs where the adapter has it (default
+    /// true; false runs the tiled one, for comparisons and tests).
+    pub fn use_subgroup_kernel(&mut self, on: bool) {
+        self.use_subgroup = on;
+    }
+
+    /// The kernel that scores the pairs now.
+    pub fn kernel(&self) -> MatchKernel {
+        match (&self.subgroup, self.use_subgroup) {
+            (Some(_), true) => MatchKernel::Subgroup,
+            _ => MatchKernel::Tiled,
+        }
     }
 
     /// Matches of every pair `(a, b)` of indices into `sets`, in one submission.
@@ -156,7 +205,7 @@ impl Matcher {
             first_row.push((words.len() / D4) as u32);
             words.extend(s.descriptors.chunks_exact(4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])));
         }
-        let (tasks, outputs) = plan_tasks(sets, pairs, &first_row);
+        let (tasks, outputs) = plan_tasks(sets, pairs, &first_row, self.kernel().rows_per_task());
         if tasks.is_empty() {
             return Ok(pairs.iter().map(|&(a, _)| vec![empty_nearest(); sets[a].len()]).collect());
         }
@@ -189,9 +238,13 @@ impl Matcher {
         let out = gpu.storage("match nearest", out_bytes)?;
         let params = gpu.uniform("match params", &Params { tasks: tasks.len() as u32, _pad: [0; 3] });
         let (y, z) = split_blocks(tasks.len() as u32);
+        let pipeline = match (self.kernel(), &self.subgroup) {
+            (MatchKernel::Subgroup, Some(p)) => p,
+            _ => &self.tiled,
+        };
         let dispatch = Dispatch {
-            bind_group: bind_buffers(gpu, &self.pipeline, &[&descriptors, &task_buffer, &out, &params]),
-            pipeline: self.pipeline.clone(),
+            bind_group: bind_buffers(gpu, pipeline, &[&descriptors, &task_buffer, &out, &params]),
+            pipeline: pipeline.clone(),
             workgroups: [1, y, z],
         };
         let staging = gpu.readback_buffer(out_bytes);
@@ -208,9 +261,9 @@ fn empty_nearest() -> NearestTwo {
     NearestTwo { index: u32::MAX, best: -1.0, second: -1.0 }
 }
 
-/// One task per WORKGROUP rows of A, for every directed pair with both sets
-/// non-empty; results laid out pair after pair.
-fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32]) -> (Vec<Task>, usize) {
+/// One task per `rows_per_task` rows of A, for every directed pair with
+/// both sets non-empty; results laid out pair after pair.
+fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32], rows_per_task: usize) -> (Vec<Task>, usize) {
     let mut tasks = Vec::new();
     let mut out_first = 0usize;
     for &(a, b) in pairs {
@@ -218,10 +271,10 @@ fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32]) -
         if rows_b == 0 {
             continue;
         }
-        for start in (0..rows_a).step_by(WORKGROUP) {
+        for start in (0..rows_a).step_by(rows_per_task) {
             tasks.push(Task {
                 a_first: first_row[a] + start as u32,
-                a_rows: (rows_a - start).min(WORKGROUP) as u32,
+                a_rows: (rows_a - start).min(rows_per_task) as u32,
                 b_first: first_row[b],
                 b_rows: rows_b as u32,
                 out_first: (out_first + start) as u32,

@@ -114,9 +114,7 @@ struct Pipelines {
 /// Whether the adapter runs the subgroup scans: subgroups exactly
 /// `BATCH_QUERIES` wide, as the kernels are written for.
 fn subgroup_scans_supported(gpu: &Gpu) -> bool {
-    gpu.device.features().contains(wgpu::Features::SUBGROUP)
-        && gpu.info.subgroup_min_size as usize == BATCH_QUERIES
-        && gpu.info.subgroup_max_size as usize == BATCH_QUERIES
+    gpu.has_subgroups_of_width(BATCH_QUERIES as u32)
 }
 
 /// How the map's descriptors are stored on the device.

@@ -10,7 +10,7 @@ use pairloc::data::feature_file::{self, FeatureFile};
 use pairloc::data::map_file::Map;
 use pairloc::data::poses::PosedImage;
 use pairloc::data::seven_scenes::{self, Split};
-use pairloc::eval::{evaluate, table, Report};
+use pairloc::eval::{evaluate, stage_line, table, Report};
 use pairloc::features::FeatureOptions;
 use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode};
 use pairloc::mapping::{build_map, extract_features};
@@ -128,6 +128,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         let report = evaluate(&mut localizer, &test, &poses, 5, false, 8)?;
         println!("relative poses: {}", m.name());
         print!("{}", table(&report));
+        print!("{}", stage_line(&report));
         reports.push(report);
     }
     if let Some(trained) = &model.train_scenes {
