@@ -159,6 +159,20 @@ const UNIFORM_PIXELS: u32 = 4;
 pub const SUBGROUP_WIDTH: u32 = 8;
 const SUBGROUP_PIXELS: u32 = 24;
 pub const SUBGROUP_PIXELS_ENV: &str = "PAIRLOC_SUBGROUP_PIXELS";
+/// A second subgroup pipeline with 16-pixel blocks for GEMMs of few output
+/// pixels, where 24-pixel blocks would mostly compute padding: layer4's
+/// Winograd GEMMs at batch 1 have 16 rows (a 24-pixel block wastes a third).
+/// Criterion, llvmpipe, one run each way twice: layer4 Winograd 3x3 512-512
+/// @7 9.4-12.3 ms with 16 against 14.0-15.9 ms with 24. `$PAIRLOC_SMALL_BLOCKS=0`
+/// turns it off, for comparisons.
+const SMALL_SUBGROUP_PIXELS: u32 = 16;
+pub const SMALL_BLOCKS_ENV: &str = "PAIRLOC_SMALL_BLOCKS";
+/// Per-pixel cost of a 16-pixel block relative to a 24-pixel one (fewer
+/// multiply-adds per weight gathered): whole forwards measured 252 against
+/// 228 ms (1.1), layer3's 49-row Winograd GEMMs no faster with 16 (so at
+/// least 72 / 64 = 1.125 there); 1.2 keeps those on 24 and moves only rows
+/// counts that 24 pads by a third or more.
+const SMALL_BLOCK_COST: f64 = 1.2;
 
 /// Output pixels per workgroup of the subgroup kernel: `SUBGROUP_PIXELS`,
 /// or `$PAIRLOC_SUBGROUP_PIXELS` where it is a multiple of 8 from 8 to 64.
@@ -178,7 +192,7 @@ const TILE_PIXELS: u32 = 64;
 const TILE_CO4: u32 = 16;
 const TILE_KV: u32 = 4;
 const _: () = {
-    assert!(SUBGROUP_PIXELS.is_multiple_of(SUBGROUP_WIDTH));
+    assert!(SUBGROUP_PIXELS.is_multiple_of(SUBGROUP_WIDTH) && SMALL_SUBGROUP_PIXELS.is_multiple_of(SUBGROUP_WIDTH));
     // One vec4 per invocation stages each tile: TILE_CO4 x TILE_PIXELS / 4
     // invocations for TILE_PIXELS x TILE_KV input vec4s and
     // TILE_KV * 4 x TILE_CO4 weight vec4s.
@@ -225,24 +239,43 @@ pub struct Epilogue<'a> {
     pub residual: Option<&'a wgpu::Buffer>,
 }
 
-/// The convolution pipeline for the adapter's variant, built once.
+/// The convolution pipelines for the adapter's variant, built once.
 pub struct ConvKernel {
     variant: ConvVariant,
     subgroup_pixels: u32,
     pipeline: wgpu::ComputePipeline,
+    /// The subgroup kernel with SMALL_SUBGROUP_PIXELS-pixel blocks.
+    small: Option<wgpu::ComputePipeline>,
 }
 
 impl ConvKernel {
     pub fn new(gpu: &Gpu) -> Self {
         // Subgroup operations only compile where the adapter has them.
         let subgroup_pixels = gpu.subgroup_pixels;
-        let module = gpu.shader("conv", &shader_source(gpu.conv_variant, subgroup_pixels));
-        let entry = match gpu.conv_variant {
-            ConvVariant::UniformInput => "conv_uniform_input",
-            ConvVariant::Subgroup => "conv_subgroup",
-            ConvVariant::Tiled => "conv_tiled",
+        let build = |pixels: u32| {
+            let module = gpu.shader("conv", &shader_source(gpu.conv_variant, pixels));
+            let entry = match gpu.conv_variant {
+                ConvVariant::UniformInput => "conv_uniform_input",
+                ConvVariant::Subgroup => "conv_subgroup",
+                ConvVariant::Tiled => "conv_tiled",
+            };
+            gpu.pipeline(&module, entry)
         };
-        ConvKernel { variant: gpu.conv_variant, subgroup_pixels, pipeline: gpu.pipeline(&module, entry) }
+        let small_wanted = gpu.conv_variant == ConvVariant::Subgroup
+            && subgroup_pixels > SMALL_SUBGROUP_PIXELS
+            && std::env::var(SMALL_BLOCKS_ENV).map_or(true, |v| v != "0");
+        ConvKernel { variant: gpu.conv_variant, subgroup_pixels, pipeline: build(subgroup_pixels), small: small_wanted.then(|| build(SMALL_SUBGROUP_PIXELS)) }
+    }
+
+    /// Pixels per block and the pipeline for a GEMM of `pixels` rows: the
+    /// small blocks where their padded rows, weighted by their cost per
+    /// row, come to less than the large blocks' padded rows.
+    fn blocks_for(&self, pixels: u32) -> (u32, &wgpu::ComputePipeline) {
+        let padded = |p: u32| (pixels.div_ceil(p) * p) as f64;
+        match &self.small {
+            Some(small) if padded(SMALL_SUBGROUP_PIXELS) * SMALL_BLOCK_COST < padded(self.subgroup_pixels) => (SMALL_SUBGROUP_PIXELS, small),
+            _ => (self.subgroup_pixels, &self.pipeline),
+        }
     }
 
     /// Records `output = epilogue(conv(input))`; returns the output's shape.
@@ -267,7 +300,8 @@ impl ConvKernel {
             return Err(Error::Invalid("grouped convolutions need the subgroup kernel".into()));
         }
         let pixels = out_shape.pixels() as u32;
-        let blocks_per_group = pixels.div_ceil(self.subgroup_pixels);
+        let (block_pixels, pipeline) = self.blocks_for(pixels);
+        let blocks_per_group = pixels.div_ceil(block_pixels);
         let params = ConvParams {
             batch: shape.n as u32,
             in_h: shape.h as u32,
@@ -291,7 +325,7 @@ impl ConvKernel {
         let residual = epilogue.residual.unwrap_or(&layer.bias);
         let bind_group = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("conv"),
-            layout: &self.pipeline.get_bind_group_layout(0),
+            layout: &pipeline.get_bind_group_layout(0),
             entries: &[
                 wgpu::BindGroupEntry { binding: 0, resource: input.as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 1, resource: wgpu::BindingResource::TextureView(&layer.weights) },
@@ -316,6 +350,6 @@ impl ConvKernel {
                 [co4.div_ceil(TILE_CO4), y, z]
             }
         };
-        Ok((Dispatch { pipeline: self.pipeline.clone(), bind_group, workgroups }, out_shape))
+        Ok((Dispatch { pipeline: pipeline.clone(), bind_group, workgroups }, out_shape))
     }
 }
