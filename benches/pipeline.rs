@@ -157,19 +157,8 @@ fn time_frames(group: &mut criterion::BenchmarkGroup<'_, criterion::measurement:
         })
     });
     let ms = |d: Duration| d.as_secs_f64() * 1e3 / count.max(1) as f64;
-    eprintln!(
-        "localizer stages, {label} (ms per frame, mean of {count}): decode {:.2}, preprocess {:.2}, encode {:.2}, retrieve {:.2}, head {:.2}, GPU-resident submission {:.2}, features {:.2}, matching {:.2}, ransac {:.2}, fuse {:.3}",
-        ms(decode),
-        ms(totals.preprocess),
-        ms(totals.encode),
-        ms(totals.retrieve),
-        ms(totals.head),
-        ms(totals.resident),
-        ms(totals.features),
-        ms(totals.matching),
-        ms(totals.ransac),
-        ms(totals.fuse)
-    );
+    let stages: Vec<String> = totals.stages().iter().map(|(name, t)| format!("{name} {:.2}", ms(*t))).collect();
+    eprintln!("localizer stages, {label} (ms per frame, mean of {count}): decode {:.2}, {}", ms(decode), stages.join(", "));
 }
 
 /// `n` random RootSIFT-like descriptors (sparse histograms, as u8).

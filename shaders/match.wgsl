@@ -77,14 +77,9 @@ fn nearest_two(
     let task = tasks[task_id];
     let has_row = lane < task.a_rows;
     let row = min(task.a_first + lane, task.a_first + task.a_rows - 1u);
-    let a0 = row_word4(row, 0u);
-    let a1 = row_word4(row, 1u);
-    let a2 = row_word4(row, 2u);
-    let a3 = row_word4(row, 3u);
-    let a4 = row_word4(row, 4u);
-    let a5 = row_word4(row, 5u);
-    let a6 = row_word4(row, 6u);
-    let a7 = row_word4(row, 7u);
+    //#unroll j 8
+    let a{j} = row_word4(row, {j}u);
+    //#end
     // Scores as i32 so that -1 marks "none yet" below any real score.
     var best = -1;
     var second = -1;

@@ -23,27 +23,17 @@ fn nearest_two_subgroup(
     }
     let task = tasks[task_id];
     let row = min(task.a_first + lane, task.a_first + task.a_rows - 1u);
-    let a0 = row_word4(row, 0u);
-    let a1 = row_word4(row, 1u);
-    let a2 = row_word4(row, 2u);
-    let a3 = row_word4(row, 3u);
-    let a4 = row_word4(row, 4u);
-    let a5 = row_word4(row, 5u);
-    let a6 = row_word4(row, 6u);
-    let a7 = row_word4(row, 7u);
+    //#unroll j 8
+    let a{j} = row_word4(row, {j}u);
+    //#end
     var best = -1;
     var second = -1;
     var best_index = NO_INDEX;
     for (var start = 0u; start < task.b_rows; start += SUBGROUP_WIDTH) {
         let own = task.b_first + min(start + lane, task.b_rows - 1u);
-        let b0 = row_word4(own, 0u);
-        let b1 = row_word4(own, 1u);
-        let b2 = row_word4(own, 2u);
-        let b3 = row_word4(own, 3u);
-        let b4 = row_word4(own, 4u);
-        let b5 = row_word4(own, 5u);
-        let b6 = row_word4(own, 6u);
-        let b7 = row_word4(own, 7u);
+        //#unroll j 8
+        let b{j} = row_word4(own, {j}u);
+        //#end
         let rows = min(SUBGROUP_WIDTH, task.b_rows - start);
         //#unroll k SUBGROUP_WIDTH
         let s{k} = i32(dot16(a0, subgroupBroadcast(b0, {k}u)) + dot16(a1, subgroupBroadcast(b1, {k}u)) + dot16(a2, subgroupBroadcast(b2, {k}u)) + dot16(a3, subgroupBroadcast(b3, {k}u)) + dot16(a4, subgroupBroadcast(b4, {k}u)) + dot16(a5, subgroupBroadcast(b5, {k}u)) + dot16(a6, subgroupBroadcast(b6, {k}u)) + dot16(a7, subgroupBroadcast(b7, {k}u)));
