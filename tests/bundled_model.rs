@@ -83,6 +83,17 @@ fn demo_hybrid_beats_learned_and_retrieval_on_every_room() {
         let (bt, br) = medians(&h["retrieval_baseline"]);
         assert!(ht < lt && hr < lr && ht < bt && hr < br, "{}: hybrid {ht} m / {hr} deg, learned {lt} / {lr}, top-1 {bt} / {br}:\n{stdout}", h["scene"]);
     }
+    // Each report names the stages that ran, with their mean ms per image:
+    // the geometric ones in hybrid mode only.
+    let stages = |r: &serde_json::Value| -> Vec<(String, f64)> {
+        r["stage_ms"].as_array().unwrap().iter().map(|s| (s["stage"].as_str().unwrap().to_string(), s["ms"].as_f64().unwrap())).collect()
+    };
+    let (learned_stages, hybrid_stages) = (stages(learned), stages(hybrid));
+    for stage in ["features", "matching", "ransac"] {
+        assert!(hybrid_stages.iter().any(|(s, ms)| s == stage && *ms > 0.0), "hybrid stages {hybrid_stages:?}");
+        assert!(!learned_stages.iter().any(|(s, _)| s == stage), "learned stages {learned_stages:?}");
+    }
+    assert!(learned_stages.iter().any(|(s, ms)| s == "gpu submission" && *ms > 0.0), "learned stages {learned_stages:?}");
     let (t, r) = medians(&hybrid["overall"]["pairloc"]);
     assert!(t <= 0.10 && r <= 2.0, "overall hybrid {t} m / {r} deg:\n{stdout}");
     let (lt, lr) = medians(&learned["overall"]["pairloc"]);
