@@ -180,9 +180,15 @@ impl Matcher {
 
     /// The kernel that scores the pairs now.
     pub fn kernel(&self) -> MatchKernel {
+        self.active().0
+    }
+
+    /// That kernel and its pipeline: the subgroup one where the adapter has
+    /// it and it is on.
+    fn active(&self) -> (MatchKernel, &wgpu::ComputePipeline) {
         match (&self.subgroup, self.use_subgroup) {
-            (Some(_), true) => MatchKernel::Subgroup,
-            _ => MatchKernel::Tiled,
+            (Some(p), true) => (MatchKernel::Subgroup, p),
+            _ => (MatchKernel::Tiled, &self.tiled),
         }
     }
 
@@ -238,10 +244,7 @@ impl Matcher {
         let out = gpu.storage("match nearest", out_bytes)?;
         let params = gpu.uniform("match params", &Params { tasks: tasks.len() as u32, _pad: [0; 3] });
         let (y, z) = split_blocks(tasks.len() as u32);
-        let pipeline = match (self.kernel(), &self.subgroup) {
-            (MatchKernel::Subgroup, Some(p)) => p,
-            _ => &self.tiled,
-        };
+        let (_, pipeline) = self.active();
         let dispatch = Dispatch {
             bind_group: bind_buffers(gpu, pipeline, &[&descriptors, &task_buffer, &out, &params]),
             pipeline: pipeline.clone(),
