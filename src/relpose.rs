@@ -7,7 +7,7 @@
 //! candidates' features ←─ the map's feature file (only those read)  disk
 //! all (candidate, query) pairs of a batch ─→ nearest two, both ways GPU, one submission
 //!   ─→ ratio test + mutual check (matching)                         CPU
-//!   ─→ 5-point RANSAC + refinement (geometry::twoview)              CPU
+//!   ─→ 5-point RANSAC + refinement (geometry::twoview)              CPU, pairs side by side
 //!   ─→ dR, world direction of C_query - C_map, inliers
 //! ```
 //!
@@ -147,25 +147,26 @@ impl Verifier {
         let matches = self.matcher.match_pairs(&sets, &pairs, &self.options.matching)?;
         times.matching = t.elapsed();
         let t = Instant::now();
-        let mut out = Vec::with_capacity(queries.len());
+        // Every pair's points first, then the solver over all of them at once.
         let mut next = matches.into_iter();
-        for (q, recs) in records.iter().enumerate() {
-            let (query_points, query_k, _) = &query_sets[q];
-            let checks = recs
-                .iter()
-                .map(|rec| match rec {
-                    None => PairCheck { matches: 0, geometry: Err(Rejection::TooFewMatches) },
-                    Some(rec) => {
-                        let m = next.next().expect("one match list per pair");
-                        let map_points: Vec<[f64; 2]> = m.iter().map(|&(a, _)| to_f64(rec.features.keypoints[a as usize])).collect();
-                        let query_pts: Vec<[f64; 2]> = m.iter().map(|&(_, b)| query_points[b as usize]).collect();
-                        let geometry = self.twoview.estimate(&map_points, &query_pts, &rec.camera, query_k);
-                        PairCheck { matches: m.len(), geometry }
-                    }
+        let jobs: Vec<Option<PairJob>> = records
+            .iter()
+            .enumerate()
+            .flat_map(|(q, recs)| recs.iter().map(move |rec| (q, rec)))
+            .map(|(q, rec)| {
+                let rec = rec.as_ref()?;
+                let m = next.next().expect("one match list per pair");
+                let (query_points, query_k, _) = &query_sets[q];
+                Some(PairJob {
+                    map_points: m.iter().map(|&(a, _)| to_f64(rec.features.keypoints[a as usize])).collect(),
+                    query_points: m.iter().map(|&(_, b)| query_points[b as usize]).collect(),
+                    map_camera: rec.camera,
+                    query_camera: *query_k,
                 })
-                .collect();
-            out.push(checks);
-        }
+            })
+            .collect();
+        let mut checks = solve_pairs(&self.twoview, &jobs).into_iter();
+        let out = records.iter().map(|recs| checks.by_ref().take(recs.len()).collect()).collect();
         times.ransac = t.elapsed();
         Ok((out, times))
     }
@@ -188,6 +189,38 @@ impl Verifier {
                 many.len()
             ))),
         }
+    }
+}
+
+/// One matched (map image, query) pair, ready for the solver.
+struct PairJob {
+    map_points: Vec<[f64; 2]>,
+    query_points: Vec<[f64; 2]>,
+    map_camera: Intrinsics,
+    query_camera: Intrinsics,
+}
+
+/// The solver on every pair (`None`: the map image has no features),
+/// results in order. Natively the pairs run on rayon's pool, so that the
+/// 10 pairs of a query keep both cores busy (kornia's solver itself runs
+/// its two RANSACs side by side, the 5-point one the longer); each pair
+/// draws its own samples, so the results do not depend on the order.
+fn solve_pairs(twoview: &TwoView, jobs: &[Option<PairJob>]) -> Vec<PairCheck> {
+    let solve = |job: &Option<PairJob>| match job {
+        None => PairCheck { matches: 0, geometry: Err(Rejection::TooFewMatches) },
+        Some(j) => PairCheck {
+            matches: j.map_points.len(),
+            geometry: twoview.estimate(&j.map_points, &j.query_points, &j.map_camera, &j.query_camera),
+        },
+    };
+    #[cfg(not(target_arch = "wasm32"))]
+    {
+        use rayon::prelude::*;
+        jobs.par_iter().map(solve).collect()
+    }
+    #[cfg(target_arch = "wasm32")]
+    {
+        jobs.iter().map(solve).collect()
     }
 }
 
