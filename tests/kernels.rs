@@ -63,26 +63,16 @@ fn conv_reference(
     (out, ActivationShape { n: s.n, h: oh, w: ow, c: co })
 }
 
-/// Set by `scripts/test.sh` (so in CI, on lavapipe, which runs them all):
-/// a conv variant the adapter cannot open then fails the test instead of
-/// being skipped.
-const REQUIRE_ALL_VARIANTS: &str = "PAIRLOC_REQUIRE_ALL_VARIANTS";
-
 /// A device running `variant`, or `None` with the skip named on stderr
-/// (a failure where [`REQUIRE_ALL_VARIANTS`] is set).
+/// (a failure where `common::REQUIRE_ALL_VARIANTS` is set).
 fn open_variant(variant: ConvVariant) -> Option<Arc<Gpu>> {
     let gpu = Gpu::new(None).expect("a Vulkan adapter (scripts/ensure-vulkan.sh installs lavapipe)");
     let name = gpu.info.name.clone();
-    match gpu.with_conv_variant(variant) {
-        Some(g) => Some(Arc::new(g)),
-        None if std::env::var_os(REQUIRE_ALL_VARIANTS).is_some() => {
-            panic!("{REQUIRE_ALL_VARIANTS} is set and {name} cannot run the {variant:?} conv variant")
-        }
-        None => {
-            eprintln!("SKIPPED: the {variant:?} conv variant ({name} cannot run it)");
-            None
-        }
+    let opened = gpu.with_conv_variant(variant).map(Arc::new);
+    if opened.is_none() {
+        common::skip_variant(&format!("{name} cannot run the {variant:?} conv variant"));
     }
+    opened
 }
 
 /// Every conv variant this adapter can run, each skip named; uniform-input

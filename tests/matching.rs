@@ -11,7 +11,9 @@ mod common;
 
 use pairloc::features::{root_sift_u8, Features, DESCRIPTOR_LEN};
 use pairloc::matching::{nearest_two_cpu, select_matches, MatchKernel, MatchOptions, Matcher};
+use pairloc::rng::SplitMix64;
 
+/// `check` on the tiled kernel, then on the subgroup one where the adapter runs it.
 fn for_each_kernel(mut check: impl FnMut(&Matcher, &str)) {
     let mut matcher = Matcher::new(common::gpu());
     matcher.use_subgroup_kernel(false);
@@ -20,13 +22,10 @@ fn for_each_kernel(mut check: impl FnMut(&Matcher, &str)) {
     matcher.use_subgroup_kernel(true);
     if matcher.kernel() == MatchKernel::Subgroup {
         check(&matcher, "subgroup");
-    } else if std::env::var_os("PAIRLOC_REQUIRE_ALL_VARIANTS").is_some() {
-        panic!("PAIRLOC_REQUIRE_ALL_VARIANTS is set and the adapter cannot run the subgroup matching kernel");
     } else {
-        eprintln!("SKIPPED: the subgroup matching kernel (no 8-wide subgroups)");
+        common::skip_variant("the adapter cannot run the subgroup matching kernel (no 8-wide subgroups)");
     }
 }
-use pairloc::rng::SplitMix64;
 
 /// Random RootSIFT-like descriptors: sparse non-negative histograms.
 fn random_features(rng: &mut SplitMix64, n: usize) -> Features {

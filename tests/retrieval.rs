@@ -50,10 +50,8 @@ fn for_each_scan(index: &mut MapIndex, mut check: impl FnMut(&MapIndex, &str)) {
     if index.scan_kernel(8) == ScanKernel::Batched {
         assert_eq!(index.scan_kernel(1), ScanKernel::Split);
         check(index, "subgroup");
-    } else if std::env::var_os("PAIRLOC_REQUIRE_ALL_VARIANTS").is_some() {
-        panic!("PAIRLOC_REQUIRE_ALL_VARIANTS is set and the adapter cannot run the subgroup retrieval scans");
     } else {
-        eprintln!("SKIPPED: the subgroup retrieval scans (no 8-wide subgroups)");
+        common::skip_variant("the adapter cannot run the subgroup retrieval scans (no 8-wide subgroups)");
     }
 }
 

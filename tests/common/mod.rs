@@ -19,6 +19,21 @@ pub fn gpu() -> Arc<Gpu> {
     Arc::new(Gpu::new(None).expect("a Vulkan adapter (install mesa-vulkan-drivers)"))
 }
 
+/// Set by `scripts/test.sh` (so in CI, on lavapipe, which runs them all):
+/// a kernel variant the adapter cannot run then fails the test instead of
+/// being skipped.
+pub const REQUIRE_ALL_VARIANTS: &str = "PAIRLOC_REQUIRE_ALL_VARIANTS";
+
+/// A kernel variant the adapter cannot run (`why`, e.g. "the adapter cannot
+/// run the subgroup matching kernel"): a failure where
+/// [`REQUIRE_ALL_VARIANTS`] is set, else a skip named on stderr.
+pub fn skip_variant(why: &str) {
+    if std::env::var_os(REQUIRE_ALL_VARIANTS).is_some() {
+        panic!("{REQUIRE_ALL_VARIANTS} is set and {why}");
+    }
+    eprintln!("SKIPPED: {why}");
+}
+
 /// max |a - e| / max |e|
 pub fn max_rel_err(actual: &[f32], expected: &[f32]) -> f32 {
     assert_eq!(actual.len(), expected.len(), "lengths differ");
