@@ -64,19 +64,32 @@ fn row_word4(row: u32, j: u32) -> vec4<u32> {
     return vec4<u32>(descriptors[w], descriptors[w + 1u], descriptors[w + 2u], descriptors[w + 3u]);
 }
 
+// The task of a workgroup: tasks are spread over y and z (one grid
+// dimension holds at most 65535 workgroups). The grid may overhang the
+// last task: its callers return there.
+fn task_index(wg: vec3<u32>, groups: vec3<u32>) -> u32 {
+    return wg.z * groups.y + wg.y;
+}
+
+// The A row lane `lane` of a task holds, clamped to the task's last row so
+// that lanes past it load a real row (their results are never written).
+fn a_row(task: Task, lane: u32) -> u32 {
+    return min(task.a_first + lane, task.a_first + task.a_rows - 1u);
+}
+
 @compute @workgroup_size(WORKGROUP)
 fn nearest_two(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) groups: vec3<u32>,
     @builtin(local_invocation_index) lane: u32,
 ) {
-    let task_id = wg.z * groups.y + wg.y;
+    let task_id = task_index(wg, groups);
     if (task_id >= params.tasks) {
         return;
     }
     let task = tasks[task_id];
     let has_row = lane < task.a_rows;
-    let row = min(task.a_first + lane, task.a_first + task.a_rows - 1u);
+    let row = a_row(task, lane);
     //#unroll j 8
     let a{j} = row_word4(row, {j}u);
     //#end

@@ -17,12 +17,12 @@ fn nearest_two_subgroup(
     @builtin(num_workgroups) groups: vec3<u32>,
     @builtin(subgroup_invocation_id) lane: u32,
 ) {
-    let task_id = wg.z * groups.y + wg.y;
+    let task_id = task_index(wg, groups);
     if (task_id >= params.tasks) {
         return; // whole workgroups past the last task
     }
     let task = tasks[task_id];
-    let row = min(task.a_first + lane, task.a_first + task.a_rows - 1u);
+    let row = a_row(task, lane);
     //#unroll j 8
     let a{j} = row_word4(row, {j}u);
     //#end
