@@ -16,6 +16,9 @@
 //!    direction of `C_query - C_map` in the world frame.
 //! 5. [`fusion::fuse`] turns the N relative poses into the query's pose
 //!    (CPU), with inlier counts and spreads as confidence.
+//! 6. [`multiview::solve`] (geometric modes) then estimates the query pose
+//!    from every inlier match of every verified map image, fusion's
+//!    rotation and centre its start, with a covariance as confidence.
 //!
 //! Each stage is usable alone. Pose conventions: [`geometry`].
 //!
@@ -56,6 +59,7 @@ pub mod hash;
 pub mod localizer;
 pub mod mapping;
 pub mod matching;
+pub mod multiview;
 pub mod nn;
 pub mod par;
 pub mod relpose;

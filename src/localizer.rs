@@ -15,9 +15,10 @@
 
 use crate::data::feature_file::{self, FeatureFile};
 use crate::data::map_file::Map;
-use crate::data::results::{NeighbourRecord, Record};
+use crate::data::results::{ConfidenceRecord, NeighbourRecord, Record};
 use crate::error::{Error, Result};
 use crate::features::Gray;
+use crate::fusion::rotation::l1_average;
 use crate::fusion::{fuse, Fused, FusionOptions, Neighbour};
 use crate::geometry::{Pose, Rot, Vec3};
 use crate::gpu::Gpu;
@@ -27,7 +28,8 @@ use crate::nn::preprocess::{Preprocess, Rgb8};
 use crate::nn::resnet::Engine;
 use crate::nn::model::Model;
 use crate::nn::weights::BackboneWeights;
-use crate::relpose::{keep_rotation_consensus, select_spread, Candidate, GeometryOptions, PairCheck, Verifier};
+use crate::multiview::{SolveOptions, Solved, Unsolved, View};
+use crate::relpose::{keep_rotation_consensus, select_spread, Candidate, GeometryOptions, PairCheck, QueryChecks, Verifier};
 use crate::retrieval::{Hit, MapIndex, Precision, Query};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -66,6 +68,52 @@ impl RelPoseMode {
     }
 }
 
+/// How the query's pose is made from its verified pairs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PoseMethod {
+    /// Geometric modes: every inlier match of every verified map image
+    /// ([`crate::multiview`]), fusion where that cannot fix a centre.
+    /// Learned mode always fuses.
+    AllMatches,
+    /// The paper's fusion of one relative pose per pair only.
+    Fusion,
+}
+
+impl PoseMethod {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "all-matches" => Some(PoseMethod::AllMatches),
+            "fusion" => Some(PoseMethod::Fusion),
+            _ => None,
+        }
+    }
+}
+
+/// Where a frame's pose came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PoseSource {
+    /// The multi-view solve over every match.
+    AllMatches,
+    /// The paper's fusion of verified (geometric) pairs, learned ones
+    /// filling in where the mode allows.
+    Fusion,
+    /// The paper's fusion of the head's pairs alone.
+    Learned,
+    /// Nothing verified and no head: the best retrieved image's pose.
+    Retrieval,
+}
+
+impl PoseSource {
+    pub fn name(&self) -> &'static str {
+        match self {
+            PoseSource::AllMatches => "all_matches",
+            PoseSource::Fusion => "fusion",
+            PoseSource::Learned => "learned",
+            PoseSource::Retrieval => "retrieval",
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug)]
 pub struct LocalizerOptions {
     /// Neighbours fused (the paper's N).
@@ -85,6 +133,12 @@ pub struct LocalizerOptions {
     /// do not fit one storage binding (the head gathers its rows from
     /// them), the staged path runs either way.
     pub gpu_resident: bool,
+    /// How verified pairs become the pose (geometric modes).
+    pub pose: PoseMethod,
+    pub solve: SolveOptions,
+    /// A pose is "good" ([`Localization::good`]) when the multi-view solve
+    /// made it with a position sigma at most this (metres).
+    pub good_sigma_m: f64,
 }
 
 impl Default for LocalizerOptions {
@@ -96,6 +150,9 @@ impl Default for LocalizerOptions {
             relpose: None,
             geometry: GeometryOptions::default(),
             gpu_resident: true,
+            pose: PoseMethod::AllMatches,
+            solve: SolveOptions::default(),
+            good_sigma_m: GOOD_SIGMA_M,
         }
     }
 }
@@ -119,6 +176,8 @@ pub struct StageTimes {
     /// Two-view RANSAC and refinement.
     pub ransac: Duration,
     pub fuse: Duration,
+    /// The multi-view solve over every match (geometric modes).
+    pub solve: Duration,
 }
 
 impl std::ops::AddAssign for StageTimes {
@@ -132,6 +191,7 @@ impl std::ops::AddAssign for StageTimes {
         self.matching += other.matching;
         self.ransac += other.ransac;
         self.fuse += other.fuse;
+        self.solve += other.solve;
     }
 }
 
@@ -142,7 +202,7 @@ impl StageTimes {
     }
 
     /// (name, time) of every stage, in pipeline order.
-    pub fn stages(&self) -> [(&'static str, Duration); 9] {
+    pub fn stages(&self) -> [(&'static str, Duration); 10] {
         [
             ("preprocess", self.preprocess),
             ("encode", self.encode),
@@ -153,6 +213,7 @@ impl StageTimes {
             ("matching", self.matching),
             ("ransac", self.ransac),
             ("fuse", self.fuse),
+            ("solve", self.solve),
         ]
     }
 }
@@ -204,6 +265,16 @@ pub struct Localization {
     pub evidence: Vec<PairEvidence>,
     /// Retrieved map images, best first (the candidates of the geometric modes).
     pub retrieved: Vec<Hit>,
+    /// What made `pose`.
+    pub source: PoseSource,
+    /// The multi-view solve's result where it made `pose`.
+    pub solved: Option<Solved>,
+    /// Why the multi-view solve did not make `pose`, where it ran.
+    pub unsolved: Option<Unsolved>,
+    /// Solved over every match with a position sigma within
+    /// [`LocalizerOptions::good_sigma_m`]: what an app that wants good
+    /// poses only keeps.
+    pub good: bool,
     pub times: StageTimes,
 }
 
@@ -354,6 +425,14 @@ impl Localizer {
             translation_inliers: found.fused.translation_inliers,
             rotation_inliers: found.fused.rotation_inliers,
             relpose: found.mode.name(),
+            pose_source: found.source.name(),
+            confidence: ConfidenceRecord {
+                sigma_m: found.solved.map(|s| s.sigma_m),
+                sigma_deg: found.solved.map(|s| s.sigma_deg),
+                match_inliers: found.solved.map_or(0, |s| s.inliers),
+                views: found.solved.map_or(0, |s| s.views),
+                good: found.good,
+            },
             neighbours: found
                 .neighbours
                 .iter()
@@ -560,28 +639,63 @@ impl Localizer {
         let mut out = Vec::with_capacity(hits.len());
         for (q, retrieved) in hits.into_iter().enumerate() {
             let t = Instant::now();
-            let pairs = self.choose_pairs(&retrieved, learned.get(q).map(Vec::as_slice).unwrap_or(&[]), checks.get(q).map(Vec::as_slice).unwrap_or(&[]));
+            let query_checks = checks.get(q);
+            let pair_checks = query_checks.map(|c| c.pairs.as_slice()).unwrap_or(&[]);
+            let ranked = self.rotation_consensus(&retrieved, pair_checks);
+            let pairs = self.choose_pairs(&retrieved, learned.get(q).map(Vec::as_slice).unwrap_or(&[]), pair_checks, &ranked);
             let neighbours: Vec<Neighbour> = pairs.iter().map(|p| Neighbour::new(self.map_poses[p.hit.index as usize], p.pose.rotation, p.pose.translation)).collect();
             let fused = fuse(&neighbours, &self.options.fusion).map_err(|e| Error::Invalid(e.to_string()))?;
+            let fuse_time = t.elapsed();
+            let t = Instant::now();
+            let solve = query_checks.and_then(|c| self.solve_all_matches(&retrieved, c, &ranked, &fused));
+            let (solved, unsolved) = match solve {
+                Some(Ok(s)) => (Some(s), None),
+                Some(Err(why)) => (None, Some(why)),
+                None => (None, None),
+            };
             let times = StageTimes {
                 features: geometry_times.features / n,
                 matching: geometry_times.matching / n,
                 ransac: geometry_times.ransac / n,
-                fuse: t.elapsed(),
+                fuse: fuse_time,
+                solve: t.elapsed(),
                 ..times
             };
             out.push(Localization {
-                pose: fused.pose,
+                pose: solved.map_or(fused.pose, |s| s.pose),
                 fused,
                 mode: self.mode,
                 neighbours: pairs.iter().map(|p| p.hit).collect(),
                 predictions: pairs.iter().map(|p| p.pose).collect(),
                 evidence: pairs.iter().map(|p| p.evidence).collect(),
                 retrieved,
+                source: pose_source(solved.is_some(), &pairs),
+                good: solved.is_some_and(|s| s.sigma_m <= self.options.good_sigma_m),
+                solved,
+                unsolved,
                 times,
             });
         }
         Ok(out)
+    }
+
+    /// The multi-view solve over the matches of every verified candidate
+    /// that agrees with the rotation consensus, from the L1 average of
+    /// their rotations and fusion's centre; `None` where it does not run
+    /// (learned mode, `--pose fusion`, nothing verified).
+    fn solve_all_matches(&self, retrieved: &[Hit], checks: &QueryChecks, ranked: &[Candidate], fused: &Fused) -> Option<std::result::Result<Solved, Unsolved>> {
+        if self.mode == RelPoseMode::Learned || self.options.pose != PoseMethod::AllMatches {
+            return None;
+        }
+        let kept: Vec<usize> = (0..ranked.len()).filter(|&i| ranked[i].inliers > 0).collect();
+        if kept.is_empty() {
+            return None;
+        }
+        let views: Vec<View> = kept.iter().map(|&i| View { pose: self.map_poses[retrieved[i].index as usize], matches: checks.pairs[i].inliers.clone() }).collect();
+        let rotation = l1_average(&kept.iter().map(|&i| ranked[i].rotation).collect::<Vec<_>>());
+        let center = fused.translation_fallback.is_none().then_some(fused.pose.center);
+        let options = SolveOptions { seed: self.options.geometry.twoview.seed, ..self.options.solve };
+        Some(crate::multiview::solve(&views, rotation, center, checks.focal_px, &options))
     }
 
     /// The head's predictions for every retrieved pair of the batch, in one
@@ -605,8 +719,29 @@ impl Localizer {
         Ok(hits.iter().map(|h| predictions.by_ref().take(h.len()).collect()).collect())
     }
 
-    /// The N pairs to fuse, with their relative poses and evidence.
-    fn choose_pairs(&self, retrieved: &[Hit], learned: &[RelativePose], checks: &[PairCheck]) -> Vec<ChosenPair> {
+    /// The verified candidates as the selection sees them, those that
+    /// disagree with the rotation consensus set to 0 inliers.
+    fn rotation_consensus(&self, retrieved: &[Hit], checks: &[PairCheck]) -> Vec<Candidate> {
+        let mut ranked: Vec<Candidate> = checks
+            .iter()
+            .zip(retrieved)
+            .map(|(c, h)| {
+                let map = self.map_poses[h.index as usize];
+                let g = c.geometry.as_ref().ok();
+                Candidate {
+                    inliers: c.inlier_count(),
+                    direction: g.and_then(|g| g.world_direction(&map)),
+                    rotation: g.map_or(map.rotation, |g| map.rotation * g.rotation),
+                }
+            })
+            .collect();
+        keep_rotation_consensus(&mut ranked, self.options.geometry.rotation_consensus_deg);
+        ranked
+    }
+
+    /// The N pairs to fuse, with their relative poses and evidence;
+    /// `ranked`: [`Localizer::rotation_consensus`] of `checks`.
+    fn choose_pairs(&self, retrieved: &[Hit], learned: &[RelativePose], checks: &[PairCheck], ranked: &[Candidate]) -> Vec<ChosenPair> {
         let n = self.options.top_n;
         let learned_pair = |i: usize| ChosenPair {
             hit: retrieved[i],
@@ -616,21 +751,7 @@ impl Localizer {
         if self.mode == RelPoseMode::Learned {
             return (0..retrieved.len().min(n)).map(learned_pair).collect();
         }
-        let mut ranked: Vec<Candidate> = checks
-            .iter()
-            .zip(retrieved)
-            .map(|(c, h)| {
-                let map = self.map_poses[h.index as usize];
-                let g = c.geometry.as_ref().ok();
-                Candidate {
-                    inliers: c.inliers(),
-                    direction: g.and_then(|g| g.world_direction(&map)),
-                    rotation: g.map_or(map.rotation, |g| map.rotation * g.rotation),
-                }
-            })
-            .collect();
-        keep_rotation_consensus(&mut ranked, self.options.geometry.rotation_consensus_deg);
-        let mut chosen: Vec<ChosenPair> = select_spread(&ranked, n, self.options.geometry.min_ray_angle_deg)
+        let mut chosen: Vec<ChosenPair> = select_spread(ranked, n, self.options.geometry.min_ray_angle_deg)
             .into_iter()
             .map(|i| self.geometric_pair(retrieved[i], &checks[i]))
             .collect();
@@ -674,6 +795,23 @@ impl Localizer {
     pub async fn encode_async(&mut self, tensors: &[f32], n: usize) -> Result<Vec<f32>> {
         let side = self.preprocess.crop;
         self.engine.embed_nchw_async(tensors, n, side, side).await
+    }
+}
+
+/// Default of [`LocalizerOptions::good_sigma_m`].
+pub const GOOD_SIGMA_M: f64 = 0.05;
+
+/// What made a pose: the solve, or fusion of which pairs.
+fn pose_source(solved: bool, pairs: &[ChosenPair]) -> PoseSource {
+    let has = |s: PairSource| pairs.iter().any(|p| p.evidence.source == s);
+    if solved {
+        PoseSource::AllMatches
+    } else if has(PairSource::Geometric) || has(PairSource::RotationOnly) {
+        PoseSource::Fusion
+    } else if has(PairSource::Learned) {
+        PoseSource::Learned
+    } else {
+        PoseSource::Retrieval
     }
 }
 

@@ -24,6 +24,7 @@ use crate::geometry::twoview::{Rejection, RelativeGeometry, TwoView, TwoViewOpti
 use crate::geometry::{Rot, Vec3};
 use crate::gpu::Gpu;
 use crate::matching::{MatchOptions, Matcher};
+use crate::multiview::Correspondence;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
@@ -72,16 +73,27 @@ impl Default for GeometryOptions {
 }
 
 /// The outcome of verifying one pair.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct PairCheck {
     /// Mutual ratio-test matches.
     pub matches: usize,
     /// The pose, or why there is none.
     pub geometry: std::result::Result<RelativeGeometry, Rejection>,
+    /// The inliers of the two-view model in normalised coordinates of
+    /// each camera (empty where it gave no pose): the multi-view solve's input.
+    pub inliers: Vec<Correspondence>,
+}
+
+/// Every pair of one query, and the query camera's focal length (pixels)
+/// that the multi-view solve measures its errors in.
+#[derive(Clone, Debug, PartialEq)]
+pub struct QueryChecks {
+    pub pairs: Vec<PairCheck>,
+    pub focal_px: f64,
 }
 
 impl PairCheck {
-    pub fn inliers(&self) -> usize {
+    pub fn inlier_count(&self) -> usize {
         self.geometry.as_ref().map_or(0, |g| g.inliers)
     }
 }
@@ -120,7 +132,7 @@ impl Verifier {
 
     /// Checks every (candidate, query) pair: `candidates[q]` are the map
     /// paths (as stored) of query `q`'s candidates.
-    pub fn verify(&mut self, queries: &[Gray], candidates: &[Vec<PathBuf>]) -> Result<(Vec<Vec<PairCheck>>, GeometryTimes)> {
+    pub fn verify(&mut self, queries: &[Gray], candidates: &[Vec<PathBuf>]) -> Result<(Vec<QueryChecks>, GeometryTimes)> {
         let mut times = GeometryTimes::default();
         let t = Instant::now();
         let mut query_sets = Vec::with_capacity(queries.len());
@@ -166,7 +178,11 @@ impl Verifier {
             })
             .collect();
         let mut checks = solve_pairs(&self.twoview, &jobs).into_iter();
-        let out = records.iter().map(|recs| checks.by_ref().take(recs.len()).collect()).collect();
+        let out = records
+            .iter()
+            .zip(&query_sets)
+            .map(|(recs, (_, k, _))| QueryChecks { pairs: checks.by_ref().take(recs.len()).collect(), focal_px: 0.5 * (k.fx + k.fy) })
+            .collect();
         times.ransac = t.elapsed();
         Ok((out, times))
     }
@@ -207,10 +223,10 @@ struct PairJob {
 /// draws its own samples, so the results do not depend on the order.
 fn solve_pairs(twoview: &TwoView, jobs: &[Option<PairJob>]) -> Vec<PairCheck> {
     let solve = |job: &Option<PairJob>| match job {
-        None => PairCheck { matches: 0, geometry: Err(Rejection::TooFewMatches) },
-        Some(j) => PairCheck {
-            matches: j.map_points.len(),
-            geometry: twoview.estimate(&j.map_points, &j.query_points, &j.map_camera, &j.query_camera),
+        None => PairCheck { matches: 0, geometry: Err(Rejection::TooFewMatches), inliers: Vec::new() },
+        Some(j) => match twoview.estimate_with_inliers(&j.map_points, &j.query_points, &j.map_camera, &j.query_camera) {
+            Ok((g, flags)) => PairCheck { matches: j.map_points.len(), geometry: Ok(g), inliers: j.normalised_inliers(&flags) },
+            Err(why) => PairCheck { matches: j.map_points.len(), geometry: Err(why), inliers: Vec::new() },
         },
     };
     #[cfg(not(target_arch = "wasm32"))]
@@ -221,6 +237,20 @@ fn solve_pairs(twoview: &TwoView, jobs: &[Option<PairJob>]) -> Vec<PairCheck> {
     #[cfg(target_arch = "wasm32")]
     {
         jobs.iter().map(solve).collect()
+    }
+}
+
+impl PairJob {
+    /// The flagged matches in each camera's normalised coordinates.
+    fn normalised_inliers(&self, flags: &[bool]) -> Vec<Correspondence> {
+        let normalise = |p: &[f64; 2], k: &Intrinsics| [(p[0] - k.cx) / k.fx, (p[1] - k.cy) / k.fy];
+        self.map_points
+            .iter()
+            .zip(&self.query_points)
+            .zip(flags)
+            .filter(|(_, &inlier)| inlier)
+            .map(|((m, q), _)| Correspondence { map: normalise(m, &self.map_camera), query: normalise(q, &self.query_camera) })
+            .collect()
     }
 }
 

@@ -9,8 +9,9 @@ use std::path::Path;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ResultFormat {
-    /// `image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,relpose,neighbours`
-    /// (camera-to-world; neighbours are the fused map images as
+    /// `image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,relpose,pose_source,sigma_m,sigma_deg,match_inliers,views,good,neighbours`
+    /// (camera-to-world; sigmas empty where the multi-view solve did not
+    /// make the pose; neighbours are the fused map images as
     /// `path:score:source:inliers`, `;`-separated).
     Csv,
     /// One JSON object per line.
@@ -49,7 +50,7 @@ impl ResultFormat {
     /// Text at the top of a new file.
     pub fn header(&self) -> &'static str {
         match self {
-            ResultFormat::Csv => "image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,relpose,neighbours\n",
+            ResultFormat::Csv => "image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,relpose,pose_source,sigma_m,sigma_deg,match_inliers,views,good,neighbours\n",
             ResultFormat::Jsonl => "",
             ResultFormat::Tum => "# pairloc localize: timestamp tx ty tz qx qy qz qw (camera-to-world)\n",
             ResultFormat::Colmap => "# pairloc localize: IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME (world-to-camera)\n",
@@ -67,8 +68,43 @@ pub struct Record<'a> {
     pub rotation_inliers: usize,
     /// learned, geometric or hybrid.
     pub relpose: &'a str,
+    /// all_matches, fusion, learned or retrieval.
+    pub pose_source: &'a str,
+    pub confidence: ConfidenceRecord,
     /// The fused map images, in fusion order.
     pub neighbours: Vec<NeighbourRecord>,
+}
+
+/// What stands behind a pose: the multi-view solve's spread and support.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ConfidenceRecord {
+    /// Position sigma (largest axis of the centre's covariance), metres;
+    /// `None` where the multi-view solve did not make the pose.
+    pub sigma_m: Option<f64>,
+    /// Rotation sigma, degrees; `None` likewise.
+    pub sigma_deg: Option<f64>,
+    /// Inlier matches of the solve, over all map images (0 without one).
+    pub match_inliers: usize,
+    /// Map images behind the solve (0 without one).
+    pub views: usize,
+    /// Solved with `sigma_m` within the localizer's `good_sigma_m`.
+    pub good: bool,
+}
+
+impl ConfidenceRecord {
+    /// `pose_source P sigma_m S sigma_deg D match_inliers I views V good G`,
+    /// the comment-line form of TUM and COLMAP outputs (`-` for no sigma).
+    fn words(&self, pose_source: &str) -> String {
+        let opt = |v: Option<f64>| v.map_or("-".to_string(), |x| x.to_string());
+        format!(
+            "pose_source {pose_source} sigma_m {} sigma_deg {} match_inliers {} views {} good {}",
+            opt(self.sigma_m),
+            opt(self.sigma_deg),
+            self.match_inliers,
+            self.views,
+            self.good
+        )
+    }
 }
 
 /// A fused map image and how its relative pose was made.
@@ -90,7 +126,10 @@ pub fn format_record(format: ResultFormat, r: &Record<'_>) -> String {
         ResultFormat::Csv => {
             let mut row = vec![r.image.to_string()];
             row.extend(quat_text(&r.pose.rotation, ",").split(',').chain(vec_text(&r.pose.center, ",").split(',')).map(String::from));
-            row.extend([r.translation_inliers.to_string(), r.rotation_inliers.to_string(), r.relpose.to_string(), neighbours]);
+            let opt = |v: Option<f64>| v.map_or(String::new(), |x| x.to_string());
+            let c = &r.confidence;
+            row.extend([r.translation_inliers.to_string(), r.rotation_inliers.to_string(), r.relpose.to_string(), r.pose_source.to_string()]);
+            row.extend([opt(c.sigma_m), opt(c.sigma_deg), c.match_inliers.to_string(), c.views.to_string(), c.good.to_string(), neighbours]);
             super::csv::csv_text([row]).expect("writing CSV to memory does not fail")
         }
         ResultFormat::Jsonl => {
@@ -102,6 +141,12 @@ pub fn format_record(format: ResultFormat, r: &Record<'_>) -> String {
                 "translation_inliers": r.translation_inliers,
                 "rotation_inliers": r.rotation_inliers,
                 "relpose": r.relpose,
+                "pose_source": r.pose_source,
+                "sigma_m": r.confidence.sigma_m,
+                "sigma_deg": r.confidence.sigma_deg,
+                "match_inliers": r.confidence.match_inliers,
+                "views": r.confidence.views,
+                "good": r.confidence.good,
                 "neighbours": r.neighbours.iter().map(|n| serde_json::json!({"path": n.path, "score": n.score, "source": n.source, "inliers": n.inliers})).collect::<Vec<_>>(),
             });
             format!("{v}\n")
@@ -110,18 +155,19 @@ pub fn format_record(format: ResultFormat, r: &Record<'_>) -> String {
             let q = quat_to_wxyz(&r.pose.rotation);
             let c = r.pose.center;
             format!(
-                "# image {} translation_inliers {} rotation_inliers {} relpose {} neighbours {}\n{} {} {} {} {} {} {} {}\n",
-                r.image, r.translation_inliers, r.rotation_inliers, r.relpose, neighbours, r.index, c.x, c.y, c.z, q[1], q[2], q[3], q[0]
+                "# image {} translation_inliers {} rotation_inliers {} relpose {} {} neighbours {}\n{} {} {} {} {} {} {} {}\n",
+                r.image, r.translation_inliers, r.rotation_inliers, r.relpose, r.confidence.words(r.pose_source), neighbours, r.index, c.x, c.y, c.z, q[1], q[2], q[3], q[0]
             )
         }
         ResultFormat::Colmap => {
             let (q, t) = to_world_to_camera(&r.pose);
             format!(
-                "# image {} translation_inliers {} rotation_inliers {} relpose {} neighbours {}\n{} {} {} 1 {}\n\n",
+                "# image {} translation_inliers {} rotation_inliers {} relpose {} {} neighbours {}\n{} {} {} 1 {}\n\n",
                 r.image,
                 r.translation_inliers,
                 r.rotation_inliers,
                 r.relpose,
+                r.confidence.words(r.pose_source),
                 neighbours,
                 r.index + 1,
                 quat_text(&q, " "),

@@ -150,6 +150,18 @@ impl TwoView {
         map_camera: &Intrinsics,
         query_camera: &Intrinsics,
     ) -> Result<RelativeGeometry, Rejection> {
+        self.estimate_with_inliers(map_points, query_points, map_camera, query_camera).map(|(g, _)| g)
+    }
+
+    /// [`TwoView::estimate`], and which matches are inliers of the selected
+    /// model (one flag per match): the matches the multi-view solve reads.
+    pub fn estimate_with_inliers(
+        &self,
+        map_points: &[[f64; 2]],
+        query_points: &[[f64; 2]],
+        map_camera: &Intrinsics,
+        query_camera: &Intrinsics,
+    ) -> Result<(RelativeGeometry, Vec<bool>), Rejection> {
         if map_points.len() != query_points.len() || map_points.len() < self.options.min_inliers.max(5) {
             return Err(Rejection::TooFewMatches);
         }
@@ -161,13 +173,13 @@ impl TwoView {
     }
 
     #[cfg(target_arch = "wasm32")]
-    fn solve(&self, _: &[[f64; 2]], _: &[[f64; 2]], _: &Intrinsics, _: &Intrinsics) -> Result<RelativeGeometry, Rejection> {
+    fn solve(&self, _: &[[f64; 2]], _: &[[f64; 2]], _: &Intrinsics, _: &Intrinsics) -> Result<(RelativeGeometry, Vec<bool>), Rejection> {
         Err(Rejection::Unavailable)
     }
 
     /// RANSAC, model selection and the decomposition (kornia-3d), on checked input.
     #[cfg(not(target_arch = "wasm32"))]
-    fn solve(&self, map_points: &[[f64; 2]], query_points: &[[f64; 2]], map_camera: &Intrinsics, query_camera: &Intrinsics) -> Result<RelativeGeometry, Rejection> {
+    fn solve(&self, map_points: &[[f64; 2]], query_points: &[[f64; 2]], map_camera: &Intrinsics, query_camera: &Intrinsics) -> Result<(RelativeGeometry, Vec<bool>), Rejection> {
         let x1: Vec<Vec2F64> = map_points.iter().map(|p| Vec2F64::new(p[0], p[1])).collect();
         let x2: Vec<Vec2F64> = query_points.iter().map(|p| Vec2F64::new(p[0], p[1])).collect();
         let (k1, k2) = (kornia_k(map_camera), kornia_k(query_camera));
@@ -194,7 +206,7 @@ impl TwoView {
         if !rotation.coords.iter().all(|v| v.is_finite()) {
             return Err(Rejection::Numerical);
         }
-        Ok(RelativeGeometry { rotation, direction_in_map, inliers, parallax_deg, model })
+        Ok((RelativeGeometry { rotation, direction_in_map, inliers, parallax_deg, model }, found.inliers))
     }
 }
 
