@@ -186,7 +186,7 @@ fn csv_results_name_images_with_commas_for_resume() {
     let names = ["a,b.png", "c\"d.png", "e.png"];
     let mut text = ResultFormat::Csv.header().to_string();
     for (index, image) in names.iter().enumerate() {
-        let r = Record { index, image, pose, translation_inliers: 3, rotation_inliers: 4, relpose: "learned", neighbours: vec![] };
+        let r = Record { index, image, pose, translation_inliers: 3, rotation_inliers: 4, relpose: "learned", pose_source: "learned", confidence: Default::default(), neighbours: vec![] };
         text.push_str(&format_record(ResultFormat::Csv, &r));
     }
     let (valid, done) = complete_records(ResultFormat::Csv, &text);

@@ -59,6 +59,7 @@ impl ResultFormat {
 }
 
 /// One image's result.
+#[derive(Clone, Debug)]
 pub struct Record<'a> {
     /// 0-based position in the input, for TUM timestamps and COLMAP ids.
     pub index: usize,

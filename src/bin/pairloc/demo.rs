@@ -10,7 +10,7 @@ use pairloc::data::feature_file::{self, FeatureFile};
 use pairloc::data::map_file::Map;
 use pairloc::data::poses::PosedImage;
 use pairloc::data::seven_scenes::{self, Split};
-use pairloc::eval::{evaluate, stage_line, table, Report};
+use pairloc::eval::{evaluate, solve_table, stage_line, table, Report};
 use pairloc::features::FeatureOptions;
 use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode};
 use pairloc::mapping::{build_map, extract_features};
@@ -44,6 +44,9 @@ pub struct DemoArgs {
     /// Relative poses set beside the learned ones: geometric or hybrid.
     #[arg(long, default_value = "hybrid")]
     pub relpose: String,
+    /// Map images retrieved and verified per query in the geometric modes.
+    #[arg(long, default_value_t = pairloc::relpose::GeometryOptions::default().candidates)]
+    pub candidates: usize,
     /// Short side after resizing (default: the model's, else 256).
     #[arg(long)]
     pub resize: Option<usize>,
@@ -120,7 +123,12 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     eprintln!("mapping {} training frames, localizing {} test frames on {}", train.len(), test.len(), gpu.info.name);
     let map = build_map(gpu.clone(), &model, prep, &train, &building, 8, OnBadImage::Fail)?;
     let features = cached_features(&map, &train, &building)?;
-    let mut localizer = Localizer::new(gpu, &model.backbone, Some(head), &map, LocalizerOptions::default())?.with_features(features)?;
+    if !(1..=pairloc::retrieval::MAX_TOP).contains(&args.candidates) {
+        return Err(Error::Invalid(format!("--candidates must be 1..={}, got {}", pairloc::retrieval::MAX_TOP, args.candidates)));
+    }
+    let mut options = LocalizerOptions::default();
+    options.geometry.candidates = args.candidates;
+    let mut localizer = Localizer::new(gpu, &model.backbone, Some(head), &map, options)?.with_features(features)?;
     let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
     let mut reports = Vec::new();
     for m in [RelPoseMode::Learned, mode] {
@@ -128,6 +136,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         let report = evaluate(&mut localizer, &test, &poses, 5, false, 8)?;
         println!("relative poses: {}", m.name());
         print!("{}", table(&report));
+        print!("{}", solve_table(&report));
         print!("{}", stage_line(&report));
         reports.push(report);
     }

@@ -4,7 +4,7 @@
 use crate::{DeviceArgs, FusionArgs, RelPoseArgs};
 use clap::Args;
 use pairloc::data::dataset;
-use pairloc::eval::{evaluate, table};
+use pairloc::eval::{evaluate, solve_table, stage_line, table};
 use pairloc::localizer::Localizer;
 use pairloc::{Error, Result};
 use std::path::PathBuf;
@@ -57,6 +57,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         eprintln!("skipped unreadable image {s}");
     }
     print!("{}", table(&report));
+    print!("{}", solve_table(&report));
+    print!("{}", stage_line(&report));
     if let Some(path) = &args.report {
         let json = serde_json::to_string_pretty(&report).map_err(|e| Error::Invalid(e.to_string()))?;
         std::fs::write(path, json).map_err(|e| Error::io(path, e))?;

@@ -104,6 +104,16 @@ pub struct RelPoseArgs {
     /// 10 degrees or more.
     #[arg(long, default_value_t = pairloc::relpose::GeometryOptions::default().candidates)]
     pub candidates: usize,
+    /// How the geometric modes make the pose: all-matches (every inlier
+    /// match of every verified map image in one solve; fusion where that
+    /// cannot fix a centre) or fusion (the paper's, one relative pose per
+    /// pair, for its figures).
+    #[arg(long, default_value = "all-matches")]
+    pub pose: String,
+    /// A pose counts as good (the `good` field of every output) when the
+    /// all-matches solve made it with a position sigma at most this, metres.
+    #[arg(long, default_value_t = pairloc::localizer::GOOD_SIGMA_M)]
+    pub good_sigma: f64,
 }
 
 impl RelPoseArgs {
@@ -118,6 +128,12 @@ impl RelPoseArgs {
             return Err(pairloc::Error::Invalid(format!("--candidates must be 1..={}, got {}", pairloc::retrieval::MAX_TOP, self.candidates)));
         }
         options.geometry.candidates = self.candidates;
+        options.pose = pairloc::localizer::PoseMethod::parse(&self.pose)
+            .ok_or_else(|| pairloc::Error::Invalid(format!("--pose must be all-matches or fusion, not {:?}", self.pose)))?;
+        if !(self.good_sigma.is_finite() && self.good_sigma > 0.0) {
+            return Err(pairloc::Error::Invalid(format!("--good-sigma must be a positive number of metres, got {}", self.good_sigma)));
+        }
+        options.good_sigma_m = self.good_sigma;
         Ok(options)
     }
 }
