@@ -625,15 +625,18 @@ impl Localizer {
             return Err(Error::Invalid("learned relative poses need a model with a head (head.* tensors)".into()));
         }
         let n = hits.len().max(1) as u32;
-        let (checks, geometry_times) = match (&mut self.verifier, self.mode) {
+        let (checks, geometry_times) = match (&self.verifier, self.mode) {
             (_, RelPoseMode::Learned) => (Vec::new(), Default::default()),
             (None, _) => return Err(Error::Invalid(format!("{} relative poses need the map's local features", self.mode.name()))),
-            (Some(v), _) => {
+            (Some(_), _) => {
                 if grays.len() != hits.len() {
                     return Err(Error::Invalid(format!("{} grey images for {} queries: geometric modes need each frame's", grays.len(), hits.len())));
                 }
-                let paths: Vec<Vec<PathBuf>> = hits.iter().map(|h| h.iter().map(|hit| self.map_paths[hit.index as usize].clone()).collect()).collect();
-                v.verify(grays, &paths)?
+                // The verifier is lent out for the rounds, which read the rest of self.
+                let mut verifier = self.verifier.take().expect("matched Some");
+                let checked = self.verify_in_rounds(&mut verifier, &hits, grays);
+                self.verifier = Some(verifier);
+                checked?
             }
         };
         let mut out = Vec::with_capacity(hits.len());
@@ -647,7 +650,8 @@ impl Localizer {
             let fused = fuse(&neighbours, &self.options.fusion).map_err(|e| Error::Invalid(e.to_string()))?;
             let fuse_time = t.elapsed();
             let t = Instant::now();
-            let solve = query_checks.and_then(|c| self.solve_all_matches(&retrieved, c, &ranked, &fused));
+            let fused_center = fused.translation_fallback.is_none().then_some(fused.pose.center);
+            let solve = query_checks.and_then(|c| self.solve_all_matches(&retrieved, c, &ranked, fused_center));
             let (solved, unsolved) = match solve {
                 Some(Ok(s)) => (Some(s), None),
                 Some(Err(why)) => (None, Some(why)),
@@ -679,11 +683,59 @@ impl Localizer {
         Ok(out)
     }
 
+    /// Geometric checks of each query's candidates, best retrieved first,
+    /// [`GeometryOptions::round`] at a time: a query whose pairs so far
+    /// settle it ([`Localizer::settled`]) stops, the others check their
+    /// next round; each round's pairs of all queries in one matching
+    /// submission. Easy frames pay for one round, hard ones (a place the
+    /// descriptor ranks poorly) reach deeper into the candidates.
+    fn verify_in_rounds(&self, verifier: &mut Verifier, hits: &[Vec<Hit>], grays: &[Gray]) -> Result<(Vec<QueryChecks>, crate::relpose::GeometryTimes)> {
+        let t = Instant::now();
+        let queries = verifier.extract_queries(grays)?;
+        let mut times = crate::relpose::GeometryTimes { features: t.elapsed(), ..Default::default() };
+        let mut checks: Vec<QueryChecks> = queries.iter().map(|q| QueryChecks { pairs: Vec::new(), focal_px: q.focal_px() }).collect();
+        let round = self.options.geometry.round.max(1);
+        let mut pending: Vec<usize> = (0..hits.len()).collect();
+        while !pending.is_empty() {
+            let next: Vec<Vec<PathBuf>> = pending
+                .iter()
+                .map(|&q| hits[q].iter().skip(checks[q].pairs.len()).take(round).map(|h| self.map_paths[h.index as usize].clone()).collect())
+                .collect();
+            if next.iter().all(Vec::is_empty) {
+                break;
+            }
+            let set: Vec<&crate::relpose::QueryFeatures> = pending.iter().map(|&q| &queries[q]).collect();
+            let (fresh, t) = verifier.check(&set, &next)?;
+            times.matching += t.matching;
+            times.ransac += t.ransac;
+            for (&q, found) in pending.iter().zip(fresh) {
+                checks[q].pairs.extend(found.pairs);
+            }
+            pending.retain(|&q| checks[q].pairs.len() < hits[q].len() && !self.settled(&hits[q], &checks[q]));
+        }
+        Ok((checks, times))
+    }
+
+    /// Whether a query's pairs checked so far are enough: with all-matches
+    /// poses, a good solve over `GeometryOptions::settle_views` map images
+    /// or more; with fusion, `top_n` verified rays.
+    fn settled(&self, retrieved: &[Hit], checks: &QueryChecks) -> bool {
+        let ranked = self.rotation_consensus(retrieved, &checks.pairs);
+        match self.options.pose {
+            PoseMethod::AllMatches => match self.solve_all_matches(retrieved, checks, &ranked, None) {
+                Some(Ok(s)) => s.views >= self.options.geometry.settle_views && s.sigma_m <= self.options.good_sigma_m,
+                _ => false,
+            },
+            PoseMethod::Fusion => ranked.iter().filter(|c| c.inliers > 0 && c.direction.is_some()).count() >= self.options.top_n,
+        }
+    }
+
     /// The multi-view solve over the matches of every verified candidate
     /// that agrees with the rotation consensus, from the L1 average of
-    /// their rotations and fusion's centre; `None` where it does not run
-    /// (learned mode, `--pose fusion`, nothing verified).
-    fn solve_all_matches(&self, retrieved: &[Hit], checks: &QueryChecks, ranked: &[Candidate], fused: &Fused) -> Option<std::result::Result<Solved, Unsolved>> {
+    /// their rotations and `center` (fusion's) as one more hypothesis;
+    /// `None` where it does not run (learned mode, `--pose fusion`,
+    /// nothing verified).
+    fn solve_all_matches(&self, retrieved: &[Hit], checks: &QueryChecks, ranked: &[Candidate], center: Option<Vec3>) -> Option<std::result::Result<Solved, Unsolved>> {
         if self.mode == RelPoseMode::Learned || self.options.pose != PoseMethod::AllMatches {
             return None;
         }
@@ -693,7 +745,6 @@ impl Localizer {
         }
         let views: Vec<View> = kept.iter().map(|&i| View { pose: self.map_poses[retrieved[i].index as usize], matches: checks.pairs[i].inliers.clone() }).collect();
         let rotation = l1_average(&kept.iter().map(|&i| ranked[i].rotation).collect::<Vec<_>>());
-        let center = fused.translation_fallback.is_none().then_some(fused.pose.center);
         let options = SolveOptions { seed: self.options.geometry.twoview.seed, ..self.options.solve };
         Some(crate::multiview::solve(&views, rotation, center, checks.focal_px, &options))
     }
@@ -761,7 +812,8 @@ impl Localizer {
         // with them filling every free slot, 1.01 m with geometry alone).
         let rays = chosen.iter().filter(|c| c.evidence.source == PairSource::Geometric).count();
         if self.mode == RelPoseMode::Hybrid && !learned.is_empty() && rays < 2 {
-            let unverified = (0..retrieved.len()).filter(|&i| checks[i].geometry.is_err());
+            // Candidates past the rounds that ran were never checked: unverified too.
+            let unverified = (0..retrieved.len()).filter(|&i| checks.get(i).is_none_or(|c| c.geometry.is_err()));
             chosen.extend(unverified.take(n.saturating_sub(chosen.len())).map(learned_pair));
         }
         if chosen.is_empty() {

@@ -34,9 +34,18 @@ use web_time::Instant;
 /// Settings of the geometric path.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GeometryOptions {
-    /// Map images retrieved and verified per query (hloc's re-ranking):
-    /// the N fused are chosen among them by inliers and spread.
+    /// Map images retrieved per query and verified at most (hloc's
+    /// re-ranking): the N fused are chosen among the verified by inliers
+    /// and spread, and the multi-view solve reads them all.
     pub candidates: usize,
+    /// Candidates verified per round ([`Verifier::check`]); a query stops
+    /// after the round that settles it. 10: the default count before
+    /// rounds, which settles most frames of a place the descriptor knows.
+    pub round: usize,
+    /// A query is settled when a good multi-view solve stands on this many
+    /// map images: 3, one more than a centre needs, so that one wrong
+    /// image cannot carry it alone.
+    pub settle_views: usize,
     /// Kept neighbours' rays (map centre, direction to the query) differ
     /// by at least this angle while enough verified candidates remain;
     /// the others fill in after. Triangulation error grows as 1 / sin of
@@ -62,6 +71,8 @@ impl Default for GeometryOptions {
     fn default() -> Self {
         GeometryOptions {
             candidates: 10,
+            round: 10,
+            settle_views: 3,
             min_ray_angle_deg: 10.0,
             rotation_consensus_deg: 5.0,
             features: FeatureOptions::default(),
@@ -133,22 +144,36 @@ impl Verifier {
     /// Checks every (candidate, query) pair: `candidates[q]` are the map
     /// paths (as stored) of query `q`'s candidates.
     pub fn verify(&mut self, queries: &[Gray], candidates: &[Vec<PathBuf>]) -> Result<(Vec<QueryChecks>, GeometryTimes)> {
-        let mut times = GeometryTimes::default();
         let t = Instant::now();
-        let mut query_sets = Vec::with_capacity(queries.len());
+        let query_sets = self.extract_queries(queries)?;
+        let features = t.elapsed();
+        let (checks, times) = self.check(&query_sets.iter().collect::<Vec<_>>(), candidates)?;
+        Ok((checks, GeometryTimes { features, ..times }))
+    }
+
+    /// The queries' local features and cameras, for any number of
+    /// [`Verifier::check`] rounds.
+    pub fn extract_queries(&mut self, queries: &[Gray]) -> Result<Vec<QueryFeatures>> {
+        let mut out = Vec::with_capacity(queries.len());
         for gray in queries {
-            let camera = self.query_camera(gray)?;
+            let (camera, k) = self.query_camera(gray)?;
             let features = self.extractor.extract(gray)?;
-            query_sets.push((camera.0.undistort_points(&camera.1, &features.keypoints), camera.1, features));
+            out.push(QueryFeatures { points: camera.undistort_points(&k, &features.keypoints), camera: k, features });
         }
-        times.features = t.elapsed();
+        Ok(out)
+    }
+
+    /// [`Verifier::verify`] on extracted queries (`features` time stays 0):
+    /// all pairs of the batch in one matching submission.
+    pub fn check(&mut self, query_sets: &[&QueryFeatures], candidates: &[Vec<PathBuf>]) -> Result<(Vec<QueryChecks>, GeometryTimes)> {
+        let mut times = GeometryTimes::default();
         let t = Instant::now();
         let mut records = Vec::new();
         for paths in candidates {
             records.push(paths.iter().map(|p| self.file.read(p)).collect::<Result<Vec<_>>>()?);
         }
         // Sets: queries first, then every candidate of every query.
-        let mut sets: Vec<&Features> = query_sets.iter().map(|q| &q.2).collect();
+        let mut sets: Vec<&Features> = query_sets.iter().map(|q| &q.features).collect();
         let mut pairs = Vec::new();
         for (q, recs) in records.iter().enumerate() {
             for r in recs.iter().flatten() {
@@ -168,20 +193,20 @@ impl Verifier {
             .map(|(q, rec)| {
                 let rec = rec.as_ref()?;
                 let m = next.next().expect("one match list per pair");
-                let (query_points, query_k, _) = &query_sets[q];
+                let query = query_sets[q];
                 Some(PairJob {
                     map_points: m.iter().map(|&(a, _)| to_f64(rec.features.keypoints[a as usize])).collect(),
-                    query_points: m.iter().map(|&(_, b)| query_points[b as usize]).collect(),
+                    query_points: m.iter().map(|&(_, b)| query.points[b as usize]).collect(),
                     map_camera: rec.camera,
-                    query_camera: *query_k,
+                    query_camera: query.camera,
                 })
             })
             .collect();
         let mut checks = solve_pairs(&self.twoview, &jobs).into_iter();
         let out = records
             .iter()
-            .zip(&query_sets)
-            .map(|(recs, (_, k, _))| QueryChecks { pairs: checks.by_ref().take(recs.len()).collect(), focal_px: 0.5 * (k.fx + k.fy) })
+            .zip(query_sets)
+            .map(|(recs, q)| QueryChecks { pairs: checks.by_ref().take(recs.len()).collect(), focal_px: q.focal_px() })
             .collect();
         times.ransac = t.elapsed();
         Ok((out, times))
@@ -205,6 +230,20 @@ impl Verifier {
                 many.len()
             ))),
         }
+    }
+}
+
+/// A query's local features, their undistorted positions and its camera.
+pub struct QueryFeatures {
+    points: Vec<[f64; 2]>,
+    camera: Intrinsics,
+    features: Features,
+}
+
+impl QueryFeatures {
+    /// The query camera's focal length, pixels (mean of fx and fy).
+    pub fn focal_px(&self) -> f64 {
+        0.5 * (self.camera.fx + self.camera.fy)
     }
 }
 
