@@ -1,8 +1,8 @@
 //! Benchmarks of the stages after the backbone: retrieval at M = 10k, 100k
 //! and 1M (queries/s and GB/s of map read), the head (per pair), feature
 //! matching (per pair, GPU beside kornia's CPU matcher in the same run),
-//! SIFT and two-view RANSAC (per image / pair, CPU) and the fusion (per
-//! query, CPU). The adapter is named in each group.
+//! SIFT and two-view RANSAC (per image / pair, CPU), the fusion and the
+//! multi-view solve (per query, CPU). The adapter is named in each group.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use pairloc::fusion::{fuse, FusionOptions, Neighbour};
@@ -107,6 +107,38 @@ fn fusion(c: &mut Criterion) {
     let mut group = c.benchmark_group("fusion (CPU)");
     group.throughput(Throughput::Elements(1));
     group.bench_function("5 neighbours (queries)", |b| b.iter(|| fuse(&neighbours, &FusionOptions::default()).unwrap()));
+    // The multi-view solve beside it: 10 map images of 150 inlier matches
+    // each (a verified candidate's typical count), 0.5 px noise, 10 % wrong.
+    use pairloc::multiview::{solve, Correspondence, SolveOptions, View};
+    let see = |p: &Pose, x: &Vec3| {
+        let c = p.rotation.inverse() * (x - p.center);
+        (c.z > 0.1).then(|| [c.x / c.z, c.y / c.z])
+    };
+    let mut rng = SplitMix64(8);
+    let views: Vec<View> = (0..10)
+        .map(|_| {
+            let mut f = || rng.next_signed_unit() as f64;
+            let pose = Pose::new(query.rotation * Rot::from_euler_angles(0.1 * f(), 0.1 * f(), 0.1 * f()), query.center + query.rotation * Vec3::new(f(), f(), f()) * 0.5);
+            let mut matches = Vec::new();
+            while matches.len() < 150 {
+                let depth = 2.0 + 3.0 * (f() + 1.0);
+                let x = query.rotation * Vec3::new(f() * 0.5 * depth, f() * 0.4 * depth, depth) + query.center;
+                if let (Some(mut a), Some(mut b)) = (see(&pose, &x), see(&query, &x)) {
+                    if matches.len() % 10 == 0 {
+                        b = [f() * 0.6, f() * 0.45];
+                    }
+                    for v in a.iter_mut().chain(b.iter_mut()) {
+                        *v += 0.5 / 525.0 * f();
+                    }
+                    matches.push(Correspondence { map: a, query: b });
+                }
+            }
+            View { pose, matches }
+        })
+        .collect();
+    group.bench_function("multi-view solve, 10 map images x 150 matches (queries)", |b| {
+        b.iter(|| solve(&views, query.rotation, None, 525.0, &SolveOptions::default()).unwrap())
+    });
     group.finish();
 }
 
@@ -241,7 +273,8 @@ fn sift_and_ransac(c: &mut Criterion) {
 /// The `Localizer` per 640x480 frame in hybrid mode, per stage: one
 /// rendered room (`pairloc synth`, 16 walks x 6 frames mapped with their
 /// features, one walk of 6 queried), the bundled model, 5 neighbours fused
-/// of `candidates` verified.
+/// and every verified pair's matches solved, of up to `candidates`
+/// verified in rounds of 10.
 fn geometric_localizer(c: &mut Criterion) {
     use pairloc::data::feature_file::{self, FeatureFile};
     use pairloc::data::seven_scenes::{self, Split};
@@ -269,7 +302,7 @@ fn geometric_localizer(c: &mut Criterion) {
         train.len() as f64 / features.as_secs_f64()
     );
     let queries: Vec<_> = seven_scenes::read(&dir, Split::Test).unwrap().iter().map(|q| std::fs::read(&q.path).unwrap()).collect();
-    for candidates in [5usize, 10] {
+    for candidates in [5usize, 10, 30] {
         let mut options = LocalizerOptions::default();
         options.geometry.candidates = candidates;
         let file = FeatureFile::open(&path).unwrap();

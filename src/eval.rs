@@ -84,6 +84,8 @@ pub struct ConfidenceStats {
     pub good_median_translation_m: f64,
     /// Median position sigma of the solved poses, metres (NaN: none).
     pub median_sigma_m: f64,
+    /// Solved poses with a runner-up elsewhere (never good).
+    pub ambiguous: usize,
 }
 
 impl ConfidenceStats {
@@ -96,6 +98,7 @@ impl ConfidenceStats {
             good_off_share: if good.is_empty() { 0.0 } else { off as f64 / good.len() as f64 },
             good_median_translation_m: median(good),
             median_sigma_m: median(results.iter().filter_map(|r| r.solved.map(|s| s.sigma_m)).collect()),
+            ambiguous: results.iter().filter(|r| r.runner_up.is_some()).count(),
         }
     }
 }

@@ -137,8 +137,10 @@ pub struct LocalizerOptions {
     pub pose: PoseMethod,
     pub solve: SolveOptions,
     /// A pose is "good" ([`Localization::good`]) when the multi-view solve
-    /// made it with a position sigma at most this (metres).
+    /// made it with a position sigma at most this (metres), on at least
+    /// `good_min_inliers` matches, and no runner-up fits as well.
     pub good_sigma_m: f64,
+    pub good_min_inliers: usize,
 }
 
 impl Default for LocalizerOptions {
@@ -153,6 +155,7 @@ impl Default for LocalizerOptions {
             pose: PoseMethod::AllMatches,
             solve: SolveOptions::default(),
             good_sigma_m: GOOD_SIGMA_M,
+            good_min_inliers: GOOD_MIN_INLIERS,
         }
     }
 }
@@ -271,6 +274,11 @@ pub struct Localization {
     pub solved: Option<Solved>,
     /// Why the multi-view solve did not make `pose`, where it ran.
     pub unsolved: Option<Unsolved>,
+    /// A second solve over the verified map images that `solved` leaves
+    /// out, where it stands on at least [`AMBIGUITY_SHARE`] of `solved`'s
+    /// inliers: another place fits the photo as well (repeated furniture,
+    /// a copied room), and the pose is not called good.
+    pub runner_up: Option<Solved>,
     /// Solved over every match with a position sigma within
     /// [`LocalizerOptions::good_sigma_m`]: what an app that wants good
     /// poses only keeps.
@@ -431,6 +439,7 @@ impl Localizer {
                 sigma_deg: found.solved.map(|s| s.sigma_deg),
                 match_inliers: found.solved.map_or(0, |s| s.inliers),
                 views: found.solved.map_or(0, |s| s.views),
+                ambiguous: found.runner_up.is_some(),
                 good: found.good,
             },
             neighbours: found
@@ -657,6 +666,10 @@ impl Localizer {
                 Some(Err(why)) => (None, Some(why)),
                 None => (None, None),
             };
+            let runner_up = match (&solved, query_checks) {
+                (Some(s), Some(c)) => self.runner_up(&retrieved, c, s),
+                _ => None,
+            };
             let times = StageTimes {
                 features: geometry_times.features / n,
                 matching: geometry_times.matching / n,
@@ -674,9 +687,10 @@ impl Localizer {
                 evidence: pairs.iter().map(|p| p.evidence).collect(),
                 retrieved,
                 source: pose_source(solved.is_some(), &pairs),
-                good: solved.is_some_and(|s| s.sigma_m <= self.options.good_sigma_m),
+                good: solved.is_some_and(|s| self.is_good(&s)) && runner_up.is_none(),
                 solved,
                 unsolved,
+                runner_up,
                 times,
             });
         }
@@ -716,6 +730,32 @@ impl Localizer {
         Ok((checks, times))
     }
 
+    /// The best solve over the verified map images that `winner` does not
+    /// explain (fewer than `min_view_inliers` of their matches fit it),
+    /// after their own rotation consensus; kept where it stands on at
+    /// least [`AMBIGUITY_SHARE`] of the winner's inliers.
+    fn runner_up(&self, retrieved: &[Hit], checks: &QueryChecks, winner: &Solved) -> Option<Solved> {
+        let solve = &self.options.solve;
+        let view = |i: usize| View { pose: self.map_poses[retrieved[i].index as usize], matches: checks.pairs[i].inliers.clone() };
+        let left_out: Vec<usize> = (0..checks.pairs.len())
+            .filter(|&i| checks.pairs[i].inlier_count() > 0)
+            .filter(|&i| crate::multiview::view_inliers(&view(i), &winner.pose, checks.focal_px, solve.threshold_px) < solve.min_view_inliers)
+            .collect();
+        if left_out.len() < solve.min_views {
+            return None;
+        }
+        let hits: Vec<Hit> = left_out.iter().map(|&i| retrieved[i]).collect();
+        let others = QueryChecks { pairs: left_out.iter().map(|&i| checks.pairs[i].clone()).collect(), focal_px: checks.focal_px };
+        let ranked = self.rotation_consensus(&hits, &others.pairs);
+        let second = self.solve_all_matches(&hits, &others, &ranked, None)?.ok()?;
+        (second.inliers as f64 >= AMBIGUITY_SHARE * winner.inliers as f64).then_some(second)
+    }
+
+    /// Within the good thresholds of sigma and inliers.
+    fn is_good(&self, s: &Solved) -> bool {
+        s.sigma_m <= self.options.good_sigma_m && s.inliers >= self.options.good_min_inliers
+    }
+
     /// Whether a query's pairs checked so far are enough: with all-matches
     /// poses, a good solve over `GeometryOptions::settle_views` map images
     /// or more; with fusion, `top_n` verified rays.
@@ -723,7 +763,7 @@ impl Localizer {
         let ranked = self.rotation_consensus(retrieved, &checks.pairs);
         match self.options.pose {
             PoseMethod::AllMatches => match self.solve_all_matches(retrieved, checks, &ranked, None) {
-                Some(Ok(s)) => s.views >= self.options.geometry.settle_views && s.sigma_m <= self.options.good_sigma_m,
+                Some(Ok(s)) => s.views >= self.options.geometry.settle_views && self.is_good(&s),
                 _ => false,
             },
             PoseMethod::Fusion => ranked.iter().filter(|c| c.inliers > 0 && c.direction.is_some()).count() >= self.options.top_n,
@@ -850,8 +890,23 @@ impl Localizer {
     }
 }
 
-/// Default of [`LocalizerOptions::good_sigma_m`].
+/// A runner-up solve on this share of the winner's inliers makes a pose
+/// ambiguous ([`Localization::runner_up`]). One half: a copied room seen
+/// from a little further off still matches half as well.
+pub const AMBIGUITY_SHARE: f64 = 0.5;
+
+/// Default of [`LocalizerOptions::good_sigma_m`]: the solve's sigma is
+/// honest where the matches are right (its tests: the error within 2-3
+/// sigma); 5 cm is the finest recall the evaluation reports.
 pub const GOOD_SIGMA_M: f64 = 0.05;
+/// Default of [`LocalizerOptions::good_min_inliers`]. A wrong place can
+/// fit as well as the right one (the demo's room1 copies room0's
+/// furniture 6.6 m away: sigmas of millimetres there), but with fewer
+/// matches. Measured on the demo's rooms 0, 1 and 4 (300 queries, 30
+/// candidates): of the poses called good, 19 % were over 0.5 m off with
+/// no inlier floor, 8 % at 200, 3 % at 300, which keeps 189 of the 217
+/// good poses within 5 cm.
+pub const GOOD_MIN_INLIERS: usize = 300;
 
 /// What made a pose: the solve, or fusion of which pairs.
 fn pose_source(solved: bool, pairs: &[ChosenPair]) -> PoseSource {

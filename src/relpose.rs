@@ -36,7 +36,10 @@ use web_time::Instant;
 pub struct GeometryOptions {
     /// Map images retrieved per query and verified at most (hloc's
     /// re-ranking): the N fused are chosen among the verified by inliers
-    /// and spread, and the multi-view solve reads them all.
+    /// and spread, and the multi-view solve reads them all. 30: on the
+    /// demo building, 10 -> 30 took the unseen room4 from 2.37 to 0.009 m
+    /// median (its right images are often ranked 11-30), and in rounds
+    /// of 10 the frame stays within 10 % of the time of 10.
     pub candidates: usize,
     /// Candidates verified per round ([`Verifier::check`]); a query stops
     /// after the round that settles it. 10: the default count before
@@ -70,7 +73,7 @@ pub struct GeometryOptions {
 impl Default for GeometryOptions {
     fn default() -> Self {
         GeometryOptions {
-            candidates: 10,
+            candidates: 30,
             round: 10,
             settle_views: 3,
             min_ray_angle_deg: 10.0,

@@ -166,7 +166,7 @@ fn localize_skips_a_corrupt_image_and_resumes_without_loss_or_duplicates() {
 #[test]
 fn result_records_read_back_as_the_same_pose() {
     let pose = pairloc::geometry::Pose::new(pairloc::geometry::Rot::from_euler_angles(0.3, -1.1, 2.0), pairloc::geometry::Vec3::new(1.5, -2.0, 0.25));
-    let confidence = ConfidenceRecord { sigma_m: Some(0.0125), sigma_deg: Some(0.03), match_inliers: 812, views: 6, good: true };
+    let confidence = ConfidenceRecord { sigma_m: Some(0.0125), sigma_deg: Some(0.03), match_inliers: 812, views: 6, ambiguous: false, good: true };
     let record = Record {
         index: 0,
         image: "a b.png",
@@ -183,13 +183,13 @@ fn result_records_read_back_as_the_same_pose() {
     assert_eq!((json["pose_source"].as_str(), json["sigma_m"].as_f64(), json["views"].as_u64(), json["good"].as_bool()), (Some("all_matches"), Some(0.0125), Some(6), Some(true)));
     assert_eq!(json["match_inliers"].as_u64(), Some(812));
     let csv = format_record(ResultFormat::Csv, &record);
-    assert!(csv.contains(",hybrid,all_matches,0.0125,0.03,812,6,true,m/x.png"), "{csv}");
+    assert!(csv.contains(",hybrid,all_matches,0.0125,0.03,812,6,false,true,m/x.png"), "{csv}");
     for format in [ResultFormat::Tum, ResultFormat::Colmap] {
         let text = format_record(format, &record);
-        assert!(text.contains("pose_source all_matches sigma_m 0.0125 sigma_deg 0.03 match_inliers 812 views 6 good true"), "{text}");
+        assert!(text.contains("pose_source all_matches sigma_m 0.0125 sigma_deg 0.03 match_inliers 812 views 6 ambiguous false good true"), "{text}");
     }
     let unsolved = Record { confidence: ConfidenceRecord::default(), pose_source: "fusion", ..record.clone() };
-    assert!(format_record(ResultFormat::Csv, &unsolved).contains(",hybrid,fusion,,,0,0,false,"));
+    assert!(format_record(ResultFormat::Csv, &unsolved).contains(",hybrid,fusion,,,0,0,false,false,"));
     assert_eq!(serde_json::from_str::<serde_json::Value>(&format_record(ResultFormat::Jsonl, &unsolved)).unwrap()["sigma_m"], serde_json::Value::Null);
     let dir = temp_dir("records");
     let colmap = dir.join("images.txt");

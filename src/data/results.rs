@@ -9,7 +9,7 @@ use std::path::Path;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ResultFormat {
-    /// `image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,relpose,pose_source,sigma_m,sigma_deg,match_inliers,views,good,neighbours`
+    /// `image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,relpose,pose_source,sigma_m,sigma_deg,match_inliers,views,ambiguous,good,neighbours`
     /// (camera-to-world; sigmas empty where the multi-view solve did not
     /// make the pose; neighbours are the fused map images as
     /// `path:score:source:inliers`, `;`-separated).
@@ -50,7 +50,7 @@ impl ResultFormat {
     /// Text at the top of a new file.
     pub fn header(&self) -> &'static str {
         match self {
-            ResultFormat::Csv => "image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,relpose,pose_source,sigma_m,sigma_deg,match_inliers,views,good,neighbours\n",
+            ResultFormat::Csv => "image,qw,qx,qy,qz,x,y,z,translation_inliers,rotation_inliers,relpose,pose_source,sigma_m,sigma_deg,match_inliers,views,ambiguous,good,neighbours\n",
             ResultFormat::Jsonl => "",
             ResultFormat::Tum => "# pairloc localize: timestamp tx ty tz qx qy qz qw (camera-to-world)\n",
             ResultFormat::Colmap => "# pairloc localize: IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME (world-to-camera)\n",
@@ -88,21 +88,25 @@ pub struct ConfidenceRecord {
     pub match_inliers: usize,
     /// Map images behind the solve (0 without one).
     pub views: usize,
+    /// Another place, from the map images the solve left out, fits the
+    /// photo about as well.
+    pub ambiguous: bool,
     /// Solved with `sigma_m` within the localizer's `good_sigma_m`.
     pub good: bool,
 }
 
 impl ConfidenceRecord {
-    /// `pose_source P sigma_m S sigma_deg D match_inliers I views V good G`,
+    /// `pose_source P sigma_m S sigma_deg D match_inliers I views V ambiguous A good G`,
     /// the comment-line form of TUM and COLMAP outputs (`-` for no sigma).
     fn words(&self, pose_source: &str) -> String {
         let opt = |v: Option<f64>| v.map_or("-".to_string(), |x| x.to_string());
         format!(
-            "pose_source {pose_source} sigma_m {} sigma_deg {} match_inliers {} views {} good {}",
+            "pose_source {pose_source} sigma_m {} sigma_deg {} match_inliers {} views {} ambiguous {} good {}",
             opt(self.sigma_m),
             opt(self.sigma_deg),
             self.match_inliers,
             self.views,
+            self.ambiguous,
             self.good
         )
     }
@@ -130,7 +134,7 @@ pub fn format_record(format: ResultFormat, r: &Record<'_>) -> String {
             let opt = |v: Option<f64>| v.map_or(String::new(), |x| x.to_string());
             let c = &r.confidence;
             row.extend([r.translation_inliers.to_string(), r.rotation_inliers.to_string(), r.relpose.to_string(), r.pose_source.to_string()]);
-            row.extend([opt(c.sigma_m), opt(c.sigma_deg), c.match_inliers.to_string(), c.views.to_string(), c.good.to_string(), neighbours]);
+            row.extend([opt(c.sigma_m), opt(c.sigma_deg), c.match_inliers.to_string(), c.views.to_string(), c.ambiguous.to_string(), c.good.to_string(), neighbours]);
             super::csv::csv_text([row]).expect("writing CSV to memory does not fail")
         }
         ResultFormat::Jsonl => {
@@ -147,6 +151,7 @@ pub fn format_record(format: ResultFormat, r: &Record<'_>) -> String {
                 "sigma_deg": r.confidence.sigma_deg,
                 "match_inliers": r.confidence.match_inliers,
                 "views": r.confidence.views,
+                "ambiguous": r.confidence.ambiguous,
                 "good": r.confidence.good,
                 "neighbours": r.neighbours.iter().map(|n| serde_json::json!({"path": n.path, "score": n.score, "source": n.source, "inliers": n.inliers})).collect::<Vec<_>>(),
             });

@@ -179,6 +179,16 @@ pub fn solve(views: &[View], rotation: Rot, center: Option<Vec3>, focal_px: f64,
     })
 }
 
+/// The matches of `view` that `pose` explains (Sampson error under
+/// `threshold_px`, in front of both cameras): which map images a solved
+/// pose stands on, and which it leaves out.
+pub fn view_inliers(view: &View, pose: &Pose, focal_px: f64, threshold_px: f64) -> usize {
+    match Problem::new(std::slice::from_ref(view), focal_px) {
+        Some(p) => p.inliers(pose, threshold_px).iter().filter(|&&b| b).count(),
+        None => 0,
+    }
+}
+
 /// Refine-and-reclassify rounds at most (two or three settle it).
 const MAX_ROUNDS: usize = 4;
 /// Inliers lie within this many robust standard deviations of the

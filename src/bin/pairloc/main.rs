@@ -99,9 +99,10 @@ pub struct RelPoseArgs {
     /// Default: the map's camera, when it holds one at the photo's size.
     #[arg(long)]
     pub intrinsics: Option<String>,
-    /// Map images retrieved and verified per query in the geometric modes;
-    /// the --top fused are those with most inliers whose rays cross at
-    /// 10 degrees or more.
+    /// Map images retrieved per query in the geometric modes, verified in
+    /// rounds of 10 until a good all-matches pose stands on 3 of them; the
+    /// solve reads every verified one, and the --top fused are those with
+    /// most inliers whose rays cross at 10 degrees or more.
     #[arg(long, default_value_t = pairloc::relpose::GeometryOptions::default().candidates)]
     pub candidates: usize,
     /// How the geometric modes make the pose: all-matches (every inlier
@@ -114,6 +115,9 @@ pub struct RelPoseArgs {
     /// all-matches solve made it with a position sigma at most this, metres.
     #[arg(long, default_value_t = pairloc::localizer::GOOD_SIGMA_M)]
     pub good_sigma: f64,
+    /// ... and on at least this many inlier matches.
+    #[arg(long, default_value_t = pairloc::localizer::GOOD_MIN_INLIERS)]
+    pub good_min_inliers: usize,
 }
 
 impl RelPoseArgs {
@@ -134,6 +138,7 @@ impl RelPoseArgs {
             return Err(pairloc::Error::Invalid(format!("--good-sigma must be a positive number of metres, got {}", self.good_sigma)));
         }
         options.good_sigma_m = self.good_sigma;
+        options.good_min_inliers = self.good_min_inliers;
         Ok(options)
     }
 }
