@@ -758,15 +758,18 @@ impl Localizer {
 
     /// Whether a query's pairs checked so far are enough: with all-matches
     /// poses, a good solve over `GeometryOptions::settle_views` map images
-    /// or more; with fusion, `top_n` verified rays.
+    /// or more. `--pose fusion` checks every candidate, as the paper's
+    /// path always did: its selection of N spread rays needs them all
+    /// (stopping at the first N verified rays took a test room from 0.08
+    /// to 0.24 m).
     fn settled(&self, retrieved: &[Hit], checks: &QueryChecks) -> bool {
+        if self.options.pose == PoseMethod::Fusion {
+            return false;
+        }
         let ranked = self.rotation_consensus(retrieved, &checks.pairs);
-        match self.options.pose {
-            PoseMethod::AllMatches => match self.solve_all_matches(retrieved, checks, &ranked, None) {
-                Some(Ok(s)) => s.views >= self.options.geometry.settle_views && self.is_good(&s),
-                _ => false,
-            },
-            PoseMethod::Fusion => ranked.iter().filter(|c| c.inliers > 0 && c.direction.is_some()).count() >= self.options.top_n,
+        match self.solve_all_matches(retrieved, checks, &ranked, None) {
+            Some(Ok(s)) => s.views >= self.options.geometry.settle_views && self.is_good(&s),
+            _ => false,
         }
     }
 

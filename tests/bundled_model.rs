@@ -53,7 +53,8 @@ fn medians(stats: &serde_json::Value) -> (f64, f64) {
 /// `pairloc demo` with the bundled model (README, "Demo"): on every room,
 /// the one never trained on included, hybrid relative poses beat both the
 /// learned ones and the retrieval-only baseline on both medians; overall
-/// within the goal of 0.10 m / 2 deg; learned beats retrieval overall.
+/// within 0.03 m / 0.2 deg and room4 within 0.10 m, better than fusion of
+/// the same pairs; learned beats retrieval overall.
 #[test]
 fn demo_hybrid_beats_learned_and_retrieval_on_every_room() {
     let dir = temp_dir("demo");
@@ -89,13 +90,20 @@ fn demo_hybrid_beats_learned_and_retrieval_on_every_room() {
         r["stage_ms"].as_array().unwrap().iter().map(|s| (s["stage"].as_str().unwrap().to_string(), s["ms"].as_f64().unwrap())).collect()
     };
     let (learned_stages, hybrid_stages) = (stages(learned), stages(hybrid));
-    for stage in ["features", "matching", "ransac"] {
+    for stage in ["features", "matching", "ransac", "solve"] {
         assert!(hybrid_stages.iter().any(|(s, ms)| s == stage && *ms > 0.0), "hybrid stages {hybrid_stages:?}");
         assert!(!learned_stages.iter().any(|(s, _)| s == stage), "learned stages {learned_stages:?}");
     }
     assert!(learned_stages.iter().any(|(s, ms)| s == "gpu submission" && *ms > 0.0), "learned stages {learned_stages:?}");
+    // The pose from every match (issue 20's goal: 0.03 m / 0.2 deg overall,
+    // room4 within 0.10 m; measured 0.005 / 0.10 and 0.009 m), and better
+    // than the paper's fusion of the same run's pairs (0.048 / 0.17).
     let (t, r) = medians(&hybrid["overall"]["pairloc"]);
-    assert!(t <= 0.10 && r <= 2.0, "overall hybrid {t} m / {r} deg:\n{stdout}");
+    assert!(t <= 0.03 && r <= 0.2, "overall hybrid {t} m / {r} deg:\n{stdout}");
+    let (ft, fr) = medians(&hybrid["overall"]["fusion"]);
+    assert!(t < ft && r < fr, "all matches {t} m / {r} deg, fusion {ft} / {fr}:\n{stdout}");
+    let room4 = hybrid["scenes"].as_array().unwrap().iter().find(|s| s["scene"] == "room4").expect("room4 in the report");
+    assert!(medians(&room4["pairloc"]).0 <= 0.10, "room4 {:?}:\n{stdout}", medians(&room4["pairloc"]));
     let (lt, lr) = medians(&learned["overall"]["pairloc"]);
     let (bt, br) = medians(&learned["overall"]["retrieval_baseline"]);
     assert!(lt < bt && lr < br, "learned {lt} m / {lr} deg vs top-1 retrieval {bt} m / {br} deg:\n{stdout}");

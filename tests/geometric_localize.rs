@@ -32,6 +32,44 @@ fn render(dir: &Path) {
     generate(&gpu(), dir, &options, |_, _| {}).unwrap();
 }
 
+/// `localize --relpose geometric --pose POSE` on `queries`: (median m,
+/// median deg, geometric pairs, poses from the all-matches solve).
+fn localize_and_score(dir: &Path, map: &Path, queries: &Path, truth: &std::collections::HashMap<PathBuf, pairloc::geometry::Pose>, pose: &str) -> (f64, f64, usize, usize) {
+    let out = dir.join(format!("r-{pose}.jsonl"));
+    let (ok, _, err) = run(&["localize", "--relpose", "geometric", "--pose", pose, "--candidates", "32", "--map", s(map), "--weights", WEIGHTS, "--dir", s(queries), "--out", s(&out)]);
+    assert!(ok, "{err}");
+    let (mut errors, mut geometric, mut solved) = (Vec::new(), 0, 0);
+    for line in std::fs::read_to_string(&out).unwrap().lines() {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert_eq!(v["relpose"], "geometric");
+        let p: Vec<f64> = v["position"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        let q: Vec<f64> = v["rotation"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        let pose = pairloc::geometry::Pose::new(pairloc::geometry::quat_from_wxyz([q[0], q[1], q[2], q[3]]).unwrap(), pairloc::geometry::Vec3::new(p[0], p[1], p[2]));
+        let image = PathBuf::from(v["image"].as_str().unwrap());
+        errors.push(pose_error(&pose, &truth[&image]));
+        for n in v["neighbours"].as_array().unwrap() {
+            let source = n["source"].as_str().unwrap();
+            assert!(["geometric", "rotation_only", "retrieval"].contains(&source), "{n}");
+            if source == "geometric" {
+                geometric += 1;
+                assert!(n["inliers"].as_u64().unwrap() >= 15, "{n}");
+            }
+        }
+        if v["pose_source"] == "all_matches" {
+            solved += 1;
+            assert!(v["sigma_m"].as_f64().unwrap() > 0.0 && v["views"].as_u64().unwrap() >= 2, "{v}");
+        } else {
+            assert!(v["sigma_m"].is_null() && !v["good"].as_bool().unwrap(), "{v}");
+        }
+    }
+    assert_eq!(errors.len(), 10);
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    (median(errors.iter().map(|e| e.0).collect()), median(errors.iter().map(|e| e.1).collect()), geometric, solved)
+}
+
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
@@ -52,41 +90,19 @@ fn geometric_localization_end_to_end() {
     // geometry picks the neighbours (the synthetic weights' retrieval means
     // little).
     let queries = data.join("room0/seq-17");
-    let out = dir.join("r.jsonl");
-    let (ok, _, err) = run(&["localize", "--relpose", "geometric", "--candidates", "32", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&queries), "--out", s(&out)]);
-    assert!(ok, "{err}");
     let truth: std::collections::HashMap<PathBuf, _> = seven_scenes::read(&data, Split::Test).unwrap().into_iter().map(|i| (i.path, i.pose)).collect();
-    let mut errors = Vec::new();
-    let mut geometric = 0;
-    for line in std::fs::read_to_string(&out).unwrap().lines() {
-        let v: serde_json::Value = serde_json::from_str(line).unwrap();
-        assert_eq!(v["relpose"], "geometric");
-        let p: Vec<f64> = v["position"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
-        let q: Vec<f64> = v["rotation"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
-        let pose = pairloc::geometry::Pose::new(pairloc::geometry::quat_from_wxyz([q[0], q[1], q[2], q[3]]).unwrap(), pairloc::geometry::Vec3::new(p[0], p[1], p[2]));
-        let image = PathBuf::from(v["image"].as_str().unwrap());
-        errors.push(pose_error(&pose, &truth[&image]));
-        for n in v["neighbours"].as_array().unwrap() {
-            let source = n["source"].as_str().unwrap();
-            assert!(["geometric", "rotation_only", "retrieval"].contains(&source), "{n}");
-            if source == "geometric" {
-                geometric += 1;
-                assert!(n["inliers"].as_u64().unwrap() >= 15, "{n}");
-            }
-        }
-    }
-    assert_eq!(errors.len(), 10);
-    let median = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    let (t, r) = (median(errors.iter().map(|e| e.0).collect()), median(errors.iter().map(|e| e.1).collect()));
-    eprintln!("geometric, 10 queries: median {t:.3} m / {r:.3} deg; {geometric} geometric pairs of 50");
-    // Measured: 0.082 m / 1.67 deg (the fused rotation is the consensus
-    // winner's, not an average, unless hypotheses tie). A convention error
-    // costs metres and tens of degrees; the learned head here is noise.
-    assert!(t < 0.15 && r < 3.0, "median {t} m / {r} deg");
-    assert!(geometric >= 35, "{geometric} geometric pairs of 50");
+    let all = localize_and_score(&dir, &map, &queries, &truth, "all-matches");
+    let fusion = localize_and_score(&dir, &map, &queries, &truth, "fusion");
+    eprintln!("geometric, 10 queries: all matches {all:?}, fusion {fusion:?} (median m, median deg, geometric pairs of 50, solved)");
+    // Measured: fusion 0.082 m / 1.67 deg (the fused rotation is the
+    // consensus winner's, not an average, unless hypotheses tie); all
+    // matches 0.085 m / 1.44 deg (this room's pairs are poor: fusion's
+    // rotation is no better). A convention error costs metres and tens of
+    // degrees; the learned head here is noise.
+    assert!(fusion.0 < 0.15 && fusion.1 < 3.0, "fusion: median {} m / {} deg", fusion.0, fusion.1);
+    assert!(all.0 < 0.11 && all.1 < 1.9, "all matches: median {} m / {} deg", all.0, all.1);
+    assert!(all.2 >= 35 && fusion.2 >= 35, "geometric pairs of 50: {} and {}", all.2, fusion.2);
+    assert!(all.3 >= 8 && fusion.3 == 0, "solved over all matches: {} of 10, and {} with --pose fusion", all.3, fusion.3);
 
     // The query camera disagreeing with the photos' size is named.
     let (ok, _, err) = run(&["localize", "--relpose", "geometric", "--intrinsics", "525,525,319.5,239.5,640,360", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&queries), "--out", s(&dir.join("x.csv"))]);
