@@ -1,6 +1,7 @@
 //! The real-time API: engine, map, head and the geometric verifier
 //! together. One call per frame: preprocess, encode, retrieve, relative
-//! poses (learned, geometric or both), fuse.
+//! poses (learned, geometric or both), fuse, and in the geometric modes
+//! the pose from every match ([`crate::multiview`]) with its confidence.
 //!
 //! ```no_run
 //! use pairloc::localizer::{Localizer, LocalizerOptions};
@@ -8,7 +9,11 @@
 //! let mut localizer = Localizer::open("models/pairloc-synth-r18.safetensors", "office.map".as_ref(), None, LocalizerOptions::default())?;
 //! let frame = pairloc::nn::preprocess::load("frame.png".as_ref())?;
 //! let found = localizer.localize(&frame)?;
-//! println!("camera at {:?}, {} translation inliers", found.pose.center, found.fused.translation_inliers);
+//! // `good`: solved over every match, sigma within 5 cm, 300 matches or more, no rival place.
+//! match found.solved.filter(|_| found.good) {
+//!     Some(s) => println!("camera at {:?}, sigma {:.3} m ({} matches, {} map images)", found.pose.center, s.sigma_m, s.inliers, s.views),
+//!     None => println!("camera near {:?} ({}; not good)", found.pose.center, found.source.name()),
+//! }
 //! # Ok(())
 //! # }
 //! ```
