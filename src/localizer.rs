@@ -666,6 +666,8 @@ impl Localizer {
             let t = Instant::now();
             let fused_center = fused.translation_fallback.is_none().then_some(fused.pose.center);
             let solve = query_checks.and_then(|c| self.solve_all_matches(&retrieved, c, &ranked, fused_center));
+            // Learned mode and --pose fusion run no solve: no stage to time.
+            let solve_time = if solve.is_some() { t.elapsed() } else { Duration::ZERO };
             let (solved, unsolved) = match solve {
                 Some(Ok(s)) => (Some(s), None),
                 Some(Err(why)) => (None, Some(why)),
@@ -680,7 +682,7 @@ impl Localizer {
                 matching: geometry_times.matching / n,
                 ransac: geometry_times.ransac / n,
                 fuse: fuse_time,
-                solve: t.elapsed(),
+                solve: solve_time,
                 ..times
             };
             out.push(Localization {

@@ -111,7 +111,12 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let marker = building.join(".complete");
     if !marker.exists() {
         eprintln!("rendering the demo building into {} (once)...", building.display());
-        generate(&gpu, &building, &options, |_, _| {})?;
+        let bar = crate::localize::progress_bar(0);
+        generate(&gpu, &building, &options, |done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        })?;
+        bar.finish_and_clear();
         std::fs::write(&marker, "").map_err(|e| Error::io(&marker, e))?;
     }
     let model = Model::load(&weights)?;
@@ -160,7 +165,12 @@ fn cached_features(map: &Map, train: &[PosedImage], building: &Path) -> Result<F
         }
     }
     eprintln!("local features of the {} map images (once)...", map.entries.len());
-    let records = extract_features(map, train, building, None, o, &|_| false, &mut |_, _| {})?;
+    let bar = crate::localize::progress_bar(0);
+    let records = extract_features(map, train, building, None, o, &|_| false, &mut |done, all| {
+        bar.set_length(all as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
     feature_file::write(&path, None, &records)?;
     FeatureFile::open(&path)
 }
