@@ -96,8 +96,8 @@ fn demo_hybrid_beats_learned_and_retrieval_on_every_room() {
     }
     assert!(learned_stages.iter().any(|(s, ms)| s == "gpu submission" && *ms > 0.0), "learned stages {learned_stages:?}");
     // The pose from every match (issue 20's goal: 0.03 m / 0.2 deg overall,
-    // room4 within 0.10 m; measured 0.005 / 0.10 and 0.009 m), and better
-    // than the paper's fusion of the same run's pairs (0.048 / 0.17).
+    // room4 within 0.10 m; measured 0.0054 / 0.093 and 0.0070 m), and
+    // better than the paper's fusion of the same run's pairs (0.047 / 0.166).
     let (t, r) = medians(&hybrid["overall"]["pairloc"]);
     assert!(t <= 0.03 && r <= 0.2, "overall hybrid {t} m / {r} deg:\n{stdout}");
     let (ft, fr) = medians(&hybrid["overall"]["fusion"]);
