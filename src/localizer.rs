@@ -764,11 +764,12 @@ impl Localizer {
     }
 
     /// Whether a query's pairs checked so far are enough: with all-matches
-    /// poses, a solve over `GeometryOptions::settle_views` map images or
-    /// more with its sigma within `good_sigma_m` (not the inlier floor of
-    /// `good`: a place with few matches per image would then always pay for
-    /// every round, and more candidates add images, not matches per image).
-    /// `--pose fusion` checks every candidate, as the paper's
+    /// poses, a good solve over `GeometryOptions::settle_views` map images
+    /// or more. Stopping on the sigma alone (without good's inlier floor)
+    /// saved time (the hybrid bench's frame at 30 candidates 1.42x the
+    /// time of 10 instead of 1.75x) but stopped too early where the pairs
+    /// are poor (tests/geometric_localize.rs: 0.085 -> 0.103 m, 1.44 ->
+    /// 2.01 deg). `--pose fusion` checks every candidate, as the paper's
     /// path always did: its selection of N spread rays needs them all
     /// (stopping at the first N verified rays took a test room from 0.08
     /// to 0.24 m).
@@ -778,7 +779,7 @@ impl Localizer {
         }
         let ranked = self.rotation_consensus(retrieved, &checks.pairs);
         match self.solve_all_matches(retrieved, checks, &ranked, None) {
-            Some(Ok(s)) => s.views >= self.options.geometry.settle_views && s.sigma_m <= self.options.good_sigma_m,
+            Some(Ok(s)) => s.views >= self.options.geometry.settle_views && self.is_good(&s),
             _ => false,
         }
     }

@@ -45,8 +45,8 @@ pub struct GeometryOptions {
     /// after the round that settles it. 10: the default count before
     /// rounds, which settles most frames of a place the descriptor knows.
     pub round: usize,
-    /// A query is settled when a multi-view solve within the localizer's
-    /// `good_sigma_m` stands on this many map images: 3, one more than a centre needs, so that one wrong
+    /// A query is settled when a good multi-view solve (the localizer's
+    /// `good_sigma_m` and `good_min_inliers`) stands on this many map images: 3, one more than a centre needs, so that one wrong
     /// image cannot carry it alone.
     pub settle_views: usize,
     /// Kept neighbours' rays (map centre, direction to the query) differ

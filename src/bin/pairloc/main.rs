@@ -100,8 +100,8 @@ pub struct RelPoseArgs {
     #[arg(long)]
     pub intrinsics: Option<String>,
     /// Map images retrieved per query in the geometric modes, verified in
-    /// rounds of 10 until an all-matches pose within --good-sigma stands
-    /// on 3 of them; the solve reads every verified one, and the --top
+    /// rounds of 10 until a good all-matches pose (--good-sigma,
+    /// --good-min-inliers) stands on 3 of them; the solve reads every verified one, and the --top
     /// fused are those with most inliers whose rays cross at 10 degrees or
     /// more.
     #[arg(long, default_value_t = pairloc::relpose::GeometryOptions::default().candidates)]
