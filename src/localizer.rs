@@ -743,10 +743,12 @@ impl Localizer {
     /// least [`AMBIGUITY_SHARE`] of the winner's inliers.
     fn runner_up(&self, retrieved: &[Hit], checks: &QueryChecks, winner: &Solved) -> Option<Solved> {
         let solve = &self.options.solve;
-        let view = |i: usize| View { pose: self.map_poses[retrieved[i].index as usize], matches: checks.pairs[i].inliers.clone() };
         let left_out: Vec<usize> = (0..checks.pairs.len())
             .filter(|&i| checks.pairs[i].inlier_count() > 0)
-            .filter(|&i| crate::multiview::view_inliers(&view(i), &winner.pose, checks.focal_px, solve.threshold_px) < solve.min_view_inliers)
+            .filter(|&i| {
+                let view = self.view_of(retrieved[i], &checks.pairs[i]);
+                crate::multiview::view_inliers(&view, &winner.pose, checks.focal_px, solve.threshold_px) < solve.min_view_inliers
+            })
             .collect();
         if left_out.len() < solve.min_views {
             return None;
@@ -797,10 +799,15 @@ impl Localizer {
         if kept.is_empty() {
             return None;
         }
-        let views: Vec<View> = kept.iter().map(|&i| View { pose: self.map_poses[retrieved[i].index as usize], matches: checks.pairs[i].inliers.clone() }).collect();
+        let views: Vec<View> = kept.iter().map(|&i| self.view_of(retrieved[i], &checks.pairs[i])).collect();
         let rotation = l1_average(&kept.iter().map(|&i| ranked[i].rotation).collect::<Vec<_>>());
         let options = SolveOptions { seed: self.options.geometry.twoview.seed, ..self.options.solve };
         Some(crate::multiview::solve(&views, rotation, center, checks.focal_px, &options))
+    }
+
+    /// A verified map image as the multi-view solve reads it.
+    fn view_of(&self, hit: Hit, check: &PairCheck) -> View {
+        View { pose: self.map_poses[hit.index as usize], matches: check.inliers.clone() }
     }
 
     /// The head's predictions for every retrieved pair of the batch, in one

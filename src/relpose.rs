@@ -38,16 +38,18 @@ pub struct GeometryOptions {
     /// re-ranking): the N fused are chosen among the verified by inliers
     /// and spread, and the multi-view solve reads them all. 30: on the
     /// demo building, 10 -> 30 took the unseen room4 from 2.37 to 0.009 m
-    /// median (its right images are often ranked 11-30), and in rounds
-    /// of 10 the frame stays within 10 % of the time of 10.
+    /// median (its right images are often ranked 11-30). In rounds of 10
+    /// the demo's frame costs about 10 % more than at 10; a place whose
+    /// queries rarely settle pays up to 1.75x (the hybrid bench's room).
     pub candidates: usize,
     /// Candidates verified per round ([`Verifier::check`]); a query stops
     /// after the round that settles it. 10: the default count before
     /// rounds, which settles most frames of a place the descriptor knows.
     pub round: usize,
     /// A query is settled when a good multi-view solve (the localizer's
-    /// `good_sigma_m` and `good_min_inliers`) stands on this many map images: 3, one more than a centre needs, so that one wrong
-    /// image cannot carry it alone.
+    /// `good_sigma_m` and `good_min_inliers`) stands on this many map
+    /// images: 3, one more than a centre needs, so that one wrong image
+    /// cannot carry it alone.
     pub settle_views: usize,
     /// Kept neighbours' rays (map centre, direction to the query) differ
     /// by at least this angle while enough verified candidates remain;
@@ -144,16 +146,6 @@ impl Verifier {
         self.options
     }
 
-    /// Checks every (candidate, query) pair: `candidates[q]` are the map
-    /// paths (as stored) of query `q`'s candidates.
-    pub fn verify(&mut self, queries: &[Gray], candidates: &[Vec<PathBuf>]) -> Result<(Vec<QueryChecks>, GeometryTimes)> {
-        let t = Instant::now();
-        let query_sets = self.extract_queries(queries)?;
-        let features = t.elapsed();
-        let (checks, times) = self.check(&query_sets.iter().collect::<Vec<_>>(), candidates)?;
-        Ok((checks, GeometryTimes { features, ..times }))
-    }
-
     /// The queries' local features and cameras, for any number of
     /// [`Verifier::check`] rounds.
     pub fn extract_queries(&mut self, queries: &[Gray]) -> Result<Vec<QueryFeatures>> {
@@ -166,8 +158,10 @@ impl Verifier {
         Ok(out)
     }
 
-    /// [`Verifier::verify`] on extracted queries (`features` time stays 0):
-    /// all pairs of the batch in one matching submission.
+    /// Checks every (candidate, query) pair: `candidates[q]` are the map
+    /// paths (as stored) of `query_sets[q]`'s candidates; all pairs in one
+    /// matching submission (`features` time stays 0: extraction is
+    /// [`Verifier::extract_queries`]'s).
     pub fn check(&mut self, query_sets: &[&QueryFeatures], candidates: &[Vec<PathBuf>]) -> Result<(Vec<QueryChecks>, GeometryTimes)> {
         let mut times = GeometryTimes::default();
         let t = Instant::now();

@@ -142,7 +142,7 @@ impl Unsolved {
 pub fn solve(views: &[View], rotation: Rot, center: Option<Vec3>, focal_px: f64, options: &SolveOptions) -> Result<Solved, Unsolved> {
     let problem = Problem::new(views, focal_px).ok_or(Unsolved::Numerical)?;
     let all = vec![true; problem.matches.len()];
-    if problem.views_with_inliers(&Pose::new(rotation, Vec3::zeros()), &all, options) < options.min_views {
+    if problem.views_with_inliers(&rotation, &all, options) < options.min_views {
         return Err(Unsolved::TooFewViews);
     }
     let start = linear::ransac_center(&problem, &rotation, center, options)?;
@@ -160,7 +160,7 @@ pub fn solve(views: &[View], rotation: Rot, center: Option<Vec3>, focal_px: f64,
         }
         inliers = again;
     }
-    let views = problem.views_with_inliers(&pose, &inliers, options);
+    let views = problem.views_with_inliers(&pose.rotation, &inliers, options);
     if views < options.min_views {
         return Err(Unsolved::TooFewViews);
     }
@@ -255,11 +255,11 @@ impl<'a> Problem<'a> {
     }
 
     /// Map images with `min_view_inliers` of `inliers` whose median
-    /// parallax at `pose`'s rotation reaches `min_parallax_deg`.
-    fn views_with_inliers(&self, pose: &Pose, inliers: &[bool], options: &SolveOptions) -> usize {
+    /// parallax at the query's `rotation` reaches `min_parallax_deg`.
+    fn views_with_inliers(&self, rotation: &Rot, inliers: &[bool], options: &SolveOptions) -> usize {
         let mut parallax: Vec<Vec<f64>> = vec![Vec::new(); self.views.len()];
         for (m, _) in self.matches.iter().zip(inliers).filter(|(_, &b)| b) {
-            let d = pose.rotation * m.query_cam;
+            let d = rotation * m.query_cam;
             parallax[m.view].push(m.map_world.angle(&d).to_degrees());
         }
         parallax.into_iter().filter(|p| p.len() >= options.min_view_inliers.max(1) && median(p.clone()) >= options.min_parallax_deg).count()

@@ -128,11 +128,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     eprintln!("mapping {} training frames, localizing {} test frames on {}", train.len(), test.len(), gpu.info.name);
     let map = build_map(gpu.clone(), &model, prep, &train, &building, 8, OnBadImage::Fail)?;
     let features = cached_features(&map, &train, &building)?;
-    if !(1..=pairloc::retrieval::MAX_TOP).contains(&args.candidates) {
-        return Err(Error::Invalid(format!("--candidates must be 1..={}, got {}", pairloc::retrieval::MAX_TOP, args.candidates)));
-    }
     let mut options = LocalizerOptions::default();
-    options.geometry.candidates = args.candidates;
+    options.geometry.candidates = crate::checked_candidates(args.candidates)?;
     let mut localizer = Localizer::new(gpu, &model.backbone, Some(head), &map, options)?.with_features(features)?;
     let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
     let mut reports = Vec::new();

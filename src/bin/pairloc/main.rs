@@ -129,10 +129,7 @@ impl RelPoseArgs {
             options.relpose = Some(mode);
         }
         options.geometry.query_camera = self.intrinsics.as_deref().map(pairloc::geometry::camera::Camera::parse_arg).transpose()?;
-        if !(1..=pairloc::retrieval::MAX_TOP).contains(&self.candidates) {
-            return Err(pairloc::Error::Invalid(format!("--candidates must be 1..={}, got {}", pairloc::retrieval::MAX_TOP, self.candidates)));
-        }
-        options.geometry.candidates = self.candidates;
+        options.geometry.candidates = checked_candidates(self.candidates)?;
         options.pose = pairloc::localizer::PoseMethod::parse(&self.pose)
             .ok_or_else(|| pairloc::Error::Invalid(format!("--pose must be all-matches or fusion, not {:?}", self.pose)))?;
         if !(self.good_sigma.is_finite() && self.good_sigma > 0.0) {
@@ -142,6 +139,14 @@ impl RelPoseArgs {
         options.good_min_inliers = self.good_min_inliers;
         Ok(options)
     }
+}
+
+/// `--candidates`, within what retrieval returns.
+pub fn checked_candidates(n: usize) -> pairloc::Result<usize> {
+    if !(1..=pairloc::retrieval::MAX_TOP).contains(&n) {
+        return Err(pairloc::Error::Invalid(format!("--candidates must be 1..={}, got {n}", pairloc::retrieval::MAX_TOP)));
+    }
+    Ok(n)
 }
 
 /// Says which relative poses a run uses, and how to get geometric ones
