@@ -241,17 +241,21 @@ fn matching(c: &mut Criterion) {
 }
 
 fn sift_and_ransac(c: &mut Criterion) {
-    use pairloc::features::{Extractor, FeatureOptions, Gray};
+    use pairloc::features::{Backend, Extractor, FeatureOptions, Gray};
     use pairloc::geometry::camera::Intrinsics;
     use pairloc::geometry::twoview::{TwoView, TwoViewOptions};
     // A photo at 640x480 (the fixture resized), the size of 7-Scenes frames.
     let photo = image::open(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/images/coffee.png")).unwrap().to_rgb8();
     let photo = image::imageops::resize(&photo, 640, 480, image::imageops::FilterType::Triangle);
     let gray = Gray::from_rgb(&pairloc::nn::preprocess::Rgb8 { width: 640, height: 480, pixels: photo.into_raw() });
-    let mut group = c.benchmark_group("SIFT and two-view RANSAC [CPU, 2 threads]");
+    // SIFT on the engine's device beside kornia-imgproc's on the CPU, in one run.
+    let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
+    let mut group = c.benchmark_group(format!("SIFT [{}] vs kornia-imgproc [CPU, 2 threads], two-view RANSAC [CPU]", gpu.info.name));
     group.sample_size(10).measurement_time(Duration::from_secs(5));
-    let mut extractor = Extractor::new(FeatureOptions::default());
-    group.bench_function(format!("SIFT {}x{}, cap 1024", gray.width, gray.height), |b| b.iter(|| extractor.extract(&gray).unwrap()));
+    for backend in [Backend::Gpu, Backend::Cpu] {
+        let mut extractor = Extractor::new(FeatureOptions { backend, ..FeatureOptions::default() }, &gpu);
+        group.bench_function(format!("SIFT {} {}x{}, cap 1024", backend.name(), gray.width, gray.height), |b| b.iter(|| extractor.extract(&gray).unwrap()));
+    }
     // 300 exact correspondences of a random scene, a fifth of them wrong.
     let k = Intrinsics { fx: 525.0, fy: 525.0, cx: 319.5, cy: 239.5 };
     let mut rng = SplitMix64(5);
@@ -291,7 +295,7 @@ fn geometric_localizer(c: &mut Criterion) {
     let (backbone, head) = (&model.backbone, model.head.as_ref());
     let encode = t.elapsed();
     let t = std::time::Instant::now();
-    let records = pairloc::mapping::extract_features(&map, &train, &dir, None, Default::default(), &|_| false, &mut |_, _| {}).unwrap();
+    let records = pairloc::mapping::extract_features(&gpu, &map, &train, &dir, None, Default::default(), &|_| false, &mut |_, _| {}).unwrap();
     let features = t.elapsed();
     let path = dir.join("m.features");
     feature_file::write(&path, None, &records).unwrap();

@@ -15,7 +15,7 @@ cargo test --release "$@"
 # builds leave them out; see Gpu::shader): an index that the kernels' own
 # guards miss then reads zero and fails a reference comparison.
 PAIRLOC_SHADER_BOUNDS_CHECKS=1 cargo test --release --test kernels --test parity_torchvision --test head \
-    --test retrieval --test matching "$@"
+    --test retrieval --test matching --test gpu_sift "$@"
 # And the GPU-resident query path's kernels (normalisation, the head's gather).
 PAIRLOC_SHADER_BOUNDS_CHECKS=1 cargo test --release --test localize "$@" -- gpu_resident
 # The trainer's tests run in a virtual environment (stock Debian 12 and

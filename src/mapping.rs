@@ -79,6 +79,7 @@ pub fn scene_counts(map: &Map) -> Vec<(String, usize)> {
 /// `have` (stored paths), each with its camera: `camera` where given (it
 /// overrides the dataset's), else the dataset's. `progress(done, all)`.
 pub fn extract_features(
+    gpu: &Arc<Gpu>,
     map: &Map,
     images: &[PosedImage],
     root: &Path,
@@ -93,7 +94,7 @@ pub fn extract_features(
         .map(|i| (i, stored_path(&i.path, root)))
         .filter(|(_, stored)| in_map.contains(stored.as_path()) && !have(stored))
         .collect();
-    let mut extractor = Extractor::new(options);
+    let mut extractor = Extractor::new(options, gpu);
     let mut out = Vec::with_capacity(todo.len());
     for (done, (image, stored)) in todo.iter().enumerate() {
         let camera = camera.or(image.camera).ok_or_else(|| {

@@ -134,7 +134,7 @@ pub struct Verifier {
 impl Verifier {
     pub fn new(gpu: Arc<Gpu>, file: FeatureFile, options: GeometryOptions) -> Self {
         Verifier {
-            extractor: Extractor::new(options.features),
+            extractor: Extractor::new(options.features, &gpu),
             matcher: Matcher::new(gpu),
             twoview: TwoView::new(options.twoview),
             file,

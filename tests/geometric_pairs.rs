@@ -5,12 +5,13 @@
 //! Measured (defaults): ~540 keypoints per image, 23 of 23 pairs verified,
 //! 19 with a direction; median rotation 0.04 deg, direction 0.65 deg.
 //! Tolerances ~5x above: a systematic error of a convention (a transposed
-//! rotation, a frame mix-up) costs tens of degrees.
+//! rotation, a frame mix-up) costs tens of degrees. Both SIFT backends, on
+//! the same renders (GPU and kornia-imgproc).
 
 mod common;
 
 use pairloc::data::seven_scenes::{self, Split};
-use pairloc::features::{Extractor, FeatureOptions, Gray};
+use pairloc::features::{Backend, Extractor, FeatureOptions, Gray};
 use pairloc::geometry::camera::Intrinsics;
 use pairloc::geometry::twoview::{TwoView, TwoViewOptions};
 use pairloc::geometry::{rotation_angle_deg, vector_angle_deg};
@@ -24,10 +25,17 @@ fn rendered_pairs_give_their_true_relative_poses() {
     let options = SynthOptions { rooms: 1, frames: 80, width: 640, height: 480, train_sequences: 1, test_sequences: 0, ..Default::default() };
     generate(&gpu, &dir, &options, |_, _| {}).unwrap();
     let frames = seven_scenes::read(&dir, Split::Train).unwrap();
+    for backend in [Backend::Gpu, Backend::Cpu] {
+        check_pairs(&gpu, &frames, backend);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn check_pairs(gpu: &std::sync::Arc<pairloc::gpu::Gpu>, frames: &[pairloc::data::poses::PosedImage], backend: Backend) {
     let k = Intrinsics::default_for(640, 480);
-    let mut extractor = Extractor::new(FeatureOptions::default());
+    let mut extractor = Extractor::new(FeatureOptions { backend, ..FeatureOptions::default() }, gpu);
     let features: Vec<_> = frames.iter().map(|f| extractor.extract(&Gray::from_rgb(&pairloc::nn::preprocess::load(&f.path).unwrap())).unwrap()).collect();
-    let matcher = Matcher::new(gpu);
+    let matcher = Matcher::new(gpu.clone());
     let solver = TwoView::new(TwoViewOptions::default());
     let pairs: Vec<(usize, usize)> = (0..frames.len() - 12).step_by(3).map(|i| (i, i + 12)).collect();
     let sets: Vec<_> = features.iter().collect();
@@ -44,7 +52,6 @@ fn rendered_pairs_give_their_true_relative_poses() {
             direction.push(vector_angle_deg(&d, &dt).unwrap());
         }
     }
-    let _ = std::fs::remove_dir_all(&dir);
     let median = |mut v: Vec<f64>| {
         v.sort_by(f64::total_cmp);
         v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
@@ -52,7 +59,8 @@ fn rendered_pairs_give_their_true_relative_poses() {
     let keypoints = features.iter().map(|f| f.len()).sum::<usize>() / features.len();
     let (r, d) = (median(rotation.clone()), median(direction.clone()));
     eprintln!(
-        "{keypoints} keypoints per image; {verified} of {} pairs verified, {} with a direction; median rotation {r:.3} deg, direction {d:.2} deg",
+        "SIFT {}: {keypoints} keypoints per image; {verified} of {} pairs verified, {} with a direction; median rotation {r:.3} deg, direction {d:.2} deg",
+        backend.name(),
         pairs.len(),
         direction.len()
     );

@@ -1,7 +1,7 @@
 //! NumPy `.npy` through the `npyz` crate: any numeric dtype (float16/32/64,
 //! signed and unsigned integers, bool) in either byte order and in C or
 //! Fortran order is read, as f32 in C order; arrays are written as
-//! little-endian float32, C order, atomically.
+//! little-endian float32 (or uint8), C order, atomically.
 
 use super::atomic::write_atomically;
 use crate::error::{Error, Result};
@@ -10,12 +10,21 @@ use std::path::Path;
 
 /// The bytes of a float32 array of `shape` (C order).
 pub fn encode_f32(data: &[f32], shape: &[usize]) -> Result<Vec<u8>> {
+    encode(data, shape)
+}
+
+/// The bytes of a uint8 array of `shape` (C order).
+pub fn encode_u8(data: &[u8], shape: &[usize]) -> Result<Vec<u8>> {
+    encode(data, shape)
+}
+
+fn encode<T: npyz::Serialize + npyz::AutoSerialize + Copy>(data: &[T], shape: &[usize]) -> Result<Vec<u8>> {
     let count: usize = shape.iter().product();
     if data.len() != count {
         return Err(Error::Invalid(format!("{} values do not fill an array of shape {shape:?}", data.len())));
     }
     let dims: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
-    let mut out = Vec::with_capacity(128 + data.len() * 4);
+    let mut out = Vec::with_capacity(128 + std::mem::size_of_val(data));
     let mut writer = npyz::WriteOptions::new().default_dtype().shape(&dims).writer(&mut out).begin_nd().map_err(io_invalid)?;
     writer.extend(data.iter().copied()).map_err(io_invalid)?;
     writer.finish().map_err(io_invalid)?;
@@ -29,6 +38,12 @@ fn io_invalid(e: std::io::Error) -> Error {
 /// Writes a float32 array atomically.
 pub fn write_f32(path: &Path, data: &[f32], shape: &[usize]) -> Result<()> {
     let bytes = encode_f32(data, shape)?;
+    write_atomically(path, |out| out.write_all(&bytes))
+}
+
+/// Writes a uint8 array atomically.
+pub fn write_u8(path: &Path, data: &[u8], shape: &[usize]) -> Result<()> {
+    let bytes = encode_u8(data, shape)?;
     write_atomically(path, |out| out.write_all(&bytes))
 }
 

@@ -2,7 +2,8 @@
 //!
 //! ```text
 //! RGB image ─→ grey (ITU-R 601, 0..255 f32, as OpenCV)
-//!           ─→ SIFT (kornia-imgproc, OpenCV-compatible; small images upsampled 2x first)
+//!           ─→ SIFT, OpenCV's (small images upsampled 2x first), on the GPU
+//!              (WGSL, [`gpu`]) or the CPU (kornia-imgproc): [`Backend`]
 //!           ─→ strongest `max_keypoints` by response
 //!           ─→ RootSIFT (L1-normalise, square root: unit L2) ─→ u8 (x 255, rounded)
 //! ```
@@ -12,12 +13,23 @@
 //! features move to the device at a quarter of the f32 size, and the CPU
 //! reference sees exactly the same values.
 
+pub mod gpu;
+
 use crate::error::{Error, Result};
+use crate::gpu::Gpu;
 use crate::nn::preprocess::Rgb8;
 use kornia_imgproc::features::{sift_detect_and_compute, FirstOctave, SiftConfig, SiftWorkspace};
+use std::sync::Arc;
 
 /// Bytes (and dimensions) of one descriptor.
 pub const DESCRIPTOR_LEN: usize = 128;
+/// OpenCV's SIFT settings that both backends share (`cv::SIFT::create`'s
+/// defaults): the blur of each octave's base, the layers per octave in
+/// which extrema are searched, and the principal-curvature ratio above
+/// which an extremum is an edge.
+pub const SIGMA: f64 = 1.6;
+pub const OCTAVE_LAYERS: usize = 3;
+pub const EDGE_THRESHOLD: f64 = 10.0;
 
 /// A grey image, values 0..255 as f32 (what kornia's SIFT takes).
 #[derive(Clone, Debug, PartialEq)]
@@ -66,6 +78,88 @@ impl Features {
     }
 }
 
+/// One SIFT keypoint, as OpenCV's `cv::KeyPoint`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Keypoint {
+    /// Position in pixels (x right, y down, pixel centres at integers).
+    pub x: f32,
+    pub y: f32,
+    /// Diameter of the region described, pixels (OpenCV's `size`).
+    pub size: f32,
+    /// Degrees in [0, 360), counter-clockwise with y up (OpenCV's `angle`).
+    pub angle: f32,
+    /// |DoG| at the refined extremum, 0..1 units (OpenCV's `response`).
+    pub response: f32,
+    /// OpenCV's packing: octave (low byte, -1 for an upsampled base),
+    /// layer << 8, sub-layer offset << 16.
+    pub octave: i32,
+}
+
+/// Keypoints and their RootSIFT u8 descriptors, with everything OpenCV
+/// gives for each (what `pairloc features` writes).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Sift {
+    pub width: u32,
+    pub height: u32,
+    pub keypoints: Vec<Keypoint>,
+    /// `keypoints.len() * DESCRIPTOR_LEN` bytes.
+    pub descriptors: Vec<u8>,
+}
+
+impl Sift {
+    /// What matching reads: positions and descriptors.
+    pub fn into_features(self) -> Features {
+        Features { width: self.width, height: self.height, keypoints: self.keypoints.iter().map(|k| [k.x, k.y]).collect(), descriptors: self.descriptors }
+    }
+}
+
+/// Where SIFT runs. Both give OpenCV's keypoints and descriptors
+/// (tests/gpu_sift.rs: on the fixture photos 99.9-100 % of OpenCV's
+/// keypoints within 1e-2 px, descriptors equal at the median).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Backend {
+    /// The GPU on a hardware adapter, the CPU on a software one
+    /// ([`Backend::resolve`]).
+    #[default]
+    Auto,
+    /// WGSL kernels on the engine's device ([`gpu::GpuSift`]).
+    Gpu,
+    /// kornia-imgproc on the CPU, OpenCV's bit for bit: the reference.
+    Cpu,
+}
+
+impl Backend {
+    pub fn parse(name: &str) -> Option<Backend> {
+        match name {
+            "auto" => Some(Backend::Auto),
+            "gpu" => Some(Backend::Gpu),
+            "cpu" => Some(Backend::Cpu),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Auto => "auto",
+            Backend::Gpu => "gpu",
+            Backend::Cpu => "cpu",
+        }
+    }
+
+    /// The backend `Auto` stands for on `device`: the CPU where the
+    /// adapter is itself software on the CPU (lavapipe, SwiftShader), since
+    /// there the WGSL kernels share the same cores and took 2.2x kornia's
+    /// time per 640x480 image (314 vs 145 ms, llvmpipe, 2 cores: `cargo
+    /// bench --bench pipeline -- SIFT`); the GPU on every hardware adapter.
+    pub fn resolve(self, device: &Gpu) -> Backend {
+        match self {
+            Backend::Auto if device.info.device_type == wgpu::DeviceType::Cpu => Backend::Cpu,
+            Backend::Auto => Backend::Gpu,
+            chosen => chosen,
+        }
+    }
+}
+
 /// SIFT settings. Defaults are OpenCV's (`cv::SIFT::create`), except the cap.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FeatureOptions {
@@ -89,23 +183,45 @@ pub struct FeatureOptions {
     /// (median direction error 7.5 -> 1.7 deg, 35 -> 123 ms); at 640x480 the
     /// native octave already gives ~540 in 140 ms.
     pub upsample_below: usize,
+    /// Where SIFT runs (see [`Backend`]'s default).
+    pub backend: Backend,
 }
 
 impl Default for FeatureOptions {
     fn default() -> Self {
-        FeatureOptions { max_keypoints: 1024, contrast_threshold: 0.001, upsample_below: 480 }
+        FeatureOptions { max_keypoints: 1024, contrast_threshold: 0.001, upsample_below: 480, backend: Backend::default() }
     }
 }
 
-/// A reusable extractor: holds SIFT's scratch planes between images.
+/// A reusable extractor: holds SIFT's planes between images (the GPU's
+/// buffers for one image size, or kornia's scratch).
 pub struct Extractor {
     options: FeatureOptions,
-    workspace: SiftWorkspace,
+    engine: Engine,
+}
+
+enum Engine {
+    Gpu(Box<gpu::GpuSift>),
+    Cpu(SiftWorkspace),
 }
 
 impl Extractor {
-    pub fn new(options: FeatureOptions) -> Self {
-        Extractor { options, workspace: SiftWorkspace::new() }
+    /// SIFT on `options.backend` (resolved for `device`, where the GPU
+    /// backend runs).
+    pub fn new(options: FeatureOptions, device: &Arc<Gpu>) -> Self {
+        let engine = match options.backend.resolve(device) {
+            Backend::Cpu => Engine::Cpu(SiftWorkspace::new()),
+            _ => Engine::Gpu(Box::new(gpu::GpuSift::new(device.clone(), options))),
+        };
+        Extractor { options, engine }
+    }
+
+    /// Where this extractor's SIFT runs (`Gpu` or `Cpu`, never `Auto`).
+    pub fn backend(&self) -> Backend {
+        match self.engine {
+            Engine::Gpu(_) => Backend::Gpu,
+            Engine::Cpu(_) => Backend::Cpu,
+        }
     }
 
     pub fn options(&self) -> FeatureOptions {
@@ -115,26 +231,81 @@ impl Extractor {
     /// SIFT keypoints and RootSIFT u8 descriptors of `image`. A textureless
     /// image gives an empty set, not an error.
     pub fn extract(&mut self, image: &Gray) -> Result<Features> {
-        let config = SiftConfig {
-            n_features: self.options.max_keypoints,
-            contrast_threshold: self.options.contrast_threshold,
-            ..SiftConfig::default()
-        };
-        let short_side = image.width.min(image.height);
-        let first = if short_side < self.options.upsample_below { FirstOctave::Double } else { FirstOctave::Native };
-        let found = sift_detect_and_compute(&mut self.workspace, &image.pixels, image.width, image.height, &config, first, usize::MAX, false)
-            .map_err(|e| Error::Invalid(format!("SIFT on a {}x{} image: {e}", image.width, image.height)))?;
-        let mut descriptors = Vec::with_capacity(found.len() * DESCRIPTOR_LEN);
-        for d in found.descriptors.chunks_exact(DESCRIPTOR_LEN) {
-            descriptors.extend(root_sift_u8(d));
-        }
-        Ok(Features {
-            width: image.width as u32,
-            height: image.height as u32,
-            keypoints: found.keypoints.iter().map(|k| [k.x, k.y]).collect(),
-            descriptors,
-        })
+        Ok(self.detect(image)?.into_features())
     }
+
+    /// [`Extractor::extract`] with each keypoint's size, angle, response
+    /// and octave.
+    pub fn detect(&mut self, image: &Gray) -> Result<Sift> {
+        match &mut self.engine {
+            Engine::Gpu(sift) => sift.detect(&image.pixels, image.width, image.height),
+            Engine::Cpu(workspace) => detect_cpu(workspace, &self.options, image),
+        }
+    }
+}
+
+/// kornia-imgproc's SIFT, descriptors to RootSIFT u8.
+fn detect_cpu(workspace: &mut SiftWorkspace, options: &FeatureOptions, image: &Gray) -> Result<Sift> {
+    let config = SiftConfig {
+        n_features: options.max_keypoints,
+        contrast_threshold: options.contrast_threshold,
+        n_octave_layers: OCTAVE_LAYERS,
+        edge_threshold: EDGE_THRESHOLD,
+        sigma: SIGMA,
+    };
+    let short_side = image.width.min(image.height);
+    let first = if short_side < options.upsample_below { FirstOctave::Double } else { FirstOctave::Native };
+    let found = sift_detect_and_compute(workspace, &image.pixels, image.width, image.height, &config, first, usize::MAX, false)
+        .map_err(|e| Error::Invalid(format!("SIFT on a {}x{} image: {e}", image.width, image.height)))?;
+    let mut descriptors = Vec::with_capacity(found.len() * DESCRIPTOR_LEN);
+    for d in found.descriptors.chunks_exact(DESCRIPTOR_LEN) {
+        descriptors.extend(root_sift_u8(d));
+    }
+    Ok(Sift {
+        width: image.width as u32,
+        height: image.height as u32,
+        keypoints: found
+            .keypoints
+            .iter()
+            .map(|k| Keypoint { x: k.x, y: k.y, size: k.size, angle: k.angle, response: k.response, octave: k.octave })
+            .collect(),
+        descriptors,
+    })
+}
+
+/// OpenCV's final keypoint order, as indices into `keypoints`:
+/// `KeyPointsFilter::removeDuplicatedSorted` (sort by x, y, then size,
+/// angle, response, octave, some descending, and drop neighbours equal in
+/// x, y, size and angle), then `retainBest(n)` (every keypoint at least as
+/// strong as the n-th strongest; `n == 0` keeps all). kornia-imgproc does
+/// the same, so both backends return their keypoints in one order.
+pub(crate) fn final_order(keypoints: &[Keypoint], n: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..keypoints.len()).collect();
+    order.sort_by(|&a, &b| {
+        let (p, q) = (&keypoints[a], &keypoints[b]);
+        p.x.total_cmp(&q.x)
+            .then(p.y.total_cmp(&q.y))
+            .then(q.size.total_cmp(&p.size))
+            .then(p.angle.total_cmp(&q.angle))
+            .then(q.response.total_cmp(&p.response))
+            .then(q.octave.cmp(&p.octave))
+            .then(a.cmp(&b))
+    });
+    let same = |a: &Keypoint, b: &Keypoint| a.x == b.x && a.y == b.y && a.size == b.size && a.angle == b.angle;
+    let mut kept: Vec<usize> = Vec::with_capacity(order.len());
+    for i in order {
+        if kept.last().is_some_and(|&p| same(&keypoints[p], &keypoints[i])) {
+            continue;
+        }
+        kept.push(i);
+    }
+    if n == 0 || kept.len() <= n {
+        return kept;
+    }
+    let mut by_response = kept.clone();
+    by_response.sort_by(|&a, &b| keypoints[b].response.total_cmp(&keypoints[a].response).then(a.cmp(&b)));
+    let cutoff = keypoints[by_response[n - 1]].response;
+    kept.into_iter().filter(|&i| keypoints[i].response >= cutoff).collect()
 }
 
 /// RootSIFT (Arandjelovic & Zisserman, CVPR 2012): the square root of the

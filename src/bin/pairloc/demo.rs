@@ -12,12 +12,14 @@ use pairloc::data::poses::PosedImage;
 use pairloc::data::seven_scenes::{self, Split};
 use pairloc::eval::{evaluate, solve_table, stage_line, table, Report};
 use pairloc::features::FeatureOptions;
+use pairloc::gpu::Gpu;
 use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode};
 use pairloc::mapping::{build_map, extract_features};
 use pairloc::nn::model::Model;
 use pairloc::synth::{generate, SynthOptions};
 use pairloc::{Error, Result};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// The model trained on `pairloc synth` data (see docs/model-card.md).
 pub const BUNDLED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors");
@@ -47,6 +49,11 @@ pub struct DemoArgs {
     /// Map images retrieved and verified per query in the geometric modes.
     #[arg(long, default_value_t = pairloc::relpose::GeometryOptions::default().candidates)]
     pub candidates: usize,
+    /// Where SIFT runs, for the map and the queries: gpu (WGSL), cpu
+    /// (kornia-imgproc, the reference) or auto (the GPU on a hardware
+    /// adapter, the CPU on a software one).
+    #[arg(long, default_value = "auto", value_parser = crate::parse_sift_backend)]
+    pub sift: pairloc::features::Backend,
     /// Short side after resizing (default: the model's, else 256).
     #[arg(long)]
     pub resize: Option<usize>,
@@ -127,9 +134,11 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let test = seven_scenes::read(&building, Split::Test)?;
     eprintln!("mapping {} training frames, localizing {} test frames on {}", train.len(), test.len(), gpu.info.name);
     let map = build_map(gpu.clone(), &model, prep, &train, &building, 8, OnBadImage::Fail)?;
-    let features = cached_features(&map, &train, &building)?;
+    let sift = FeatureOptions { backend: args.sift, ..FeatureOptions::default() };
+    let features = cached_features(&gpu, &map, &train, &building, sift)?;
     let mut options = LocalizerOptions::default();
     options.geometry.candidates = crate::checked_candidates(args.candidates)?;
+    options.geometry.features = sift;
     let mut localizer = Localizer::new(gpu, &model.backbone, Some(head), &map, options)?.with_features(features)?;
     let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
     let mut reports = Vec::new();
@@ -152,9 +161,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
 }
 
 /// The map's features, computed once per feature settings and kept in the cache.
-fn cached_features(map: &Map, train: &[PosedImage], building: &Path) -> Result<FeatureFile> {
-    let o = FeatureOptions::default();
-    let path = building.join(format!("demo-stride{MAP_STRIDE}-sift{}-c{}-u{}.features", o.max_keypoints, o.contrast_threshold, o.upsample_below));
+fn cached_features(gpu: &Arc<Gpu>, map: &Map, train: &[PosedImage], building: &Path, o: FeatureOptions) -> Result<FeatureFile> {
+    let path = building.join(format!("demo-stride{MAP_STRIDE}-sift-{}-{}-c{}-u{}.features", o.backend.resolve(gpu).name(), o.max_keypoints, o.contrast_threshold, o.upsample_below));
     if path.is_file() {
         let file = FeatureFile::open(&path)?;
         if map.entries.iter().all(|e| file.contains(&e.path)) {
@@ -163,7 +171,7 @@ fn cached_features(map: &Map, train: &[PosedImage], building: &Path) -> Result<F
     }
     eprintln!("local features of the {} map images (once)...", map.entries.len());
     let bar = crate::localize::progress_bar(0);
-    let records = extract_features(map, train, building, None, o, &|_| false, &mut |done, all| {
+    let records = extract_features(gpu, map, train, building, None, o, &|_| false, &mut |done, all| {
         bar.set_length(all as u64);
         bar.set_position(done as u64);
     })?;

@@ -5,6 +5,7 @@ mod bench;
 mod demo;
 mod embed;
 mod eval;
+mod features;
 mod fuse;
 mod head;
 mod localize;
@@ -32,6 +33,8 @@ enum Command {
     Info(DeviceArgs),
     /// Write one 512-d descriptor per image to a .npy file.
     Embed(embed::EmbedArgs),
+    /// Write SIFT keypoints and descriptors of images to .npy files.
+    Features(features::FeaturesArgs),
     /// Time forwards of the descriptor network.
     Bench(bench::BenchArgs),
     /// Fuse relative poses to absolute poses (JSON Lines in and out).
@@ -119,6 +122,11 @@ pub struct RelPoseArgs {
     /// ... and on at least this many inlier matches.
     #[arg(long, default_value_t = pairloc::localizer::GOOD_MIN_INLIERS)]
     pub good_min_inliers: usize,
+    /// Where the query's SIFT runs: gpu (WGSL), cpu (kornia-imgproc, the
+    /// reference) or auto (the GPU on a hardware adapter, the CPU on a
+    /// software one). The map's features may come from either.
+    #[arg(long, default_value = "auto", value_parser = parse_sift_backend)]
+    pub sift: pairloc::features::Backend,
 }
 
 impl RelPoseArgs {
@@ -137,6 +145,7 @@ impl RelPoseArgs {
         }
         options.good_sigma_m = self.good_sigma;
         options.good_min_inliers = self.good_min_inliers;
+        options.geometry.features.backend = self.sift;
         Ok(options)
     }
 }
@@ -165,6 +174,11 @@ pub fn report_mode(localizer: &pairloc::localizer::Localizer, map: &std::path::P
     }
 }
 
+/// `--sift` values.
+pub fn parse_sift_backend(s: &str) -> std::result::Result<pairloc::features::Backend, String> {
+    pairloc::features::Backend::parse(s).ok_or_else(|| format!("--sift must be auto, gpu or cpu, not {s:?}"))
+}
+
 /// `--split` and `--format` values.
 pub fn parse_split(s: &str) -> pairloc::Result<pairloc::data::seven_scenes::Split> {
     pairloc::data::seven_scenes::Split::parse(s).ok_or_else(|| pairloc::Error::Invalid(format!("--split must be train or test, not {s:?}")))
@@ -190,6 +204,7 @@ fn main() -> ExitCode {
         Command::Info(args) => info(&args),
         Command::Demo(args) => demo::run(&args),
         Command::Embed(args) => embed::run(&args),
+        Command::Features(args) => features::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Fuse(args) => fuse::run(&args),
         Command::Map(cmd) => map::run(&cmd),

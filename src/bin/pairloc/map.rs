@@ -7,13 +7,15 @@ use pairloc::data::dataset;
 use pairloc::data::feature_file::{self, FeatureFile, BYTES_PER_KEYPOINT};
 use pairloc::data::map_file::Map;
 use pairloc::data::poses::PosedImage;
-use pairloc::features::FeatureOptions;
+use pairloc::features::{Backend, FeatureOptions};
+use pairloc::gpu::Gpu;
 use pairloc::geometry::camera::Camera;
 use pairloc::mapping::{add_images, build_map, extract_features, scene_counts};
 use pairloc::nn::model::Model;
 use pairloc::nn::resnet::Engine;
 use pairloc::{Error, Result};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 #[derive(Subcommand)]
 pub enum MapCommand {
@@ -73,6 +75,11 @@ pub struct FeatureArgs {
     /// SIFT keypoints kept per image, strongest first (0: all).
     #[arg(long, default_value_t = FeatureOptions::default().max_keypoints)]
     pub max_keypoints: usize,
+    /// Where SIFT runs: gpu (WGSL kernels on the engine's device), cpu
+    /// (kornia-imgproc, OpenCV's bit for bit: the reference) or auto (the
+    /// GPU on a hardware adapter, the CPU on a software one such as lavapipe).
+    #[arg(long = "sift", default_value = "auto", value_parser = crate::parse_sift_backend)]
+    pub sift: Backend,
 }
 
 #[derive(Args)]
@@ -114,11 +121,12 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
             let prep = model.preprocess_or(a.resize, a.crop);
             let mut report = |path: &Path, e: &Error| eprintln!("skipped {}: {e}", path.display());
             let on_bad = if a.data.skip_bad { OnBadImage::Skip(&mut report) } else { OnBadImage::Fail };
-            let map = build_map(a.data.device.open()?, &model, prep, &images, &root_of(&a.data.dataset), a.data.batch, on_bad)?;
+            let gpu = a.data.device.open()?;
+            let map = build_map(gpu.clone(), &model, prep, &images, &root_of(&a.data.dataset), a.data.batch, on_bad)?;
             map.write(&a.out)?;
             eprintln!("wrote {} ({} images)", a.out.display(), map.entries.len());
             if !a.features.no_features {
-                add_features(&map, &a.out, &images, &a.data.dataset, camera, &a.features, false)?;
+                add_features(&gpu, &map, &a.out, &images, &a.data.dataset, camera, &a.features, false)?;
             }
             Ok(())
         }
@@ -126,11 +134,12 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
             let mut map = Map::read(&a.map)?;
             let camera = a.features.camera()?;
             let images = a.data.images()?;
-            let added = add_to(&mut map, &a.map, &a.data, &images)?;
+            let gpu = a.data.device.open()?;
+            let added = add_to(gpu.clone(), &mut map, &a.map, &a.data, &images)?;
             map.write(&a.map)?;
             eprintln!("added {added} images to {} ({} in all)", a.map.display(), map.entries.len());
             if !a.features.no_features {
-                add_features(&map, &a.map, &images, &a.data.dataset, camera, &a.features, true)?;
+                add_features(&gpu, &map, &a.map, &images, &a.data.dataset, camera, &a.features, true)?;
             }
             Ok(())
         }
@@ -151,7 +160,8 @@ impl FeatureArgs {
 
 /// Computes the features the map's feature file lacks and rewrites it
 /// (atomically; with `keep`, its records are kept).
-fn add_features(map: &Map, map_path: &Path, images: &[PosedImage], dataset: &Path, camera: Option<Camera>, args: &FeatureArgs, keep: bool) -> Result<()> {
+#[allow(clippy::too_many_arguments)]
+fn add_features(gpu: &Arc<Gpu>, map: &Map, map_path: &Path, images: &[PosedImage], dataset: &Path, camera: Option<Camera>, args: &FeatureArgs, keep: bool) -> Result<()> {
     let path = feature_file::path_for_map(map_path);
     if camera.is_none() && images.iter().all(|i| i.camera.is_none()) {
         eprintln!(
@@ -164,13 +174,13 @@ fn add_features(map: &Map, map_path: &Path, images: &[PosedImage], dataset: &Pat
     }
     let existing = if keep && path.is_file() { Some(FeatureFile::open(&path)?) } else { None };
     let have = |p: &Path| existing.as_ref().is_some_and(|f| f.contains(p));
-    let options = FeatureOptions { max_keypoints: args.max_keypoints, ..FeatureOptions::default() };
+    let options = FeatureOptions { max_keypoints: args.max_keypoints, backend: args.sift, ..FeatureOptions::default() };
     let bar = crate::localize::progress_bar(0);
     let mut progress = |done: usize, all: usize| {
         bar.set_length(all as u64);
         bar.set_position(done as u64);
     };
-    let fresh = extract_features(map, images, &root_of(dataset), camera, options, &have, &mut progress)?;
+    let fresh = extract_features(gpu, map, images, &root_of(dataset), camera, options, &have, &mut progress)?;
     bar.finish_and_clear();
     feature_file::write(&path, existing.as_ref().map(|_| path.as_path()), &fresh)?;
     let keypoints: usize = fresh.iter().map(|r| r.features.len()).sum();
@@ -187,10 +197,10 @@ impl DatasetArgs {
 
 /// Encodes the images that `map` (read from `path`) lacks; the weights must
 /// be the map's.
-fn add_to(map: &mut Map, path: &Path, a: &DatasetArgs, images: &[PosedImage]) -> Result<usize> {
+fn add_to(gpu: Arc<Gpu>, map: &mut Map, path: &Path, a: &DatasetArgs, images: &[PosedImage]) -> Result<usize> {
     let model = Model::load(&a.weights)?;
     map.check_weights(&model.fingerprint, path)?;
-    let mut engine = Engine::new(a.device.open()?, &model.backbone)?;
+    let mut engine = Engine::new(gpu, &model.backbone)?;
     let mut report = |path: &Path, e: &Error| eprintln!("skipped {}: {e}", path.display());
     let on_bad = if a.skip_bad { OnBadImage::Skip(&mut report) } else { OnBadImage::Fail };
     add_images(map, &mut engine, images, &root_of(&a.dataset), a.batch, on_bad)

@@ -1,0 +1,194 @@
+// SIFT keypoints of one octave (src/features/gpu.rs builds the passes):
+// extrema of the difference of Gaussians with OpenCV's sub-pixel and
+// sub-scale refinement (`adjustLocalExtrema`), then its contrast and edge
+// tests. Formulas, constants and units are OpenCV's (as kornia-imgproc,
+// the CPU reference, ports them): DoG values in 0..255 units, scaled by
+// 1/255 for the fit. sift_orientation.wgsl takes the keypoints on.
+//
+// Keypoints are appended through atomic counters, so their order varies
+// from run to run; the host sorts the final list (OpenCV's
+// `removeDuplicatedSorted` order) before it keeps the strongest, which
+// makes the result deterministic. A list that fills up counts on without
+// writing, and the host runs the image again with room for the count.
+//
+// sift_types.wgsl, OCTAVE_LAYERS (OpenCV's nOctaveLayers) and
+// IMAGE_WORKGROUP are prepended by the host.
+
+@group(0) @binding(0) var<storage, read> dog0: array<f32>;
+@group(0) @binding(1) var<storage, read> dog1: array<f32>;
+@group(0) @binding(2) var<storage, read> dog2: array<f32>;
+@group(0) @binding(3) var<storage, read> dog3: array<f32>;
+@group(0) @binding(4) var<storage, read> dog4: array<f32>;
+@group(0) @binding(5) var<storage, read_write> raw_out: array<RawKeypoint>;
+@group(0) @binding(6) var<storage, read_write> counts: array<atomic<u32>>;
+@group(0) @binding(7) var<uniform> octave: Octave;
+
+fn dog_at(layer: i32, r: i32, c: i32) -> f32 {
+    let i = u32(r) * octave.width + u32(c);
+    switch layer {
+        case 0: { return dog0[i]; }
+        case 1: { return dog1[i]; }
+        case 2: { return dog2[i]; }
+        case 3: { return dog3[i]; }
+        default: { return dog4[i]; }
+    }
+}
+
+// The largest and smallest DoG value of the 3 x 3 patch at (r, c) of a
+// layer, centre included.
+fn patch_extent(layer: i32, r: i32, c: i32) -> vec2<f32> {
+    var hi = dog_at(layer, r, c);
+    var lo = hi;
+    for (var dr = -1; dr <= 1; dr++) {
+        for (var dc = -1; dc <= 1; dc++) {
+            let v = dog_at(layer, r + dr, c + dc);
+            hi = max(hi, v);
+            lo = min(lo, v);
+        }
+    }
+    return vec2<f32>(hi, lo);
+}
+
+// OpenCV's test: a value over the threshold that is >= all 26 neighbours
+// (positive) or <= all of them (negative); ties count, the host's
+// duplicate removal collapses the copies a plateau gives. The value is in
+// its own patch, so ">= the patches' maximum" is ">= every neighbour".
+fn is_extremum(v: f32, below: vec2<f32>, own: vec2<f32>, above: vec2<f32>) -> bool {
+    if (!(abs(v) > octave.threshold)) {
+        return false;
+    }
+    if (v > 0.0) {
+        return v >= max(max(below.x, own.x), above.x);
+    }
+    return v <= min(min(below.y, own.y), above.y);
+}
+
+// Gradient (dx, dy, ds) and Hessian of the DoG at (layer, r, c), in the
+// fit's units (values / 255).
+struct Fit {
+    g: vec3<f32>,
+    h: mat3x3<f32>,
+}
+
+fn fit_at(layer: i32, r: i32, c: i32) -> Fit {
+    let v2 = dog_at(layer, r, c) * 2.0;
+    let deriv = IMG_SCALE * 0.5;
+    let cross = IMG_SCALE * 0.25;
+    let dx = (dog_at(layer, r, c + 1) - dog_at(layer, r, c - 1)) * deriv;
+    let dy = (dog_at(layer, r + 1, c) - dog_at(layer, r - 1, c)) * deriv;
+    let ds = (dog_at(layer + 1, r, c) - dog_at(layer - 1, r, c)) * deriv;
+    let dxx = (dog_at(layer, r, c + 1) + dog_at(layer, r, c - 1) - v2) * IMG_SCALE;
+    let dyy = (dog_at(layer, r + 1, c) + dog_at(layer, r - 1, c) - v2) * IMG_SCALE;
+    let dss = (dog_at(layer + 1, r, c) + dog_at(layer - 1, r, c) - v2) * IMG_SCALE;
+    let dxy = (dog_at(layer, r + 1, c + 1) - dog_at(layer, r + 1, c - 1) - dog_at(layer, r - 1, c + 1) + dog_at(layer, r - 1, c - 1)) * cross;
+    let dxs = (dog_at(layer + 1, r, c + 1) - dog_at(layer + 1, r, c - 1) - dog_at(layer - 1, r, c + 1) + dog_at(layer - 1, r, c - 1)) * cross;
+    let dys = (dog_at(layer + 1, r + 1, c) - dog_at(layer + 1, r - 1, c) - dog_at(layer - 1, r + 1, c) + dog_at(layer - 1, r - 1, c)) * cross;
+    // Symmetric, so column-major is row-major.
+    return Fit(vec3<f32>(dx, dy, ds), mat3x3<f32>(vec3<f32>(dxx, dxy, dxs), vec3<f32>(dxy, dyy, dys), vec3<f32>(dxs, dys, dss)));
+}
+
+// The refinement of the extremum at (layer, r, c), appended when it passes
+// the contrast and edge tests (adjustLocalExtrema, step for step).
+fn refine_and_append(layer0: i32, r0: i32, c0: i32) {
+    let w = i32(octave.width);
+    let h = i32(octave.height);
+    var layer = layer0;
+    var r = r0;
+    var c = c0;
+    var offset = vec3<f32>(0.0);  // (xc, xr, xi): column, row, layer
+    var step = 0;
+    loop {
+        if (step >= MAX_INTERP_STEPS) {
+            return;
+        }
+        let f = fit_at(layer, r, c);
+        let det = determinant(f.h);
+        if (det == 0.0) {
+            return;
+        }
+        // -H^-1 g by Cramer's rule.
+        let x = -(inverse3(f.h, det) * f.g);
+        offset = x;
+        if (all(abs(x) < vec3<f32>(0.5))) {
+            break;
+        }
+        if (any(abs(x) > vec3<f32>(715827882.0))) {  // INT_MAX / 3, as OpenCV
+            return;
+        }
+        c += i32(round(x.x));
+        r += i32(round(x.y));
+        layer += i32(round(x.z));
+        if (layer < 1 || layer > i32(OCTAVE_LAYERS) || c < IMG_BORDER || c >= w - IMG_BORDER || r < IMG_BORDER || r >= h - IMG_BORDER) {
+            return;
+        }
+        step++;
+    }
+    let f = fit_at(layer, r, c);
+    let contrast = dog_at(layer, r, c) * IMG_SCALE + dot(f.g, offset) * 0.5;
+    if (abs(contrast) * f32(OCTAVE_LAYERS) < octave.contrast) {
+        return;
+    }
+    let dxx = f.h[0][0];
+    let dyy = f.h[1][1];
+    let dxy = f.h[0][1];
+    let trace = dxx + dyy;
+    let det2 = dxx * dyy - dxy * dxy;
+    if (det2 <= 0.0 || trace * trace * octave.edge >= (octave.edge + 1.0) * (octave.edge + 1.0) * det2) {
+        return;
+    }
+    let slot = atomicAdd(&counts[1u + octave.index], 1u);
+    if (slot >= octave.raw_capacity) {
+        return;
+    }
+    let sub_layer = i32(round((offset.z + 0.5) * 255.0));
+    raw_out[octave.raw_first + slot] = RawKeypoint(
+        f32(c) + offset.x,
+        f32(r) + offset.y,
+        octave.sigma * exp2((f32(layer) + offset.z) / f32(OCTAVE_LAYERS)) * 2.0,
+        abs(contrast),
+        i32(octave.index) + (layer << 8u) + (sub_layer << 16u),
+        layer,
+        c,
+        r,
+    );
+}
+
+// The inverse of a 3x3 matrix from its adjugate (Cramer's rule, OpenCV's
+// DECOMP_LU gives the same solution up to rounding).
+fn inverse3(m: mat3x3<f32>, det: f32) -> mat3x3<f32> {
+    let a = m[0];
+    let b = m[1];
+    let c = m[2];
+    let adj = transpose(mat3x3<f32>(cross(b, c), cross(c, a), cross(a, b)));
+    return adj * (1.0 / det);
+}
+
+// One invocation per pixel; every extremum layer of the octave: each
+// layer's 3 x 3 patch is read once and serves the three tests it borders.
+@compute @workgroup_size(IMAGE_WORKGROUP, 1, 1)
+fn extrema(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let c = i32(gid.x);
+    let r = i32(gid.y);
+    if (c < IMG_BORDER || r < IMG_BORDER || c >= i32(octave.width) - IMG_BORDER || r >= i32(octave.height) - IMG_BORDER) {
+        return;
+    }
+    // Layers spelt out (OCTAVE_LAYERS is 3, checked by the host): with
+    // literal layers every `dog_at` resolves to one binding when the
+    // driver inlines, instead of a switch per read.
+    let e0 = patch_extent(0, r, c);
+    let e1 = patch_extent(1, r, c);
+    let e2 = patch_extent(2, r, c);
+    let e3 = patch_extent(3, r, c);
+    let e4 = patch_extent(4, r, c);
+    var found = 0u;
+    found |= select(0u, 2u, is_extremum(dog_at(1, r, c), e0, e1, e2));
+    found |= select(0u, 4u, is_extremum(dog_at(2, r, c), e1, e2, e3));
+    found |= select(0u, 8u, is_extremum(dog_at(3, r, c), e2, e3, e4));
+    // One refinement in the program (it is long), entered per layer found.
+    for (var layer = 1; found != 0u; layer++) {
+        if ((found & (1u << u32(layer))) != 0u) {
+            found &= ~(1u << u32(layer));
+            refine_and_append(layer, r, c);
+        }
+    }
+}

@@ -1,0 +1,608 @@
+//! SIFT on the GPU: OpenCV's detector and descriptor in WGSL, the same
+//! recipe as kornia-imgproc's CPU SIFT (the reference, [`super::Backend::Cpu`]).
+//!
+//! ```text
+//! grey ─→ [2x up] ─→ base blur ─→ per octave: 5 blurs (rows, columns + DoG)
+//!      ─→ extrema, refined (atomic append)  ─→ orientation histograms
+//!      ─→ halve layer 3 into the next octave's base
+//!   (one submission; counts and oriented keypoints read back)
+//! host: OpenCV's order and duplicate removal, keep the strongest N
+//!   ─→ descriptors of the kept ones, RootSIFT u8 (second submission)
+//! ```
+//!
+//! Shaders: `sift_scale_space.wgsl`, `sift_keypoints.wgsl`,
+//! `sift_orientation.wgsl`, `sift_descriptors.wgsl` (types shared in
+//! `sift_types.wgsl`). Every plane is a buffer of its own, so an image is
+//! limited by one plane (width x height f32) against the adapter's binding
+//! size, not by the pyramid.
+//!
+//! The buffers and bind groups of one image size are kept (a [`Plan`]), so
+//! a stream of same-sized images (a map, a camera) pays for them once.
+
+use super::{FeatureOptions, Keypoint, Sift, DESCRIPTOR_LEN, EDGE_THRESHOLD, OCTAVE_LAYERS, SIGMA};
+use crate::error::{Error, Result};
+use crate::gpu::{Dispatch, Gpu};
+use std::sync::Arc;
+
+/// Pixels of a row per workgroup of the image kernels.
+const IMAGE_WORKGROUP: u32 = 64;
+/// Outputs of a blur invocation along the blur's direction (the WGSL
+/// holds them in two vec4s, so 8).
+const BLUR_BLOCK: u32 = 8;
+/// Keypoints per workgroup of the orientation and descriptor kernels.
+const KEYPOINT_WORKGROUP: u32 = 64;
+/// u32 words of one descriptor on the device (bytes packed four to a word).
+const DESCRIPTOR_WORDS: usize = DESCRIPTOR_LEN / 4;
+/// Oriented keypoints read back with the counts (the rest, if more, in a
+/// second readback): 32 bytes each, so 256 KiB; textured 640x480 images
+/// give a few thousand.
+const PREFETCH: usize = 8192;
+
+/// The WGSL modules as compiled: constants, the shared types, the kernels.
+pub fn shader_sources() -> [String; 4] {
+    let constants = [("IMAGE_WORKGROUP", IMAGE_WORKGROUP), ("BLUR_BLOCK", BLUR_BLOCK), ("KEYPOINT_WORKGROUP", KEYPOINT_WORKGROUP), ("OCTAVE_LAYERS", OCTAVE_LAYERS as u32)];
+    let types = include_str!("../../shaders/sift_types.wgsl");
+    let assemble = |kernel: &str| crate::gpu::wgsl::assemble(&constants, &[types, kernel]);
+    [
+        assemble(include_str!("../../shaders/sift_scale_space.wgsl")),
+        assemble(include_str!("../../shaders/sift_keypoints.wgsl")),
+        assemble(include_str!("../../shaders/sift_orientation.wgsl")),
+        assemble(include_str!("../../shaders/sift_descriptors.wgsl")),
+    ]
+}
+
+// Twins of the WGSL structs (same fields, same order).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+struct PlaneParams {
+    width: u32,
+    height: u32,
+    taps_first: u32,
+    radius: u32,
+    with_dog: u32,
+    _pad: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+struct OctaveParams {
+    width: u32,
+    height: u32,
+    index: u32,
+    raw_first: u32,
+    raw_capacity: u32,
+    oriented_capacity: u32,
+    threshold: f32,
+    contrast: f32,
+    edge: f32,
+    sigma: f32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+struct OrientedKeypoint {
+    x: f32,
+    y: f32,
+    size: f32,
+    response: f32,
+    angle: f32,
+    octave: i32,
+    layer: u32,
+    octave_index: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+struct Task {
+    x: f32,
+    y: f32,
+    scale: f32,
+    angle: f32,
+    layer: u32,
+    out: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+struct DescribeParams {
+    width: u32,
+    height: u32,
+    first: u32,
+    count: u32,
+}
+
+/// Bytes of one raw keypoint on the device (`RawKeypoint`: 8 words).
+const RAW_BYTES: u64 = 32;
+
+struct Kernels {
+    blur_rows: wgpu::ComputePipeline,
+    blur_columns: wgpu::ComputePipeline,
+    halve: wgpu::ComputePipeline,
+    upsample: wgpu::ComputePipeline,
+    extrema: wgpu::ComputePipeline,
+    orientation_grid: wgpu::ComputePipeline,
+    orientation: wgpu::ComputePipeline,
+    describe: wgpu::ComputePipeline,
+}
+
+impl Kernels {
+    fn new(gpu: &Gpu) -> Kernels {
+        let [scale_space, keypoints, orientation, descriptors] = shader_sources();
+        let scale_space = gpu.shader("sift_scale_space.wgsl", &scale_space);
+        let keypoints = gpu.shader("sift_keypoints.wgsl", &keypoints);
+        let orientation = gpu.shader("sift_orientation.wgsl", &orientation);
+        let descriptors = gpu.shader("sift_descriptors.wgsl", &descriptors);
+        Kernels {
+            blur_rows: gpu.pipeline(&scale_space, "blur_rows"),
+            blur_columns: gpu.pipeline(&scale_space, "blur_columns"),
+            halve: gpu.pipeline(&scale_space, "halve"),
+            upsample: gpu.pipeline(&scale_space, "upsample"),
+            extrema: gpu.pipeline(&keypoints, "extrema"),
+            orientation_grid: gpu.pipeline(&orientation, "orientation_grid"),
+            orientation: gpu.pipeline(&orientation, "orientation"),
+            describe: gpu.pipeline(&descriptors, "describe"),
+        }
+    }
+}
+
+/// A recorded launch: direct, or with its grid read from a buffer that an
+/// earlier dispatch of the same pass wrote.
+enum Step {
+    Direct(Dispatch),
+    Indirect { pipeline: wgpu::ComputePipeline, bind_group: wgpu::BindGroup, offset: u64 },
+}
+
+/// One octave's planes and launches.
+struct OctavePlan {
+    width: u32,
+    height: u32,
+    /// Gaussian layers 0..OCTAVE_LAYERS + 3.
+    gauss: Vec<wgpu::Buffer>,
+    describe_params: wgpu::Buffer,
+    describe_bind: wgpu::BindGroup,
+}
+
+/// Everything one image size needs, built once per size (and again,
+/// larger, when an image overflows a keypoint list).
+struct Plan {
+    width: usize,
+    height: usize,
+    capacity: Capacity,
+    input: wgpu::Buffer,
+    octaves: Vec<OctavePlan>,
+    counts: wgpu::Buffer,
+    oriented: wgpu::Buffer,
+    grid: wgpu::Buffer,
+    readback: wgpu::Buffer,
+    tasks: wgpu::Buffer,
+    descriptors: wgpu::Buffer,
+    detect: Vec<Step>,
+    /// Buffers only the recorded launches read (the DoGs, the upper
+    /// layers): held here so that their life is the plan's.
+    _held: Vec<wgpu::Buffer>,
+}
+
+/// Room for keypoints: raw ones per octave, and oriented ones of the image
+/// (every oriented keypoint can be described, so the descriptor lists have
+/// the same room).
+#[derive(Clone, Debug, PartialEq)]
+struct Capacity {
+    raw: Vec<u32>,
+    oriented: u32,
+}
+
+impl Capacity {
+    /// A sixteenth of each octave's pixels: far above what textured photos
+    /// give (a few thousand keypoints at 640x480); an overflow only costs
+    /// a second run.
+    fn for_sizes(sizes: &[(usize, usize)]) -> Capacity {
+        let raw: Vec<u32> = sizes.iter().map(|&(w, h)| ((w * h / 16) as u32).max(1024)).collect();
+        let oriented = raw.iter().sum::<u32>() / 2 + 1024;
+        Capacity { raw, oriented }
+    }
+}
+
+/// The octave sizes SIFT visits for a base of `width x height` (OpenCV's
+/// count: round(log2(short side)) - 2, plus one for an upsampled base; an
+/// octave under 16 pixels a side ends the pyramid, as in kornia-imgproc).
+fn octave_sizes(width: usize, height: usize, doubled: bool) -> Vec<(usize, usize)> {
+    let v = (width.min(height) as f64).log2() - 2.0;
+    let count = (v.round_ties_even() as i64 + doubled as i64).max(1) as usize;
+    let mut sizes = Vec::new();
+    let (mut w, mut h) = (width, height);
+    while sizes.len() < count && w >= 16 && h >= 16 {
+        sizes.push((w, h));
+        (w, h) = (w / 2, h / 2);
+    }
+    sizes
+}
+
+/// OpenCV's `getGaussianKernel` size for a sigma (8 sigma + 1, odd).
+fn gaussian_size(sigma: f64) -> usize {
+    ((sigma * 8.0 + 1.0).round_ties_even() as usize) | 1
+}
+
+/// OpenCV's `getGaussianKernel(n, sigma, CV_32F)` for sigma > 0: exp(-x^2 /
+/// 2 sigma^2) normalised to sum 1, computed in f64 and narrowed.
+fn gaussian_taps(sigma: f64) -> Vec<f32> {
+    let n = gaussian_size(sigma);
+    let half = (n / 2) as f64;
+    let values: Vec<f64> = (0..n).map(|i| (-((i as f64 - half).powi(2)) / (2.0 * sigma * sigma)).exp()).collect();
+    let sum: f64 = values.iter().sum();
+    values.iter().map(|v| (v / sum) as f32).collect()
+}
+
+/// The blur of each layer: the base's (from the 0.5 assumed in the input,
+/// 1.0 once upsampled, to SIGMA), then the increments that take layer i-1
+/// to SIGMA * 2^(i / OCTAVE_LAYERS) (OpenCV's `buildGaussianPyramid`).
+fn blur_sigmas(doubled: bool) -> Vec<f64> {
+    let assumed: f64 = if doubled { 1.0 } else { 0.5 };
+    let mut sigmas = vec![(SIGMA * SIGMA - assumed * assumed).max(0.01).sqrt()];
+    let k = 2f64.powf(1.0 / OCTAVE_LAYERS as f64);
+    for i in 1..OCTAVE_LAYERS + 3 {
+        let previous = k.powf(i as f64 - 1.0) * SIGMA;
+        let total = previous * k;
+        sigmas.push((total * total - previous * previous).sqrt());
+    }
+    sigmas
+}
+
+/// SIFT's detector and descriptor on a device.
+pub struct GpuSift {
+    gpu: Arc<Gpu>,
+    options: FeatureOptions,
+    kernels: Kernels,
+    plan: Option<Plan>,
+    /// Oriented keypoints read back with the counts ([`PREFETCH`]).
+    prefetch: usize,
+}
+
+impl GpuSift {
+    pub fn new(gpu: Arc<Gpu>, options: FeatureOptions) -> GpuSift {
+        let kernels = Kernels::new(&gpu);
+        GpuSift { gpu, options, kernels, plan: None, prefetch: PREFETCH }
+    }
+
+    /// Keypoints (the strongest `max_keypoints`, in OpenCV's order) and
+    /// RootSIFT u8 descriptors of a grey image (0..255, row-major). A blank
+    /// or tiny image gives none.
+    pub fn detect(&mut self, pixels: &[f32], width: usize, height: usize) -> Result<Sift> {
+        if width == 0 || height == 0 || pixels.len() != width * height {
+            return Err(Error::Invalid(format!("SIFT on a {width}x{height} image with {} pixels", pixels.len())));
+        }
+        let doubled = width.min(height) < self.options.upsample_below;
+        let sizes = if doubled { octave_sizes(2 * width, 2 * height, true) } else { octave_sizes(width, height, false) };
+        if sizes.is_empty() {
+            return Ok(Sift { width: width as u32, height: height as u32, ..Sift::default() });
+        }
+        if !self.plan.as_ref().is_some_and(|p| p.width == width && p.height == height) {
+            self.plan = None;
+            self.plan = Some(self.build_plan(width, height, doubled, &sizes, Capacity::for_sizes(&sizes))?);
+        }
+        let oriented = loop {
+            let plan = self.plan.as_ref().expect("a plan was just made");
+            self.gpu.queue.write_buffer(&plan.input, 0, bytemuck::cast_slice(pixels));
+            let (counts, oriented) = self.run_detect(plan)?;
+            match grown(plan, &counts) {
+                Some(bigger) => {
+                    self.plan = None;
+                    self.plan = Some(self.build_plan(width, height, doubled, &sizes, bigger)?);
+                }
+                None => break oriented,
+            }
+        };
+        let scale = if doubled { 0.5 } else { 1.0 };
+        let keypoints: Vec<Keypoint> = oriented.iter().map(|k| image_keypoint(k, scale, doubled)).collect();
+        let order = super::final_order(&keypoints, self.options.max_keypoints);
+        let descriptors = self.describe(&oriented, &order)?;
+        Ok(Sift { width: width as u32, height: height as u32, keypoints: order.iter().map(|&i| keypoints[i]).collect(), descriptors })
+    }
+
+    fn build_plan(&self, width: usize, height: usize, doubled: bool, sizes: &[(usize, usize)], capacity: Capacity) -> Result<Plan> {
+        let gpu = &*self.gpu;
+        let k = &self.kernels;
+        let layers = OCTAVE_LAYERS + 3;
+        let sigmas = blur_sigmas(doubled);
+        let mut taps = Vec::new();
+        let mut kernel_at = Vec::new();
+        for &s in &sigmas {
+            let t = gaussian_taps(s);
+            kernel_at.push((taps.len() as u32, (t.len() / 2) as u32));
+            taps.extend(t);
+        }
+        let taps = gpu.storage_init("sift taps", &taps)?;
+        let plane_bytes = |w: usize, h: usize| (w * h * 4) as u64;
+        let input = gpu.storage("sift input", plane_bytes(width, height))?;
+        let (bw, bh) = sizes[0];
+        let tmp = gpu.storage("sift row pass", plane_bytes(bw, bh))?;
+        // Bound where the base's column pass writes no DoG.
+        let (unused_read, unused_write) = (gpu.storage("sift unused", 16)?, gpu.storage("sift unused", 16)?);
+        let raw_total: u64 = capacity.raw.iter().map(|&c| c as u64).sum();
+        let raw = gpu.storage("sift raw keypoints", raw_total * RAW_BYTES)?;
+        let counts = gpu.storage("sift counts", 4 * (1 + sizes.len() as u64))?;
+        let oriented = gpu.storage("sift oriented keypoints", capacity.oriented as u64 * RAW_BYTES)?;
+        let grid = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("sift orientation grids"),
+            size: (12 * sizes.len() as u64).next_multiple_of(16),
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::INDIRECT,
+            mapped_at_creation: false,
+        });
+        let tasks = gpu.storage("sift descriptor tasks", capacity.oriented as u64 * std::mem::size_of::<Task>() as u64)?;
+        let descriptors = gpu.storage("sift descriptors", capacity.oriented as u64 * DESCRIPTOR_LEN as u64)?;
+        let mut held = Vec::new();
+        let readback = gpu.readback_buffer(4 * (1 + sizes.len() as u64) + (self.prefetch as u64).min(capacity.oriented as u64) * RAW_BYTES + 16);
+
+        let mut detect = Vec::new();
+        let grid_of = |w: usize, h: usize| [(w as u32).div_ceil(IMAGE_WORKGROUP), h as u32, 1];
+        let row_blocks = |w: usize, h: usize| [(w as u32).div_ceil(BLUR_BLOCK).div_ceil(IMAGE_WORKGROUP), h as u32, 1];
+        let column_blocks = |w: usize, h: usize| [(w as u32).div_ceil(IMAGE_WORKGROUP), (h as u32).div_ceil(BLUR_BLOCK), 1];
+        let plane_uniform = |w: usize, h: usize, (first, radius): (u32, u32), with_dog: bool| {
+            gpu.uniform("sift plane", &PlaneParams { width: w as u32, height: h as u32, taps_first: first, radius, with_dog: with_dog as u32, _pad: [0; 3] })
+        };
+        // Row pass then column pass (with the DoG against `previous` when given).
+        let blur = |detect: &mut Vec<Step>, from: &wgpu::Buffer, to: &wgpu::Buffer, w: usize, h: usize, kernel: (u32, u32), dog: Option<(&wgpu::Buffer, &wgpu::Buffer)>| {
+            let rows = plane_uniform(w, h, kernel, false);
+            detect.push(Step::Direct(Dispatch {
+                bind_group: bind(gpu, &k.blur_rows, &[(0, from), (1, &tmp), (2, &rows), (3, &taps)]),
+                pipeline: k.blur_rows.clone(),
+                workgroups: row_blocks(w, h),
+            }));
+            let columns = plane_uniform(w, h, kernel, dog.is_some());
+            let (previous, dog) = dog.unwrap_or((&unused_read, &unused_write));
+            detect.push(Step::Direct(Dispatch {
+                bind_group: bind(gpu, &k.blur_columns, &[(0, &tmp), (1, to), (2, &columns), (3, &taps), (4, previous), (5, dog)]),
+                pipeline: k.blur_columns.clone(),
+                workgroups: column_blocks(w, h),
+            }));
+        };
+
+        let mut octaves: Vec<OctavePlan> = Vec::with_capacity(sizes.len());
+        let mut raw_first = 0u32;
+        for (o, &(w, h)) in sizes.iter().enumerate() {
+            let gauss: Vec<wgpu::Buffer> = (0..layers).map(|_| gpu.storage("sift gaussian", plane_bytes(w, h))).collect::<Result<_>>()?;
+            let dog: Vec<wgpu::Buffer> = (0..layers - 1).map(|_| gpu.storage("sift dog", plane_bytes(w, h))).collect::<Result<_>>()?;
+            // The octave's base.
+            if o == 0 {
+                let from = if doubled {
+                    let up = gpu.storage("sift upsampled", plane_bytes(w, h))?;
+                    let params = plane_uniform(w, h, (0, 0), false);
+                    detect.push(Step::Direct(Dispatch {
+                        bind_group: bind(gpu, &k.upsample, &[(0, &input), (1, &up), (2, &params)]),
+                        pipeline: k.upsample.clone(),
+                        workgroups: grid_of(w, h),
+                    }));
+                    held.push(up.clone());
+                    up
+                } else {
+                    input.clone()
+                };
+                blur(&mut detect, &from, &gauss[0], w, h, kernel_at[0], None);
+            } else {
+                let below = &octaves[o - 1];
+                // `taps_first` carries the source row length (see `halve`).
+                let params = plane_uniform(w, h, (below.width, 0), false);
+                detect.push(Step::Direct(Dispatch {
+                    bind_group: bind(gpu, &k.halve, &[(0, &below.gauss[OCTAVE_LAYERS]), (1, &gauss[0]), (2, &params)]),
+                    pipeline: k.halve.clone(),
+                    workgroups: grid_of(w, h),
+                }));
+            }
+            for i in 1..layers {
+                blur(&mut detect, &gauss[i - 1], &gauss[i], w, h, kernel_at[i], Some((&gauss[i - 1], &dog[i - 1])));
+            }
+            let octave = gpu.uniform(
+                "sift octave",
+                &OctaveParams {
+                    width: w as u32,
+                    height: h as u32,
+                    index: o as u32,
+                    raw_first,
+                    raw_capacity: capacity.raw[o],
+                    oriented_capacity: capacity.oriented,
+                    threshold: (0.5 * self.options.contrast_threshold / OCTAVE_LAYERS as f64 * 255.0).floor() as f32,
+                    contrast: self.options.contrast_threshold as f32,
+                    edge: EDGE_THRESHOLD as f32,
+                    sigma: SIGMA as f32,
+                    _pad: [0; 2],
+                },
+            );
+            let mut extrema: Vec<(u32, &wgpu::Buffer)> = dog.iter().enumerate().map(|(i, b)| (i as u32, b)).collect();
+            extrema.extend([(5, &raw), (6, &counts), (7, &octave)]);
+            detect.push(Step::Direct(Dispatch { bind_group: bind(gpu, &k.extrema, &extrema), pipeline: k.extrema.clone(), workgroups: grid_of(w, h) }));
+            detect.push(Step::Direct(Dispatch {
+                bind_group: bind(gpu, &k.orientation_grid, &[(4, &counts), (6, &octave), (7, &grid)]),
+                pipeline: k.orientation_grid.clone(),
+                workgroups: [1, 1, 1],
+            }));
+            detect.push(Step::Indirect {
+                bind_group: bind(gpu, &k.orientation, &[(0, &gauss[1]), (1, &gauss[2]), (2, &gauss[3]), (3, &raw), (4, &counts), (5, &oriented), (6, &octave)]),
+                pipeline: k.orientation.clone(),
+                offset: 12 * o as u64,
+            });
+            let describe_params = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("sift describe"),
+                size: std::mem::size_of::<DescribeParams>() as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            let describe_bind = bind(gpu, &k.describe, &[(0, &gauss[1]), (1, &gauss[2]), (2, &gauss[3]), (3, &tasks), (4, &descriptors), (5, &describe_params)]);
+            raw_first += capacity.raw[o];
+            held.extend(dog);
+            octaves.push(OctavePlan { width: w as u32, height: h as u32, gauss, describe_params, describe_bind });
+        }
+        held.extend([taps, tmp, unused_read, unused_write, raw]);
+        Ok(Plan { width, height, capacity, input, octaves, counts, oriented, grid, readback, tasks, descriptors, detect, _held: held })
+    }
+
+    /// Runs the scale space, the extrema and the orientations; returns the
+    /// counts and the oriented keypoints (those that fit).
+    fn run_detect(&self, plan: &Plan) -> Result<(Vec<u32>, Vec<OrientedKeypoint>)> {
+        let gpu = &*self.gpu;
+        let count_bytes = 4 * (1 + plan.octaves.len() as u64);
+        let prefetch = self.prefetch.min(plan.capacity.oriented as usize);
+        let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift detect") });
+        encoder.clear_buffer(&plan.counts, 0, None);
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("sift detect"), timestamp_writes: None });
+            for step in &plan.detect {
+                match step {
+                    Step::Direct(d) => d.record(&mut pass),
+                    Step::Indirect { pipeline, bind_group, offset } => {
+                        pass.set_pipeline(pipeline);
+                        pass.set_bind_group(0, bind_group, &[]);
+                        pass.dispatch_workgroups_indirect(&plan.grid, *offset);
+                    }
+                }
+            }
+        }
+        encoder.copy_buffer_to_buffer(&plan.counts, 0, &plan.readback, 0, count_bytes.next_multiple_of(16).min(plan.counts.size()));
+        let count_words = count_bytes.next_multiple_of(16);
+        encoder.copy_buffer_to_buffer(&plan.oriented, 0, &plan.readback, count_words, prefetch as u64 * RAW_BYTES);
+        gpu.queue.submit([encoder.finish()]);
+        let words = gpu.read_f32(&plan.readback, (count_words as usize + prefetch * RAW_BYTES as usize) / 4)?;
+        let counts: Vec<u32> = words[..1 + plan.octaves.len()].iter().map(|v| v.to_bits()).collect();
+        let total = (counts[0] as usize).min(plan.capacity.oriented as usize);
+        let mut oriented: Vec<OrientedKeypoint> = bytemuck::cast_slice(&words[count_words as usize / 4..])[..total.min(prefetch)].to_vec();
+        if total > prefetch {
+            let rest = gpu.download(&plan.oriented, total * RAW_BYTES as usize / 4)?;
+            oriented.extend_from_slice(&bytemuck::cast_slice::<f32, OrientedKeypoint>(&rest)[prefetch..total]);
+        }
+        Ok((counts, oriented))
+    }
+
+    /// Descriptors of `oriented[order[i]]` as row i, RootSIFT u8.
+    fn describe(&self, oriented: &[OrientedKeypoint], order: &[usize]) -> Result<Vec<u8>> {
+        if order.is_empty() {
+            return Ok(Vec::new());
+        }
+        let plan = self.plan.as_ref().expect("detect made a plan");
+        let gpu = &*self.gpu;
+        // Tasks grouped by octave (one dispatch each).
+        let mut tasks = Vec::with_capacity(order.len());
+        let mut ranges = vec![(0u32, 0u32); plan.octaves.len()];
+        for (o, range) in ranges.iter_mut().enumerate() {
+            range.0 = tasks.len() as u32;
+            for (row, &i) in order.iter().enumerate() {
+                let k = &oriented[i];
+                if k.octave_index as usize != o {
+                    continue;
+                }
+                // The descriptor turns the other way (OpenCV's 360 - angle).
+                let mut angle = 360.0 - k.angle;
+                if (angle - 360.0).abs() < f32::EPSILON {
+                    angle = 0.0;
+                }
+                tasks.push(Task { x: k.x, y: k.y, scale: k.size * 0.5, angle, layer: k.layer, out: row as u32, _pad: [0; 2] });
+            }
+            range.1 = tasks.len() as u32 - range.0;
+        }
+        gpu.queue.write_buffer(&plan.tasks, 0, bytemuck::cast_slice(&tasks));
+        for (octave, &(first, count)) in plan.octaves.iter().zip(&ranges) {
+            let params = DescribeParams { width: octave.width, height: octave.height, first, count };
+            gpu.queue.write_buffer(&octave.describe_params, 0, bytemuck::bytes_of(&params));
+        }
+        let bytes = (order.len() * DESCRIPTOR_LEN) as u64;
+        let staging = gpu.readback_buffer(bytes);
+        let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift describe") });
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("sift describe"), timestamp_writes: None });
+            for (octave, &(_, count)) in plan.octaves.iter().zip(&ranges) {
+                if count == 0 {
+                    continue;
+                }
+                pass.set_pipeline(&self.kernels.describe);
+                pass.set_bind_group(0, &octave.describe_bind, &[]);
+                pass.dispatch_workgroups(count.div_ceil(KEYPOINT_WORKGROUP), 1, 1);
+            }
+        }
+        encoder.copy_buffer_to_buffer(&plan.descriptors, 0, &staging, 0, bytes.next_multiple_of(16).min(plan.descriptors.size()));
+        gpu.queue.submit([encoder.finish()]);
+        let words = gpu.read_f32(&staging, order.len() * DESCRIPTOR_WORDS)?;
+        Ok(words.iter().flat_map(|w| w.to_bits().to_le_bytes()).collect())
+    }
+}
+
+/// The capacity to run again with when a list overflowed.
+fn grown(plan: &Plan, counts: &[u32]) -> Option<Capacity> {
+    let mut capacity = plan.capacity.clone();
+    for (o, room) in capacity.raw.iter_mut().enumerate() {
+        if counts[1 + o] > *room {
+            *room = counts[1 + o] + counts[1 + o] / 4;
+        }
+    }
+    if counts[0] > capacity.oriented {
+        capacity.oriented = counts[0] + counts[0] / 4;
+    }
+    (capacity != plan.capacity).then_some(capacity)
+}
+
+/// An oriented keypoint in the input image's pixels, with OpenCV's octave
+/// field (for an upsampled base: octave -1 in the low byte).
+fn image_keypoint(k: &OrientedKeypoint, scale: f32, doubled: bool) -> Keypoint {
+    let to_base = (1u32 << k.octave_index) as f32;
+    let octave = if doubled { (k.octave & !255) | ((k.octave - 1) & 255) } else { k.octave };
+    Keypoint { x: k.x * to_base * scale, y: k.y * to_base * scale, size: k.size * to_base * scale, angle: k.angle, response: k.response, octave }
+}
+
+/// A bind group of `(binding, buffer)` pairs (the SIFT kernels leave
+/// bindings unused, so numbers are explicit).
+fn bind(gpu: &Gpu, pipeline: &wgpu::ComputePipeline, buffers: &[(u32, &wgpu::Buffer)]) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry> = buffers.iter().map(|&(binding, b)| wgpu::BindGroupEntry { binding, resource: b.as_entire_binding() }).collect();
+    gpu.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some("sift"), layout: &pipeline.get_bind_group_layout(0), entries: &entries })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn octaves_follow_opencv() {
+        // 640x480: round(log2(480) - 2) = 7 octaves asked, and the pyramid
+        // stops at 20x15, under 16 pixels a side.
+        assert_eq!(octave_sizes(640, 480, false), [(640, 480), (320, 240), (160, 120), (80, 60), (40, 30)]);
+        // 320x240 upsampled: round(log2(480) - 2) + 1 = 8 asked.
+        assert_eq!(octave_sizes(640, 480, true).len(), 5);
+        assert_eq!(octave_sizes(15, 300, false), []);
+    }
+
+    #[test]
+    fn gaussian_taps_are_opencvs() {
+        // getGaussianKernel(13, 1.52, CV_32F)'s size and symmetry, unit sum.
+        let sigma = (1.6f64 * 1.6 - 0.25).sqrt();
+        let taps = gaussian_taps(sigma);
+        assert_eq!(taps.len(), 13);
+        assert!((taps.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert!(taps.iter().zip(taps.iter().rev()).all(|(a, b)| a == b));
+        assert_eq!(blur_sigmas(false).len(), 6);
+        assert_eq!(gaussian_size(blur_sigmas(false)[5]), 27);
+    }
+
+    fn photo() -> (Vec<f32>, usize, usize) {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/sift/coffee.gray.png");
+        let image = image::open(path).unwrap().to_luma8();
+        (image.as_raw().iter().map(|&v| v as f32).collect(), image.width() as usize, image.height() as usize)
+    }
+
+    /// Lists far too small for the photo's keypoints (4 raw a octave, 4
+    /// oriented): the extractor grows them, runs again, and gives exactly
+    /// what roomy lists give; with a first readback of 100 keypoints, the
+    /// rest come in a second one. Every keypoint kept (no cap).
+    #[test]
+    fn overflowing_lists_grow_and_give_the_same_keypoints() {
+        let gpu = Arc::new(Gpu::new(None).expect("a Vulkan adapter"));
+        let options = FeatureOptions { max_keypoints: 0, ..FeatureOptions::default() };
+        let (pixels, w, h) = photo();
+        let roomy = GpuSift::new(gpu.clone(), options).detect(&pixels, w, h).unwrap();
+        assert!(roomy.keypoints.len() > 1000, "{} keypoints", roomy.keypoints.len());
+        let mut cramped = GpuSift::new(gpu, options);
+        cramped.prefetch = 100;
+        let sizes = octave_sizes(2 * w, 2 * h, true);
+        let tiny = Capacity { raw: vec![4; sizes.len()], oriented: 4 };
+        cramped.plan = Some(cramped.build_plan(w, h, true, &sizes, tiny.clone()).unwrap());
+        let again = cramped.detect(&pixels, w, h).unwrap();
+        assert!(cramped.plan.as_ref().unwrap().capacity.oriented > tiny.oriented);
+        assert_eq!(again, roomy);
+    }
+}
