@@ -282,6 +282,7 @@ fn sift_and_ransac(c: &mut Criterion) {
 fn geometric_localizer(c: &mut Criterion) {
     use pairloc::data::feature_file::{self, FeatureFile};
     use pairloc::data::seven_scenes::{self, Split};
+    use pairloc::features::{Backend, FeatureOptions};
     use pairloc::localizer::LocalizerOptions;
     let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors");
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
@@ -291,27 +292,32 @@ fn geometric_localizer(c: &mut Criterion) {
     let model = pairloc::nn::model::Model::load(model).unwrap();
     let train = seven_scenes::read(&dir, Split::Train).unwrap();
     let t = std::time::Instant::now();
-    let map = pairloc::mapping::build_map(gpu.clone(), &model, model.preprocess_or(None, None), &train, &dir, 8, pairloc::batch::OnBadImage::Fail).unwrap();
+    let map = pairloc::mapping::build_map(gpu.clone(), &model, model.preprocess_or(None, None), &train, &dir, 8, pairloc::batch::OnBadImage::Fail, &mut |_, _| {}).unwrap();
     let (backbone, head) = (&model.backbone, model.head.as_ref());
     let encode = t.elapsed();
-    let t = std::time::Instant::now();
-    let records = pairloc::mapping::extract_features(&gpu, &map, &train, &dir, None, Default::default(), &|_| false, &mut |_, _| {}).unwrap();
-    let features = t.elapsed();
+    // The map's features with both SIFT backends (the default's are kept).
+    let default_sift = FeatureOptions::default().backend.resolve(&gpu);
+    let mut records = Vec::new();
+    let mut rates = Vec::new();
+    for backend in [Backend::Gpu, Backend::Cpu] {
+        let t = std::time::Instant::now();
+        let options = FeatureOptions { backend, ..FeatureOptions::default() };
+        let made = pairloc::mapping::extract_features(&gpu, &map, &train, &dir, None, options, &|_| false, &mut |_, _| {}).unwrap();
+        rates.push(format!("features ({} SIFT) {:.1} images/s", backend.name(), train.len() as f64 / t.elapsed().as_secs_f64()));
+        if backend == default_sift {
+            records = made;
+        }
+    }
     let path = dir.join("m.features");
     feature_file::write(&path, None, &records).unwrap();
-    eprintln!(
-        "map build of {} 640x480 images: encode {:.1} images/s, features {:.1} images/s",
-        train.len(),
-        train.len() as f64 / encode.as_secs_f64(),
-        train.len() as f64 / features.as_secs_f64()
-    );
+    eprintln!("map build of {} 640x480 images on {}: encode {:.1} images/s, {}", train.len(), gpu.info.name, train.len() as f64 / encode.as_secs_f64(), rates.join(", "));
     let queries: Vec<_> = seven_scenes::read(&dir, Split::Test).unwrap().iter().map(|q| std::fs::read(&q.path).unwrap()).collect();
     for candidates in [5usize, 10, 30] {
         let mut options = LocalizerOptions::default();
         options.geometry.candidates = candidates;
         let file = FeatureFile::open(&path).unwrap();
         let mut loc = Localizer::new(gpu.clone(), backbone, head, &map, options).unwrap().with_features(file).unwrap();
-        let mut group = c.benchmark_group(format!("hybrid localizer per 640x480 frame [{}; SIFT, RANSAC on CPU]", gpu.info.name));
+        let mut group = c.benchmark_group(format!("hybrid localizer per 640x480 frame [{}; SIFT on {}, RANSAC on CPU]", gpu.info.name, default_sift.name()));
         group.sample_size(10).measurement_time(Duration::from_secs(20));
         time_frames(&mut group, &format!("decode + localize, {candidates} candidates"), &mut loc, &queries, &format!("hybrid, {candidates} candidates, on {}", gpu.info.name));
         group.finish();

@@ -90,12 +90,14 @@ pub fn embed_files(
     prep: Preprocess,
     batch: usize,
     on_bad: OnBadImage<'_>,
+    progress: &mut dyn FnMut(usize, usize),
 ) -> Result<(Vec<f32>, Vec<PathBuf>)> {
     let (mut rows, mut kept) = (Vec::new(), Vec::new());
     let side = prep.crop;
     for_each_batch(paths, prep, Prepare::Tensor, batch, on_bad, &AtomicBool::new(false), |tensors, batch_paths, _| {
         rows.extend(engine.embed_nchw(tensors, batch_paths.len(), side, side)?);
         kept.extend_from_slice(batch_paths);
+        progress(kept.len(), paths.len());
         Ok(())
     })?;
     Ok((rows, kept))

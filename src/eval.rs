@@ -250,7 +250,15 @@ pub fn oracle_neighbours(map_poses: &[Pose], truth: &Pose, n: usize) -> Vec<Hit>
 type SceneResults = (String, Vec<PoseError>, Vec<PoseError>, Vec<PoseError>, Vec<Localization>);
 
 /// Localizes every test image and compares with its pose.
-pub fn evaluate(localizer: &mut Localizer, test: &[PosedImage], map_poses: &[Pose], neighbours: usize, oracle: bool, batch: usize) -> Result<Report> {
+pub fn evaluate(
+    localizer: &mut Localizer,
+    test: &[PosedImage],
+    map_poses: &[Pose],
+    neighbours: usize,
+    oracle: bool,
+    batch: usize,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Report> {
     let by_path: HashMap<&std::path::Path, &PosedImage> = test.iter().map(|t| (t.path.as_path(), t)).collect();
     let paths: Vec<PathBuf> = test.iter().map(|t| t.path.clone()).collect();
     // Per scene: name, pairloc's errors, the top-1 baseline's errors, the results.
@@ -260,6 +268,7 @@ pub fn evaluate(localizer: &mut Localizer, test: &[PosedImage], map_poses: &[Pos
     let prepare = if localizer.needs_gray() { Prepare::TensorAndGray } else { Prepare::Tensor };
     // The oracle hands over as many true neighbours as retrieval would.
     let candidates = localizer.retrieved_count().max(neighbours);
+    let mut done = 0;
     for_each_batch(&paths, localizer.preprocess(), prepare, batch, OnBadImage::Skip(&mut report_bad), &AtomicBool::new(false), |tensors, batch_paths, grays| {
         let truths: Vec<&PosedImage> = batch_paths.iter().map(|p| by_path[p.as_path()]).collect();
         let results = if oracle {
@@ -287,6 +296,8 @@ pub fn evaluate(localizer: &mut Localizer, test: &[PosedImage], map_poses: &[Pos
             per_scene[slot].3.push(fusion);
             per_scene[slot].4.push(loc);
         }
+        done += batch_paths.len();
+        progress(done, paths.len());
         Ok(())
     })?;
     let geometric = localizer.mode() != RelPoseMode::Learned;

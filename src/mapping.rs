@@ -31,11 +31,12 @@ pub fn add_images(
     root: &Path,
     batch: usize,
     on_bad: OnBadImage<'_>,
+    progress: &mut dyn FnMut(usize, usize),
 ) -> Result<usize> {
     let known: HashSet<PathBuf> = map.entries.iter().map(|e| e.path.clone()).collect();
     let fresh: Vec<&PosedImage> = images.iter().filter(|i| !known.contains(&stored_path(&i.path, root))).collect();
     let paths: Vec<PathBuf> = fresh.iter().map(|i| i.path.clone()).collect();
-    let (rows, kept) = embed_files(engine, &paths, map.preprocess, batch, on_bad)?;
+    let (rows, kept) = embed_files(engine, &paths, map.preprocess, batch, on_bad, progress)?;
     let by_path: std::collections::HashMap<&Path, &PosedImage> = fresh.iter().map(|i| (i.path.as_path(), *i)).collect();
     let d = engine.descriptor_len();
     for (row, path) in rows.chunks(d).zip(&kept) {
@@ -52,6 +53,7 @@ pub fn add_images(
 
 /// A new map of `images` encoded by `model` (the one path `pairloc map
 /// build` and `pairloc demo` share): stored paths relative to `root`.
+/// `progress(encoded, all)` after each batch.
 pub fn build_map(
     gpu: Arc<Gpu>,
     model: &Model,
@@ -60,10 +62,11 @@ pub fn build_map(
     root: &Path,
     batch: usize,
     on_bad: OnBadImage<'_>,
+    progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Map> {
     let mut map = Map::new(model.backbone.descriptor_len(), &model.fingerprint, preprocess);
     let mut engine = Engine::new(gpu, &model.backbone)?;
-    add_images(&mut map, &mut engine, images, root, batch, on_bad)?;
+    add_images(&mut map, &mut engine, images, root, batch, on_bad, progress)?;
     Ok(map)
 }
 

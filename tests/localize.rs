@@ -19,7 +19,7 @@ fn fixture_map() -> Map {
     let root = fixture("datasets/seven_scenes");
     let train = dataset::load(&root, Split::Train, None, None).unwrap();
     let model = Model::load(WEIGHTS).unwrap();
-    pairloc::mapping::build_map(gpu(), &model, Default::default(), &train, &root, 4, pairloc::batch::OnBadImage::Fail).unwrap()
+    pairloc::mapping::build_map(gpu(), &model, Default::default(), &train, &root, 4, pairloc::batch::OnBadImage::Fail, &mut |_, _| {}).unwrap()
 }
 
 #[test]
@@ -31,7 +31,7 @@ fn evaluation_reports_what_the_fusion_gives() {
     let mut localizer = Localizer::new(gpu(), &backbone, head.as_ref(), &map, options).unwrap();
     let test = dataset::load(&fixture("datasets/seven_scenes"), Split::Test, None, None).unwrap();
     let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
-    let report = evaluate(&mut localizer, &test, &poses, 5, false, 3).unwrap();
+    let report = evaluate(&mut localizer, &test, &poses, 5, false, 3, &mut |_, _| {}).unwrap();
     assert_eq!(report.scenes.iter().map(|s| (s.scene.as_str(), s.pairloc.images)).collect::<Vec<_>>(), vec![("chess", 2), ("fire", 2)]);
     assert_eq!(report.overall.pairloc.images, 4);
     // Each image again, one by one, checked against geometry computed here
@@ -56,7 +56,7 @@ fn evaluation_reports_what_the_fusion_gives() {
     assert!((got.median_translation_m - median(chess.iter().map(|e| e.0).collect())).abs() < 1e-9);
     assert!((got.median_rotation_deg - median(chess.iter().map(|e| e.1).collect())).abs() < 1e-6);
     // Oracle: neighbours are the map images nearest by true pose.
-    let oracle = evaluate(&mut localizer, &test, &poses, 3, true, 4).unwrap();
+    let oracle = evaluate(&mut localizer, &test, &poses, 3, true, 4, &mut |_, _| {}).unwrap();
     assert!(oracle.oracle && oracle.overall.pairloc.images == 4);
 }
 

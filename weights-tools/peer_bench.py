@@ -6,8 +6,11 @@ import statistics
 import time
 
 
-def arguments():
+def arguments(extra=None):
+    """The shared arguments; `extra(parser)` adds a peer's own."""
     ap = argparse.ArgumentParser()
+    if extra is not None:
+        extra(ap)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--size", type=int, default=224)
     ap.add_argument("--batch", type=int, default=1)

@@ -133,7 +133,9 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let train: Vec<PosedImage> = seven_scenes::read(&building, Split::Train)?;
     let test = seven_scenes::read(&building, Split::Test)?;
     eprintln!("mapping {} training frames, localizing {} test frames on {}", train.len(), test.len(), gpu.info.name);
-    let map = build_map(gpu.clone(), &model, prep, &train, &building, 8, OnBadImage::Fail)?;
+    let bar = crate::localize::progress_bar(train.len());
+    let map = build_map(gpu.clone(), &model, prep, &train, &building, 8, OnBadImage::Fail, &mut |done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
     let sift = FeatureOptions { backend: args.sift, ..FeatureOptions::default() };
     let features = cached_features(&gpu, &map, &train, &building, sift)?;
     let mut options = LocalizerOptions::default();
@@ -144,7 +146,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let mut reports = Vec::new();
     for m in [RelPoseMode::Learned, mode] {
         localizer.set_mode(m)?;
-        let report = evaluate(&mut localizer, &test, &poses, 5, false, 8)?;
+        eprintln!("localizing the {} test frames, relative poses {}...", test.len(), m.name());
+        let bar = crate::localize::progress_bar(test.len());
+        let report = evaluate(&mut localizer, &test, &poses, 5, false, 8, &mut |done, _| bar.set_position(done as u64))?;
+        bar.finish_and_clear();
         println!("relative poses: {}", m.name());
         print!("{}", table(&report));
         print!("{}", solve_table(&report));

@@ -61,7 +61,9 @@ pub fn run(args: &EmbedArgs) -> Result<()> {
     let batch = args.batch.max(1);
     let mut report = |path: &std::path::Path, e: &Error| eprintln!("skipped {}: {e}", path.display());
     let on_bad = if args.skip_bad { OnBadImage::Skip(&mut report) } else { OnBadImage::Fail };
-    let (rows, kept) = embed_files(&mut engine, &paths, prep, batch, on_bad)?;
+    let bar = crate::localize::progress_bar(paths.len());
+    let (rows, kept) = embed_files(&mut engine, &paths, prep, batch, on_bad, &mut |done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
     npy::write_f32(&args.out, &rows, &[kept.len(), engine.descriptor_len()])?;
     if args.skip_bad {
         let list = args.out.with_extension("rows.txt");

@@ -52,7 +52,9 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     crate::report_mode(&localizer, &args.map);
     // The localizer has read the map already.
     let map_poses = localizer.map_poses().to_vec();
-    let report = evaluate(&mut localizer, &test, &map_poses, args.fusion.top, args.oracle, args.batch)?;
+    let bar = crate::localize::progress_bar(test.len());
+    let report = evaluate(&mut localizer, &test, &map_poses, args.fusion.top, args.oracle, args.batch, &mut |done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
     for s in &report.skipped {
         eprintln!("skipped unreadable image {s}");
     }

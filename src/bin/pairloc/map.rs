@@ -122,7 +122,10 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
             let mut report = |path: &Path, e: &Error| eprintln!("skipped {}: {e}", path.display());
             let on_bad = if a.data.skip_bad { OnBadImage::Skip(&mut report) } else { OnBadImage::Fail };
             let gpu = a.data.device.open()?;
-            let map = build_map(gpu.clone(), &model, prep, &images, &root_of(&a.data.dataset), a.data.batch, on_bad)?;
+            eprintln!("encoding {} images...", images.len());
+            let bar = crate::localize::progress_bar(images.len());
+            let map = build_map(gpu.clone(), &model, prep, &images, &root_of(&a.data.dataset), a.data.batch, on_bad, &mut |done, _| bar.set_position(done as u64))?;
+            bar.finish_and_clear();
             map.write(&a.out)?;
             eprintln!("wrote {} ({} images)", a.out.display(), map.entries.len());
             if !a.features.no_features {
@@ -203,7 +206,13 @@ fn add_to(gpu: Arc<Gpu>, map: &mut Map, path: &Path, a: &DatasetArgs, images: &[
     let mut engine = Engine::new(gpu, &model.backbone)?;
     let mut report = |path: &Path, e: &Error| eprintln!("skipped {}: {e}", path.display());
     let on_bad = if a.skip_bad { OnBadImage::Skip(&mut report) } else { OnBadImage::Fail };
-    add_images(map, &mut engine, images, &root_of(&a.dataset), a.batch, on_bad)
+    let bar = crate::localize::progress_bar(images.len());
+    let added = add_images(map, &mut engine, images, &root_of(&a.dataset), a.batch, on_bad, &mut |done, all| {
+        bar.set_length(all as u64);
+        bar.set_position(done as u64);
+    });
+    bar.finish_and_clear();
+    added
 }
 
 fn info(path: &Path) -> Result<()> {
