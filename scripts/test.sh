@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs what the tests need (a Vulkan driver; the pinned Python packages
 # of weights-tools) and runs every test: the Rust suite, then the trainer's
-# pytest suite (which runs the release binary the first step built).
+# pytest suite (which runs the release binary the first step built), then
+# the Python package's (built from the checkout with pip).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/ensure-vulkan.sh
@@ -21,13 +22,24 @@ PAIRLOC_SHADER_BOUNDS_CHECKS=1 cargo test --release --test localize "$@" -- gpu_
 # The trainer's tests run in a virtual environment (stock Debian 12 and
 # Ubuntu 24.04 refuse pip installs into the system Python, PEP 668); it sees
 # the system's packages, so a torch already installed is not fetched again.
-venv=target/weights-tools-venv
-if [ ! -x "$venv/bin/python" ]; then
-    if ! python3 -m venv --system-site-packages "$venv" 2>/dev/null; then
+make_venv() {
+    if ! python3 -m venv "$@" 2>/dev/null; then
         # Debian's python3 ships venv separately.
         apt-get install -y -q python3-venv >/dev/null
-        python3 -m venv --system-site-packages "$venv"
+        python3 -m venv "$@"
     fi
+}
+venv=target/weights-tools-venv
+if [ ! -x "$venv/bin/python" ]; then
+    make_venv --system-site-packages "$venv"
 fi
 "$venv/bin/python" -m pip install -q --disable-pip-version-check -r weights-tools/requirements.txt
 "$venv/bin/python" -m pytest -q weights-tools/tests
+# The Python package as a user installs it (`pip install ./python`, into a
+# fresh virtual environment), then its tests against the CLI. The shared
+# target folder lets maturin's cargo reuse what the steps above compiled.
+echo "building the Python package (pip install ./python)..."
+pyvenv=target/python-venv
+make_venv --clear "$pyvenv"
+CARGO_TARGET_DIR="$PWD/target" "$pyvenv/bin/python" -m pip install -q --disable-pip-version-check ./python pytest
+"$pyvenv/bin/python" -m pytest -q python/tests

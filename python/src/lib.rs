@@ -1,0 +1,140 @@
+//! `pairloc._pairloc`: the Rust side of the Python package. Each call
+//! converts its Python arguments to owned Rust values, releases the GIL
+//! (`Python::detach`) while the library and the GPU work, and returns
+//! plain values (JSON text, bytes) that `pairloc/__init__.py` turns into
+//! dicts and numpy arrays. Errors keep the library's messages.
+
+use pairloc::batch::{embed_files, OnBadImage};
+use pairloc::data::results::{format_record, ResultFormat};
+use pairloc::geometry::camera::Camera;
+use pairloc::localizer::{Localizer as Engine, LocalizerOptions, RelPoseMode};
+use pairloc::nn::preprocess::{decode, Rgb8};
+use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+/// The library's error as the Python exception users expect: OSError for
+/// files, ValueError for bad input, RuntimeError for the GPU.
+fn to_py(e: pairloc::Error) -> PyErr {
+    use pairloc::Error::*;
+    let message = e.to_string();
+    match e {
+        Io { .. } => PyOSError::new_err(message),
+        NoAdapter { .. } | NoWebGpu { .. } | AdapterNotFound { .. } | Device { .. } | Gpu(_) => PyRuntimeError::new_err(message),
+        _ => PyValueError::new_err(message),
+    }
+}
+
+/// `pairloc localize`'s options from the keyword arguments.
+fn options(relpose: Option<&str>, intrinsics: Option<&str>, candidates: usize) -> pairloc::Result<LocalizerOptions> {
+    let mut options = LocalizerOptions::default();
+    if let Some(m) = relpose {
+        let mode = RelPoseMode::parse(m).ok_or_else(|| pairloc::Error::Invalid(format!("relpose must be learned, geometric or hybrid, not {m:?}")))?;
+        options.relpose = Some(mode);
+    }
+    options.geometry.query_camera = intrinsics.map(Camera::parse_arg).transpose()?;
+    if !(1..=pairloc::retrieval::MAX_TOP).contains(&candidates) {
+        return Err(pairloc::Error::Invalid(format!("candidates must be 1..={}, got {candidates}", pairloc::retrieval::MAX_TOP)));
+    }
+    options.geometry.candidates = candidates;
+    Ok(options)
+}
+
+/// One localizer: the weights, the map (and its features) on one device.
+#[pyclass(module = "pairloc._pairloc")]
+struct Localizer {
+    engine: Mutex<Engine>,
+}
+
+impl Localizer {
+    /// Localizes an image and returns its JSON Lines record.
+    fn run(&self, py: Python<'_>, image: pairloc::Result<Rgb8>, name: &str, index: usize) -> PyResult<String> {
+        let engine = &self.engine;
+        py.detach(|| {
+            let image = image?;
+            let mut engine = engine.lock().map_err(|_| pairloc::Error::Invalid("an earlier call panicked inside this Localizer".into()))?;
+            let found = engine.localize(&image)?;
+            Ok(format_record(ResultFormat::Jsonl, &engine.record(&found, index, name)))
+        })
+        .map_err(to_py)
+    }
+}
+
+#[pymethods]
+impl Localizer {
+    #[new]
+    #[pyo3(signature = (weights, map, relpose=None, intrinsics=None, adapter=None, candidates=10))]
+    fn new(py: Python<'_>, weights: String, map: PathBuf, relpose: Option<String>, intrinsics: Option<String>, adapter: Option<String>, candidates: usize) -> PyResult<Self> {
+        py.detach(|| {
+            let options = options(relpose.as_deref(), intrinsics.as_deref(), candidates)?;
+            Engine::open(&weights, &map, adapter.as_deref(), options)
+        })
+        .map(|engine| Localizer { engine: Mutex::new(engine) })
+        .map_err(to_py)
+    }
+
+    /// The record of the image file at `path`.
+    fn localize_path(&self, py: Python<'_>, path: PathBuf, index: usize) -> PyResult<String> {
+        let name = path.display().to_string();
+        let image = pairloc::nn::preprocess::load(&path);
+        self.run(py, image, &name, index)
+    }
+
+    /// The record of a PNG or JPEG held in memory.
+    fn localize_encoded(&self, py: Python<'_>, data: &[u8], name: String, index: usize) -> PyResult<String> {
+        let image = decode(data).map_err(|reason| pairloc::Error::Image { path: PathBuf::from(&name), reason });
+        self.run(py, image, &name, index)
+    }
+
+    /// The record of `height x width` RGB pixels, row-major, 3 bytes each.
+    fn localize_rgb(&self, py: Python<'_>, data: &[u8], width: usize, height: usize, name: String, index: usize) -> PyResult<String> {
+        let image = if width == 0 || height == 0 || data.len() != width * height * 3 {
+            Err(pairloc::Error::Invalid(format!("{name}: {} bytes are not a {height}x{width}x3 RGB image", data.len())))
+        } else {
+            Ok(Rgb8 { width, height, pixels: data.to_vec() })
+        };
+        self.run(py, image, &name, index)
+    }
+
+    /// learned, geometric or hybrid: what this localizer's relative poses are.
+    #[getter]
+    fn relpose(&self) -> PyResult<&'static str> {
+        let engine = self.engine.lock().map_err(|_| PyRuntimeError::new_err("an earlier call panicked inside this Localizer"))?;
+        Ok(engine.mode().name())
+    }
+}
+
+/// Descriptors of image files: (little-endian f32 bytes, rows, columns),
+/// one row per image in order. `resize` and `crop` default to the model's
+/// (what its maps use).
+#[pyfunction]
+#[pyo3(signature = (weights, paths, adapter=None, batch=8, resize=None, crop=None))]
+#[allow(clippy::too_many_arguments)]
+fn embed(py: Python<'_>, weights: String, paths: Vec<PathBuf>, adapter: Option<String>, batch: usize, resize: Option<usize>, crop: Option<usize>) -> PyResult<(Vec<u8>, usize, usize)> {
+    py.detach(|| {
+        let model = pairloc::nn::model::Model::load(&weights)?;
+        let gpu = std::sync::Arc::new(pairloc::gpu::Gpu::new(adapter.as_deref())?);
+        let mut engine = pairloc::nn::resnet::Engine::new(gpu, &model.backbone)?;
+        let prep = model.preprocess_or(resize, crop);
+        prep.validate()?;
+        let (rows, kept) = embed_files(&mut engine, &paths, prep, batch.max(1), OnBadImage::Fail, &mut |_, _| {})?;
+        let d = engine.descriptor_len();
+        Ok((rows.iter().flat_map(|v| v.to_le_bytes()).collect(), kept.len(), d))
+    })
+    .map_err(to_py)
+}
+
+/// The library's version.
+#[pyfunction]
+fn version() -> &'static str {
+    env!("CARGO_PKG_VERSION")
+}
+
+#[pymodule]
+fn _pairloc(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Localizer>()?;
+    m.add_function(wrap_pyfunction!(embed, m)?)?;
+    m.add_function(wrap_pyfunction!(version, m)?)?;
+    Ok(())
+}

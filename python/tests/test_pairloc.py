@@ -1,0 +1,210 @@
+"""pairloc from Python against the command line, on the committed 7-Scenes
+fixture (two scenes, two frames each) and the bundled model.
+
+The CLI (target/release/pairloc, or $PAIRLOC_BIN) builds the map with its
+features and localizes the test split; the package must give the same
+records for the same images, passed as paths, bytes and arrays. Run by
+scripts/test.sh after `pip install ./python`.
+"""
+import json
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+import pairloc
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+MODEL = os.path.join(ROOT, "models", "pairloc-synth-r18.safetensors")
+DATASET = os.path.join(ROOT, "tests", "fixtures", "datasets", "seven_scenes")
+BIN = os.environ.get("PAIRLOC_BIN", os.path.join(ROOT, "target", "release", "pairloc"))
+# The CLI encodes its images in a batch, the package one at a time: the
+# same kernels, summed in another order, so numbers agree to float
+# rounding (retrieval scores 1.8e-7 apart on lavapipe); strings, counts
+# and flags are equal.
+FLOAT_TOLERANCE = 1e-6
+
+
+def cli(*args):
+    done = subprocess.run([BIN, *args], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return done
+
+
+def fixture_images():
+    images = []
+    for scene in sorted(os.listdir(DATASET)):
+        split = os.path.join(DATASET, scene, "TestSplit.txt")
+        for line in open(split).read().split():
+            seq = f"seq-{int(line.replace('sequence', '')):02d}"
+            folder = os.path.join(DATASET, scene, seq)
+            images += sorted(os.path.join(folder, f) for f in os.listdir(folder) if f.endswith(".color.png"))
+    return images
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """(map path, images, the CLI's records by image)."""
+    work = tmp_path_factory.mktemp("pairloc")
+    map_path = str(work / "fixture.map")
+    cli("map", "build", "--weights", MODEL, "--dataset", DATASET, "--intrinsics", "7scenes", "--out", map_path)
+    images = fixture_images()
+    assert images, "the fixture has no test images"
+    out = str(work / "cli.jsonl")
+    cli("localize", "--weights", MODEL, "--map", map_path, "--relpose", "hybrid", "--intrinsics", "7scenes", "--out", out, *images)
+    records = [json.loads(line) for line in open(out)]
+    return map_path, images, {r["image"]: r for r in records}
+
+
+def assert_same(ours, theirs, where):
+    if isinstance(ours, dict):
+        assert set(ours) == set(theirs), where
+        for key in ours:
+            assert_same(ours[key], theirs[key], f"{where}.{key}")
+    elif isinstance(ours, list):
+        assert len(ours) == len(theirs), where
+        for i, (a, b) in enumerate(zip(ours, theirs)):
+            assert_same(a, b, f"{where}[{i}]")
+    elif isinstance(ours, float) and not isinstance(theirs, bool):
+        assert abs(ours - theirs) <= FLOAT_TOLERANCE, (where, ours, theirs)
+    else:
+        assert ours == theirs, (where, ours, theirs)
+
+
+def assert_same_record(ours, theirs):
+    assert_same(ours, theirs, "record")
+
+
+def localizer(map_path):
+    return pairloc.Localizer(MODEL, map_path, relpose="hybrid", intrinsics="7scenes")
+
+
+def test_localize_matches_the_cli(built):
+    map_path, images, by_image = built
+    loc = localizer(map_path)
+    assert loc.relpose == "hybrid"
+    for image in images:
+        assert_same_record(loc.localize(image), by_image[image])
+
+
+def test_paths_bytes_and_arrays_give_one_pose(built):
+    map_path, images, by_image = built
+    loc = localizer(map_path)
+    image = images[0]
+    from_bytes = loc.localize(open(image, "rb").read(), name=image)
+    assert_same_record(from_bytes, by_image[image])
+    # The array: the PNG's pixels decoded here (zlib and the PNG filters),
+    # not by the engine's decoder.
+    rgb = decoded_rgb(image)
+    assert rgb.shape[2] == 3
+    assert_same_record(loc.localize(rgb, name=image), by_image[image])
+    for path, record in zip(images, loc.localize_batch(images)):
+        assert_same_record(record, by_image[path])
+
+
+def decoded_rgb(path):
+    """The PNG's RGB pixels (8-bit RGB fixtures), through the stdlib: zlib
+    and the PNG filters."""
+    import struct
+    import zlib
+
+    data = open(path, "rb").read()
+    pos, chunks = 8, []
+    width = height = None
+    while pos < len(data):
+        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        body = data[pos + 8:pos + 8 + length]
+        if kind == b"IHDR":
+            width, height, depth, color = struct.unpack(">IIBB", body[:10])
+            assert depth == 8 and color == 2, "an 8-bit RGB PNG"
+        elif kind == b"IDAT":
+            chunks.append(body)
+        pos += 12 + length
+    raw = zlib.decompress(b"".join(chunks))
+    stride = width * 3
+    out = np.zeros((height, stride), dtype=np.int32)
+    previous = np.zeros(stride, dtype=np.int32)
+    for y in range(height):
+        f = raw[y * (stride + 1)]
+        line = np.frombuffer(raw, dtype=np.uint8, count=stride, offset=y * (stride + 1) + 1).astype(np.int32)
+        row = np.zeros(stride, dtype=np.int32)
+        for x in range(stride):
+            a = row[x - 3] if x >= 3 else 0
+            b = previous[x]
+            c = previous[x - 3] if x >= 3 else 0
+            if f == 0:
+                p = 0
+            elif f == 1:
+                p = a
+            elif f == 2:
+                p = b
+            elif f == 3:
+                p = (a + b) // 2
+            else:
+                pa, pb, pc = abs(b - c), abs(a - c), abs(a + b - 2 * c)
+                p = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
+            row[x] = (line[x] + p) & 255
+        out[y] = row
+        previous = row
+    return out.astype(np.uint8).reshape(height, width, 3)
+
+
+def test_bad_input_raises_clear_exceptions(built, tmp_path):
+    map_path, images, _ = built
+    loc = localizer(map_path)
+    with pytest.raises(ValueError, match="uint8"):
+        loc.localize(np.zeros((48, 64, 3), dtype=np.float32))
+    with pytest.raises(ValueError, match="height x width x 3"):
+        loc.localize(np.zeros((48, 64), dtype=np.uint8))
+    with pytest.raises(TypeError):
+        loc.localize(12)
+    with pytest.raises(OSError, match="no-such.png"):
+        loc.localize(str(tmp_path / "no-such.png"))
+    with pytest.raises(ValueError, match="<bytes>"):
+        loc.localize(b"not an image")
+    with pytest.raises(OSError):
+        pairloc.Localizer(MODEL, str(tmp_path / "missing.map"))
+    with pytest.raises(ValueError, match="relpose"):
+        pairloc.Localizer(MODEL, map_path, relpose="magic")
+    # A map made with other weights.
+    other = str(tmp_path / "other.map")
+    cli("map", "build", "--weights", "synthetic:resnet18", "--dataset", DATASET, "--no-features", "--out", other)
+    with pytest.raises(ValueError):
+        pairloc.Localizer(MODEL, other)
+
+
+def test_random_arrays_and_bytes_never_crash(built):
+    map_path, images, _ = built
+    loc = localizer(map_path)
+    rng = np.random.default_rng(7)
+    png = open(images[0], "rb").read()
+    for trial in range(60):
+        kind = trial % 4
+        if kind == 0:
+            shape = tuple(int(s) for s in rng.integers(0, 40, size=rng.integers(1, 5)))
+            value = rng.integers(0, 256, size=shape).astype(rng.choice([np.uint8, np.int16, np.float64]))
+        elif kind == 1:
+            value = rng.integers(0, 256, size=(int(rng.integers(1, 70)), int(rng.integers(1, 70)), 3)).astype(np.uint8)
+        elif kind == 2:
+            value = bytes(rng.integers(0, 256, size=int(rng.integers(0, 2000))).astype(np.uint8))
+        else:
+            cut = bytearray(png[: int(rng.integers(0, len(png)))])
+            if cut:
+                cut[int(rng.integers(0, len(cut)))] ^= 0xFF
+            value = bytes(cut)
+        try:
+            record = loc.localize(value)
+        except (ValueError, TypeError):
+            continue
+        assert set(record) >= {"pose", "confidence", "image"}
+
+
+def test_embed_matches_the_cli(built, tmp_path):
+    _, images, _ = built
+    rows = pairloc.embed(MODEL, images, resize=256, crop=224)
+    assert rows.shape == (len(images), 512) and rows.dtype == np.float32
+    out = str(tmp_path / "cli.npy")
+    cli("embed", "--weights", MODEL, "--resize", "256", "--crop", "224", "--out", out, *images)
+    assert np.allclose(rows, np.load(out), rtol=0, atol=1e-6)
