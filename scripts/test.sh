@@ -36,10 +36,11 @@ fi
 "$venv/bin/python" -m pip install -q --disable-pip-version-check -r weights-tools/requirements.txt
 "$venv/bin/python" -m pytest -q weights-tools/tests
 # The Python package as a user installs it (`pip install ./python`, into a
-# fresh virtual environment), then its tests against the CLI. The shared
-# target folder lets maturin's cargo reuse what the steps above compiled.
+# fresh virtual environment, with pytest and Ray), then its tests against
+# the CLI, on a two-node Ray cluster among them. The shared target folder
+# lets maturin's cargo reuse what the steps above compiled.
 echo "building the Python package (pip install ./python)..."
 pyvenv=target/python-venv
 make_venv --clear "$pyvenv"
-CARGO_TARGET_DIR="$PWD/target" "$pyvenv/bin/python" -m pip install -q --disable-pip-version-check ./python pytest
+CARGO_TARGET_DIR="$PWD/target" "$pyvenv/bin/python" -m pip install -q --disable-pip-version-check "./python[test]"
 "$pyvenv/bin/python" -m pytest -q python/tests

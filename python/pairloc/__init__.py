@@ -88,8 +88,19 @@ class Localizer:
             record["image"] = name
         return record
 
-    def localize_batch(self, images):
-        """`localize` of each image in turn, in order."""
+    def localize_batch(self, images, batch=8):
+        """The records of many images, in order. A list of paths goes as
+        `pairloc localize` reads files (decoded on other threads while the
+        GPU works, `batch` frames a submission), and an unreadable file
+        raises; other images go one by one through `localize`."""
+        if all(isinstance(image, (str, os.PathLike)) for image in images):
+            paths = [os.fspath(image) for image in images]
+            records = []
+            for path, (line, error) in zip(paths, self._inner.localize_files(paths, 0, int(batch))):
+                if error:
+                    raise (OSError if "No such file" in error or "os error" in error else ValueError)(error)
+                records.append(json.loads(line))
+            return records
         return [self.localize(image, index=i) for i, image in enumerate(images)]
 
 

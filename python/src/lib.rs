@@ -4,7 +4,7 @@
 //! plain values (JSON text, bytes) that `pairloc/__init__.py` turns into
 //! dicts and numpy arrays. Errors keep the library's messages.
 
-use pairloc::batch::{embed_files, OnBadImage};
+use pairloc::batch::{embed_files, for_each_batch, OnBadImage, Prepare};
 use pairloc::data::results::{format_record, ResultFormat};
 use pairloc::geometry::camera::Camera;
 use pairloc::localizer::{Localizer as Engine, LocalizerOptions, RelPoseMode};
@@ -95,6 +95,38 @@ impl Localizer {
             Ok(Rgb8 { width, height, pixels: data.to_vec() })
         };
         self.run(py, image, &name, index)
+    }
+
+    /// Image files as `pairloc localize` reads them: decoded on other
+    /// threads while the GPU works, `batch` frames a submission. Returns,
+    /// per path in order, (record, "") or ("", why it was skipped).
+    #[pyo3(signature = (paths, first_index=0, batch=8))]
+    fn localize_files(&self, py: Python<'_>, paths: Vec<PathBuf>, first_index: usize, batch: usize) -> PyResult<Vec<(String, String)>> {
+        let engine = &self.engine;
+        py.detach(|| {
+            let mut engine = engine.lock().map_err(|_| pairloc::Error::Invalid("an earlier call panicked inside this Localizer".into()))?;
+            let mut out: Vec<(String, String)> = vec![(String::new(), String::new()); paths.len()];
+            let position: std::collections::HashMap<&std::path::Path, usize> = paths.iter().enumerate().map(|(i, p)| (p.as_path(), i)).collect();
+            let mut skipped: Vec<(usize, String)> = Vec::new();
+            let mut report = |p: &std::path::Path, e: &pairloc::Error| skipped.push((position[p], e.to_string()));
+            let prepare = if engine.needs_gray() { Prepare::TensorAndGray } else { Prepare::Tensor };
+            let stop = std::sync::atomic::AtomicBool::new(false);
+            let preprocess = engine.preprocess();
+            for_each_batch(&paths, preprocess, prepare, batch.max(1), OnBadImage::Skip(&mut report), &stop, |tensors, batch_paths, grays| {
+                let found = engine.localize_frames(tensors, grays, batch_paths.len())?;
+                for (path, loc) in batch_paths.iter().zip(&found) {
+                    let i = position[path.as_path()];
+                    let name = path.display().to_string();
+                    out[i].0 = format_record(ResultFormat::Jsonl, &engine.record(loc, first_index + i, &name));
+                }
+                Ok(())
+            })?;
+            for (i, why) in skipped {
+                out[i].1 = why;
+            }
+            Ok(out)
+        })
+        .map_err(to_py)
     }
 
     /// learned, geometric or hybrid: what this localizer's relative poses are.
