@@ -96,9 +96,9 @@ class Localizer:
         if all(isinstance(image, (str, os.PathLike)) for image in images):
             paths = [os.fspath(image) for image in images]
             records = []
-            for path, (line, error) in zip(paths, self._inner.localize_files(paths, 0, int(batch))):
+            for line, error, io in self._inner.localize_files(paths, 0, int(batch)):
                 if error:
-                    raise (OSError if "No such file" in error or "os error" in error else ValueError)(error)
+                    raise (OSError if io else ValueError)(error)
                 records.append(json.loads(line))
             return records
         return [self.localize(image, index=i) for i, image in enumerate(images)]

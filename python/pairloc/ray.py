@@ -72,8 +72,8 @@ class _Worker:
         # index, so the batch's positions in the input are not needed.)
         paths = [str(p) for p in batch["path"]]
         results = self.localizer._inner.localize_files(paths, 0, len(paths))
-        lines = np.array([line for line, _ in results], dtype=object)
-        errors = np.array([error for _, error in results], dtype=object)
+        lines = np.array([line for line, _, _ in results], dtype=object)
+        errors = np.array([error for _, error, _ in results], dtype=object)
         return {"path": batch["path"], "line": lines, "error": errors}
 
 

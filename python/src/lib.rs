@@ -99,16 +99,17 @@ impl Localizer {
 
     /// Image files as `pairloc localize` reads them: decoded on other
     /// threads while the GPU works, `batch` frames a submission. Returns,
-    /// per path in order, (record, "") or ("", why it was skipped).
+    /// per path in order, (record, "", false) or ("", why it was skipped,
+    /// whether that was a file error).
     #[pyo3(signature = (paths, first_index=0, batch=8))]
-    fn localize_files(&self, py: Python<'_>, paths: Vec<PathBuf>, first_index: usize, batch: usize) -> PyResult<Vec<(String, String)>> {
+    fn localize_files(&self, py: Python<'_>, paths: Vec<PathBuf>, first_index: usize, batch: usize) -> PyResult<Vec<(String, String, bool)>> {
         let engine = &self.engine;
         py.detach(|| {
             let mut engine = engine.lock().map_err(|_| pairloc::Error::Invalid("an earlier call panicked inside this Localizer".into()))?;
-            let mut out: Vec<(String, String)> = vec![(String::new(), String::new()); paths.len()];
+            let mut out: Vec<(String, String, bool)> = vec![(String::new(), String::new(), false); paths.len()];
             let position: std::collections::HashMap<&std::path::Path, usize> = paths.iter().enumerate().map(|(i, p)| (p.as_path(), i)).collect();
-            let mut skipped: Vec<(usize, String)> = Vec::new();
-            let mut report = |p: &std::path::Path, e: &pairloc::Error| skipped.push((position[p], e.to_string()));
+            let mut skipped: Vec<(usize, String, bool)> = Vec::new();
+            let mut report = |p: &std::path::Path, e: &pairloc::Error| skipped.push((position[p], e.to_string(), matches!(e, pairloc::Error::Io { .. })));
             let prepare = if engine.needs_gray() { Prepare::TensorAndGray } else { Prepare::Tensor };
             let stop = std::sync::atomic::AtomicBool::new(false);
             let preprocess = engine.preprocess();
@@ -121,8 +122,8 @@ impl Localizer {
                 }
                 Ok(())
             })?;
-            for (i, why) in skipped {
-                out[i].1 = why;
+            for (i, why, io) in skipped {
+                (out[i].1, out[i].2) = (why, io);
             }
             Ok(out)
         })

@@ -162,6 +162,11 @@ def test_bad_input_raises_clear_exceptions(built, tmp_path):
         loc.localize(12)
     with pytest.raises(OSError, match="no-such.png"):
         loc.localize(str(tmp_path / "no-such.png"))
+    with pytest.raises(OSError, match="no-such.png"):
+        loc.localize_batch([images[0], str(tmp_path / "no-such.png")])
+    (tmp_path / "broken.png").write_bytes(b"not a png")
+    with pytest.raises(ValueError, match="broken.png"):
+        loc.localize_batch([str(tmp_path / "broken.png")])
     with pytest.raises(ValueError, match="<bytes>"):
         loc.localize(b"not an image")
     with pytest.raises(OSError):
