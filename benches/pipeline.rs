@@ -250,12 +250,15 @@ fn sift_and_ransac(c: &mut Criterion) {
     let gray = Gray::from_rgb(&pairloc::nn::preprocess::Rgb8 { width: 640, height: 480, pixels: photo.into_raw() });
     // SIFT on the engine's device beside kornia-imgproc's on the CPU, in one run.
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
-    let mut group = c.benchmark_group(format!("SIFT [{}] vs kornia-imgproc [CPU, 2 threads], two-view RANSAC [CPU]", gpu.info.name));
+    let mut group = c.benchmark_group(format!("SIFT {}x{} cap 1024 [{}]", gray.width, gray.height, gpu.info.name));
     group.sample_size(10).measurement_time(Duration::from_secs(5));
-    for backend in [Backend::Gpu, Backend::Cpu] {
+    for (backend, label) in [(Backend::Gpu, "gpu (WGSL)"), (Backend::Cpu, "cpu (kornia-imgproc, 2 threads)")] {
         let mut extractor = Extractor::new(FeatureOptions { backend, ..FeatureOptions::default() }, &gpu);
-        group.bench_function(format!("SIFT {} {}x{}, cap 1024", backend.name(), gray.width, gray.height), |b| b.iter(|| extractor.extract(&gray).unwrap()));
+        group.bench_function(label, |b| b.iter(|| extractor.extract(&gray).unwrap()));
     }
+    group.finish();
+    let mut group = c.benchmark_group("two-view RANSAC [CPU]");
+    group.sample_size(10).measurement_time(Duration::from_secs(5));
     // 300 exact correspondences of a random scene, a fifth of them wrong.
     let k = Intrinsics { fx: 525.0, fy: 525.0, cx: 319.5, cy: 239.5 };
     let mut rng = SplitMix64(5);

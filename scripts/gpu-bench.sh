@@ -55,7 +55,7 @@ record "$pairloc" bench --localize --iters 50
 
 section "criterion (cargo bench --bench pipeline)"
 # Criterion's report lines: each benchmark's name and its time (or throughput).
-cargo bench --bench pipeline 2>&1 | tee /dev/stderr | grep -E '^[A-Za-z].*(\[|/)|time:|thrpt:|map build|skipping' >>"$results"
+cargo bench --bench pipeline 2>&1 | tee /dev/stderr | grep -vE '^Benchmarking' | grep -E '^[A-Za-z].*(\[|/)|time:|thrpt:|map build|skipping' >>"$results"
 
 section "peers"
 if "$python" -c 'import torch, torchvision' 2>/dev/null; then

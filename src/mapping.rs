@@ -5,7 +5,7 @@
 use crate::batch::{embed_files, OnBadImage};
 use crate::data::map_file::{Map, MapEntry};
 use crate::data::poses::PosedImage;
-use crate::data::feature_file::FeatureRecord;
+use crate::data::feature_file::{self, FeatureFile, FeatureRecord};
 use crate::error::{Error, Result};
 use crate::features::{Extractor, FeatureOptions, Gray};
 use crate::geometry::camera::Camera;
@@ -121,4 +121,47 @@ fn features_of(extractor: &mut Extractor, path: &Path, stored: &Path, camera: &C
     let mut features = extractor.extract(&Gray::from_rgb(&rgb))?;
     features.keypoints = camera.undistort_points(&k, &features.keypoints).iter().map(|p| [p[0] as f32, p[1] as f32]).collect();
     Ok(FeatureRecord { path: stored.to_path_buf(), camera: k, features })
+}
+
+/// The dataset root that stored paths are relative to: the folder itself,
+/// or the folder of a dataset file (COLMAP `images.txt`, a CSV).
+pub fn dataset_root(dataset: &Path) -> PathBuf {
+    if dataset.is_dir() { dataset.to_path_buf() } else { dataset.parent().map(Path::to_path_buf).unwrap_or_default() }
+}
+
+/// What [`add_map_features`] did.
+#[derive(Clone, Debug, PartialEq)]
+pub enum MapFeatures {
+    /// Neither `camera` nor the dataset gives intrinsics: no feature file
+    /// (the map serves learned relative poses only).
+    NoIntrinsics,
+    /// The feature file (`path`) now holds these images' features too.
+    Written { path: PathBuf, images: usize, keypoints: usize },
+}
+
+/// Computes the local features the map's feature file (beside `map_path`)
+/// lacks and rewrites it atomically; with `keep`, its records are kept,
+/// else it is made anew. What `pairloc map build` and `map add` run.
+#[allow(clippy::too_many_arguments)]
+pub fn add_map_features(
+    gpu: &Arc<Gpu>,
+    map: &Map,
+    map_path: &Path,
+    images: &[PosedImage],
+    dataset: &Path,
+    camera: Option<Camera>,
+    options: FeatureOptions,
+    keep: bool,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<MapFeatures> {
+    if camera.is_none() && images.iter().all(|i| i.camera.is_none()) {
+        return Ok(MapFeatures::NoIntrinsics);
+    }
+    let path = feature_file::path_for_map(map_path);
+    let existing = if keep && path.is_file() { Some(FeatureFile::open(&path)?) } else { None };
+    let have = |p: &Path| existing.as_ref().is_some_and(|f| f.contains(p));
+    let fresh = extract_features(gpu, map, images, &dataset_root(dataset), camera, options, &have, progress)?;
+    feature_file::write(&path, existing.as_ref().map(|_| path.as_path()), &fresh)?;
+    let keypoints = fresh.iter().map(|r| r.features.len()).sum();
+    Ok(MapFeatures::Written { path, images: fresh.len(), keypoints })
 }

@@ -23,7 +23,7 @@ import numpy as np
 
 from . import _pairloc
 
-__all__ = ["Localizer", "embed", "version"]
+__all__ = ["Localizer", "embed", "build_map", "add_to_map", "fuse", "evaluate", "version"]
 __version__ = _pairloc.version()
 
 
@@ -110,3 +110,42 @@ def embed(weights, images, adapter=None, batch=8, resize=None, crop=None):
     crop (centre square) default to the model's, as its maps use them."""
     data, rows, cols = _pairloc.embed(os.fspath(weights), [os.fspath(p) for p in images], adapter, int(batch), resize, crop)
     return np.frombuffer(bytes(data), dtype="<f4").reshape(rows, cols).copy()
+
+
+def build_map(weights, dataset, out, split="train", intrinsics=None, features=True, max_keypoints=1024, sift="auto", adapter=None):
+    """`pairloc map build`: encodes a dataset's `split` into the map `out`
+    and, with features (and intrinsics from the dataset or `intrinsics`),
+    their SIFT features beside it (`out` with extension .features).
+
+    dataset: a 7-Scenes root or scene, a Cambridge folder or dataset_*.txt,
+    a COLMAP images.txt or a CSV (as the CLI). sift: "auto", "gpu" or
+    "cpu". Returns {"added", "images", "with_features"}."""
+    added, images, described = _pairloc.build_map(os.fspath(weights), os.fspath(dataset), os.fspath(out), split, False, intrinsics,
+                                                  bool(features), int(max_keypoints), sift, adapter)
+    return {"added": added, "images": images, "with_features": described}
+
+
+def add_to_map(weights, dataset, map, split="train", intrinsics=None, features=True, max_keypoints=1024, sift="auto", adapter=None):
+    """`pairloc map add`: encodes the images of the dataset that `map`
+    lacks (the weights must be the map's) and the features its feature
+    file lacks. Returns {"added", "images", "with_features"}."""
+    added, images, described = _pairloc.build_map(os.fspath(weights), os.fspath(dataset), os.fspath(map), split, True, intrinsics,
+                                                  bool(features), int(max_keypoints), sift, adapter)
+    return {"added": added, "images": images, "with_features": described}
+
+
+def fuse(record, neighbours=5, translation_threshold=20.0, rotation_threshold=20.0):
+    """`pairloc fuse` of one query: `record` is one input line of its JSON
+    Lines format (a dict or its JSON text: the neighbours' poses and the
+    relative poses of the pairs; docs/formats.md), the result its output
+    line as a dict. A malformed record raises ValueError."""
+    line = record if isinstance(record, str) else json.dumps(record)
+    return json.loads(_pairloc.fuse(line, int(neighbours), float(translation_threshold), float(rotation_threshold)))
+
+
+def evaluate(weights, map, dataset, split="test", relpose=None, intrinsics=None, candidates=10, top=5, adapter=None):
+    """`pairloc eval --report`: localizes a dataset split with ground-truth
+    poses against `map` and returns the report (per scene: median errors,
+    recall, the retrieval-only baseline, pose sources) as a dict."""
+    return json.loads(_pairloc.evaluate(os.fspath(weights), os.fspath(map), os.fspath(dataset), split, relpose, intrinsics,
+                                        int(candidates), int(top), adapter))

@@ -32,3 +32,38 @@ def embed(
     resize: Optional[int] = ...,
     crop: Optional[int] = ...,
 ) -> np.ndarray: ...
+
+def build_map(
+    weights: Union[str, os.PathLike],
+    dataset: Union[str, os.PathLike],
+    out: Union[str, os.PathLike],
+    split: str = ...,
+    intrinsics: Optional[str] = ...,
+    features: bool = ...,
+    max_keypoints: int = ...,
+    sift: str = ...,
+    adapter: Optional[str] = ...,
+) -> Dict[str, int]: ...
+def add_to_map(
+    weights: Union[str, os.PathLike],
+    dataset: Union[str, os.PathLike],
+    map: Union[str, os.PathLike],
+    split: str = ...,
+    intrinsics: Optional[str] = ...,
+    features: bool = ...,
+    max_keypoints: int = ...,
+    sift: str = ...,
+    adapter: Optional[str] = ...,
+) -> Dict[str, int]: ...
+def fuse(record: Union[str, Dict[str, Any]], neighbours: int = ..., translation_threshold: float = ..., rotation_threshold: float = ...) -> Dict[str, Any]: ...
+def evaluate(
+    weights: Union[str, os.PathLike],
+    map: Union[str, os.PathLike],
+    dataset: Union[str, os.PathLike],
+    split: str = ...,
+    relpose: Optional[str] = ...,
+    intrinsics: Optional[str] = ...,
+    candidates: int = ...,
+    top: int = ...,
+    adapter: Optional[str] = ...,
+) -> Dict[str, Any]: ...

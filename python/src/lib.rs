@@ -158,6 +158,120 @@ fn embed(py: Python<'_>, weights: String, paths: Vec<PathBuf>, adapter: Option<S
     .map_err(to_py)
 }
 
+/// A dataset's images of `split` (format detected from the layout).
+fn dataset_images(dataset: &std::path::Path, split: &str) -> pairloc::Result<Vec<pairloc::data::poses::PosedImage>> {
+    let split = pairloc::data::seven_scenes::Split::parse(split).ok_or_else(|| pairloc::Error::Invalid(format!("split must be train or test, not {split:?}")))?;
+    pairloc::data::dataset::load(dataset, split, None, None)
+}
+
+/// Encodes `images` into `map` (new, or read from `out` to extend) and,
+/// with `features`, adds their local features beside it; writes both.
+/// Returns (images added, images in the map, images given features).
+#[allow(clippy::too_many_arguments)]
+fn map_images(
+    weights: &str,
+    dataset: &std::path::Path,
+    out: &std::path::Path,
+    split: &str,
+    extend: bool,
+    intrinsics: Option<&str>,
+    features: bool,
+    max_keypoints: usize,
+    sift: &str,
+    adapter: Option<&str>,
+) -> pairloc::Result<(usize, usize, usize)> {
+    use pairloc::mapping::{add_images, add_map_features, dataset_root, MapFeatures};
+    let camera = intrinsics.map(Camera::parse_arg).transpose()?;
+    let backend = pairloc::features::Backend::parse(sift).ok_or_else(|| pairloc::Error::Invalid(format!("sift must be auto, gpu or cpu, not {sift:?}")))?;
+    let images = dataset_images(dataset, split)?;
+    let model = pairloc::nn::model::Model::load(weights)?;
+    let gpu = std::sync::Arc::new(pairloc::gpu::Gpu::new(adapter)?);
+    let mut map = if extend {
+        let map = pairloc::data::map_file::Map::read(out)?;
+        map.check_weights(&model.fingerprint, out)?;
+        map
+    } else {
+        pairloc::data::map_file::Map::new(model.backbone.descriptor_len(), &model.fingerprint, model.preprocess_or(None, None))
+    };
+    let mut engine = pairloc::nn::resnet::Engine::new(gpu.clone(), &model.backbone)?;
+    let added = add_images(&mut map, &mut engine, &images, &dataset_root(dataset), 8, OnBadImage::Fail, &mut |_, _| {})?;
+    map.write(out)?;
+    let mut described = 0;
+    if features {
+        let options = pairloc::features::FeatureOptions { max_keypoints, backend, ..Default::default() };
+        if let MapFeatures::Written { images, .. } = add_map_features(&gpu, &map, out, &images, dataset, camera, options, extend, &mut |_, _| {})? {
+            described = images;
+        }
+    }
+    Ok((added, map.entries.len(), described))
+}
+
+/// `pairloc map build` (extend=False) and `pairloc map add` (extend=True).
+#[pyfunction]
+#[pyo3(signature = (weights, dataset, out, split="train", extend=false, intrinsics=None, features=true, max_keypoints=1024, sift="auto", adapter=None))]
+#[allow(clippy::too_many_arguments)]
+fn build_map(
+    py: Python<'_>,
+    weights: String,
+    dataset: PathBuf,
+    out: PathBuf,
+    split: &str,
+    extend: bool,
+    intrinsics: Option<String>,
+    features: bool,
+    max_keypoints: usize,
+    sift: &str,
+    adapter: Option<String>,
+) -> PyResult<(usize, usize, usize)> {
+    let split = split.to_string();
+    let sift = sift.to_string();
+    py.detach(|| map_images(&weights, &dataset, &out, &split, extend, intrinsics.as_deref(), features, max_keypoints, &sift, adapter.as_deref())).map_err(to_py)
+}
+
+/// `pairloc fuse` of one JSON Lines record (the query's neighbours and
+/// their relative poses): the output line, or ValueError with the reason.
+#[pyfunction]
+#[pyo3(signature = (line, neighbours=5, translation_threshold=20.0, rotation_threshold=20.0))]
+fn fuse(line: &str, neighbours: usize, translation_threshold: f64, rotation_threshold: f64) -> PyResult<String> {
+    let options = pairloc::fusion::FusionOptions {
+        neighbours: neighbours.max(1),
+        translation_threshold_deg: translation_threshold,
+        rotation_threshold_deg: rotation_threshold,
+        ..Default::default()
+    };
+    pairloc::data::fuse_jsonl::fuse_line(line, &options).map_err(PyValueError::new_err)
+}
+
+/// `pairloc eval --report`: the report of localizing a dataset split with
+/// ground truth against a map, as JSON text.
+#[pyfunction]
+#[pyo3(signature = (weights, map, dataset, split="test", relpose=None, intrinsics=None, candidates=10, top=5, adapter=None))]
+#[allow(clippy::too_many_arguments)]
+fn evaluate(
+    py: Python<'_>,
+    weights: String,
+    map: PathBuf,
+    dataset: PathBuf,
+    split: &str,
+    relpose: Option<String>,
+    intrinsics: Option<String>,
+    candidates: usize,
+    top: usize,
+    adapter: Option<String>,
+) -> PyResult<String> {
+    let split = split.to_string();
+    py.detach(|| {
+        let test = dataset_images(&dataset, &split)?;
+        let mut options = options(relpose.as_deref(), intrinsics.as_deref(), candidates)?;
+        options.fusion.neighbours = top.max(1);
+        let mut localizer = Engine::open(&weights, &map, adapter.as_deref(), options)?;
+        let poses = localizer.map_poses().to_vec();
+        let report = pairloc::eval::evaluate(&mut localizer, &test, &poses, top.max(1), false, 8, &mut |_, _| {})?;
+        serde_json::to_string(&report).map_err(|e| pairloc::Error::Invalid(e.to_string()))
+    })
+    .map_err(to_py)
+}
+
 /// The library's version.
 #[pyfunction]
 fn version() -> &'static str {
@@ -168,6 +282,9 @@ fn version() -> &'static str {
 fn _pairloc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Localizer>()?;
     m.add_function(wrap_pyfunction!(embed, m)?)?;
+    m.add_function(wrap_pyfunction!(build_map, m)?)?;
+    m.add_function(wrap_pyfunction!(fuse, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(version, m)?)?;
     Ok(())
 }

@@ -213,3 +213,55 @@ def test_embed_matches_the_cli(built, tmp_path):
     out = str(tmp_path / "cli.npy")
     cli("embed", "--weights", MODEL, "--resize", "256", "--crop", "224", "--out", out, *images)
     assert np.allclose(rows, np.load(out), rtol=0, atol=1e-6)
+
+
+def test_build_and_add_to_map_as_the_cli(built, tmp_path):
+    map_path, _, _ = built
+    ours = tmp_path / "py.map"
+    made = pairloc.build_map(MODEL, DATASET, ours, intrinsics="7scenes")
+    assert made["added"] == made["images"] == made["with_features"] > 0
+    # The map and its features, byte for byte what `pairloc map build` wrote.
+    assert ours.read_bytes() == open(map_path, "rb").read()
+    assert ours.with_suffix(".features").read_bytes() == open(os.path.splitext(map_path)[0] + ".features", "rb").read()
+    # Adding the test split adds its images, and adding again adds nothing.
+    grown = pairloc.add_to_map(MODEL, DATASET, ours, split="test", intrinsics="7scenes")
+    assert grown["added"] > 0 and grown["images"] == made["images"] + grown["added"] and grown["with_features"] == grown["added"]
+    again = pairloc.add_to_map(MODEL, DATASET, ours, split="test", intrinsics="7scenes")
+    assert again == {"added": 0, "images": grown["images"], "with_features": 0}
+    with pytest.raises(ValueError):
+        pairloc.add_to_map("synthetic:resnet18", DATASET, ours)
+    with pytest.raises(ValueError, match="split"):
+        pairloc.build_map(MODEL, DATASET, tmp_path / "x.map", split="validation")
+
+
+def test_fuse_as_the_cli(tmp_path):
+    # Five map cameras around a query at (1, 2, 0.5), exact relative poses
+    # (the translations scaled, as a network's are).
+    truth = [1.0, 2.0, 0.5]
+    neighbours = []
+    for offset in [[1.5, 0.2, -0.3], [-0.8, 1.1, 0.4], [0.3, -1.2, 1.0], [-1.0, -0.4, -1.3], [0.6, 0.9, 1.7]]:
+        centre = [t + o for t, o in zip(truth, offset)]
+        neighbours.append({"position": centre, "rotation": [1, 0, 0, 0], "relative_rotation": [1, 0, 0, 0],
+                           "relative_translation": [3 * (t - c) for t, c in zip(truth, centre)]})
+    record = {"neighbours": neighbours}
+    fused = pairloc.fuse(record)
+    assert np.allclose(fused["position"], truth, atol=1e-9)
+    line = tmp_path / "q.jsonl"
+    line.write_text(json.dumps(record) + "\n")
+    assert fused == json.loads(cli("fuse", "--input", str(line)).stdout)
+    with pytest.raises(ValueError):
+        pairloc.fuse({"neighbours": []})
+    with pytest.raises(ValueError):
+        pairloc.fuse("not json")
+
+
+def test_evaluate_as_the_cli(built, tmp_path):
+    map_path, _, _ = built
+    ours = pairloc.evaluate(MODEL, map_path, DATASET, relpose="hybrid", intrinsics="7scenes")
+    report = tmp_path / "report.json"
+    cli("eval", "--weights", MODEL, "--map", map_path, "--dataset", DATASET, "--relpose", "hybrid", "--intrinsics", "7scenes",
+        "--report", str(report))
+    theirs = json.load(open(report))
+    # Stage times differ from run to run (their names do not); the rest is the same.
+    assert [s["stage"] for s in ours.pop("stage_ms")] == [s["stage"] for s in theirs.pop("stage_ms")]
+    assert_same(ours, theirs, "report")

@@ -10,7 +10,7 @@ use pairloc::data::poses::PosedImage;
 use pairloc::features::{Backend, FeatureOptions};
 use pairloc::gpu::Gpu;
 use pairloc::geometry::camera::Camera;
-use pairloc::mapping::{add_images, build_map, extract_features, scene_counts};
+use pairloc::mapping::{add_images, add_map_features, build_map, scene_counts, MapFeatures};
 use pairloc::nn::model::Model;
 use pairloc::nn::resnet::Engine;
 use pairloc::{Error, Result};
@@ -150,9 +150,8 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
     }
 }
 
-/// The dataset root that stored paths are relative to.
 fn root_of(dataset: &Path) -> PathBuf {
-    if dataset.is_dir() { dataset.to_path_buf() } else { dataset.parent().map(Path::to_path_buf).unwrap_or_default() }
+    pairloc::mapping::dataset_root(dataset)
 }
 
 impl FeatureArgs {
@@ -165,29 +164,25 @@ impl FeatureArgs {
 /// (atomically; with `keep`, its records are kept).
 #[allow(clippy::too_many_arguments)]
 fn add_features(gpu: &Arc<Gpu>, map: &Map, map_path: &Path, images: &[PosedImage], dataset: &Path, camera: Option<Camera>, args: &FeatureArgs, keep: bool) -> Result<()> {
-    let path = feature_file::path_for_map(map_path);
-    if camera.is_none() && images.iter().all(|i| i.camera.is_none()) {
-        eprintln!(
-            "no local features: {} gives no camera intrinsics, so {} serves learned relative poses only; \
-             pass --intrinsics fx,fy,cx,cy (or 7scenes for the original 7-Scenes) to add them",
-            dataset.display(),
-            map_path.display()
-        );
-        return Ok(());
-    }
-    let existing = if keep && path.is_file() { Some(FeatureFile::open(&path)?) } else { None };
-    let have = |p: &Path| existing.as_ref().is_some_and(|f| f.contains(p));
     let options = FeatureOptions { max_keypoints: args.max_keypoints, backend: args.sift, ..FeatureOptions::default() };
     let bar = crate::localize::progress_bar(0);
     let mut progress = |done: usize, all: usize| {
         bar.set_length(all as u64);
         bar.set_position(done as u64);
     };
-    let fresh = extract_features(gpu, map, images, &root_of(dataset), camera, options, &have, &mut progress)?;
+    let done = add_map_features(gpu, map, map_path, images, dataset, camera, options, keep, &mut progress)?;
     bar.finish_and_clear();
-    feature_file::write(&path, existing.as_ref().map(|_| path.as_path()), &fresh)?;
-    let keypoints: usize = fresh.iter().map(|r| r.features.len()).sum();
-    eprintln!("wrote features of {} images to {} ({:.0} keypoints per image)", fresh.len(), path.display(), keypoints as f64 / fresh.len().max(1) as f64);
+    match done {
+        MapFeatures::NoIntrinsics => eprintln!(
+            "no local features: {} gives no camera intrinsics, so {} serves learned relative poses only; \
+             pass --intrinsics fx,fy,cx,cy (or 7scenes for the original 7-Scenes) to add them",
+            dataset.display(),
+            map_path.display()
+        ),
+        MapFeatures::Written { path, images, keypoints } => {
+            eprintln!("wrote features of {images} images to {} ({:.0} keypoints per image)", path.display(), keypoints as f64 / images.max(1) as f64)
+        }
+    }
     Ok(())
 }
 
