@@ -265,3 +265,41 @@ def test_evaluate_as_the_cli(built, tmp_path):
     # Stage times differ from run to run (their names do not); the rest is the same.
     assert [s["stage"] for s in ours.pop("stage_ms")] == [s["stage"] for s in theirs.pop("stage_ms")]
     assert_same(ours, theirs, "report")
+
+
+def test_kapture_export_matches_colmap_and_imports_back(built, tmp_path):
+    from pairloc import kapture
+
+    map_path, images, by_image = built
+    records = [by_image[p] for p in images]
+    kapture.export(records, tmp_path / "k")
+    # The trajectories against the world-to-camera poses `pairloc localize
+    # --format colmap` writes for the same images (the Rust writer).
+    colmap = tmp_path / "poses.txt"
+    cli("localize", "--weights", MODEL, "--map", map_path, "--relpose", "hybrid", "--intrinsics", "7scenes", "--format", "colmap",
+        "--out", str(colmap), *images)
+    theirs = [line.split() for line in open(colmap) if line.strip() and not line.startswith("#")]
+    ours = [line.split(", ") for line in open(tmp_path / "k" / "sensors" / "trajectories.txt") if not line.startswith("#")]
+    assert len(ours) == len(theirs) == len(images)
+    for a, b in zip(ours, theirs):
+        assert b[-1] == images[int(a[0])] or b[-1].endswith(os.path.basename(images[int(a[0])]))
+        assert np.allclose([float(v) for v in a[2:9]], [float(v) for v in b[1:8]], atol=1e-9)
+    # Back: the kapture folder read as posed images gives the records' poses.
+    back = kapture.read(tmp_path / "k")
+    for r, image in zip(records, back):
+        assert np.allclose(image["rotation"], r["rotation"], atol=1e-12) and np.allclose(image["position"], r["position"], atol=1e-12)
+    # A kapture map with a pinhole camera becomes a CSV dataset pairloc maps.
+    sensors = tmp_path / "k" / "sensors"
+    sensors.joinpath("sensors.txt").write_text("# kapture format: 1.1\nquery, query, camera, PINHOLE, 64, 48, 52.5, 52.5, 32, 24\n")
+    sensors.joinpath("records_camera.txt").write_text(
+        "# kapture format: 1.1\n" + "".join(f"{i}, query, {p}\n" for i, p in enumerate(images)))
+    csv_path = tmp_path / "k.csv"
+    assert kapture.to_csv(tmp_path / "k", csv_path) == len(images)
+    header = open(csv_path).readline().strip().split(",")
+    assert header == ["path", "qw", "qx", "qy", "qz", "x", "y", "z", "fx", "fy", "cx", "cy"]
+    cli("map", "build", "--weights", MODEL, "--dataset", str(csv_path), "--no-features", "--out", str(tmp_path / "k.map"))
+    bad = tmp_path / "bad"
+    (bad / "sensors").mkdir(parents=True)
+    (bad / "sensors" / "trajectories.txt").write_text("0, query, 1, 0, 0\n")
+    with pytest.raises(ValueError, match="trajectories.txt:1"):
+        kapture.read(bad)
