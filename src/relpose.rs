@@ -31,6 +31,15 @@ use std::time::Duration;
 // std's Instant panics in a browser (wasm32 has no clock); web-time's is std's on native.
 use web_time::Instant;
 
+/// A candidate count within what retrieval returns (1..=MAX_TOP); `name`
+/// is the option as the caller spells it (`--candidates`, `candidates`).
+pub fn checked_candidates(name: &str, n: usize) -> Result<usize> {
+    if !(1..=crate::retrieval::MAX_TOP).contains(&n) {
+        return Err(Error::Invalid(format!("{name} must be 1..={}, got {n}", crate::retrieval::MAX_TOP)));
+    }
+    Ok(n)
+}
+
 /// Settings of the geometric path.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GeometryOptions {

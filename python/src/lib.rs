@@ -34,10 +34,7 @@ fn options(relpose: Option<&str>, intrinsics: Option<&str>, candidates: usize) -
         options.relpose = Some(mode);
     }
     options.geometry.query_camera = intrinsics.map(Camera::parse_arg).transpose()?;
-    if !(1..=pairloc::retrieval::MAX_TOP).contains(&candidates) {
-        return Err(pairloc::Error::Invalid(format!("candidates must be 1..={}, got {candidates}", pairloc::retrieval::MAX_TOP)));
-    }
-    options.geometry.candidates = candidates;
+    options.geometry.candidates = pairloc::relpose::checked_candidates("candidates", candidates)?;
     Ok(options)
 }
 

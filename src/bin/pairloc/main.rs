@@ -152,10 +152,7 @@ impl RelPoseArgs {
 
 /// `--candidates`, within what retrieval returns.
 pub fn checked_candidates(n: usize) -> pairloc::Result<usize> {
-    if !(1..=pairloc::retrieval::MAX_TOP).contains(&n) {
-        return Err(pairloc::Error::Invalid(format!("--candidates must be 1..={}, got {n}", pairloc::retrieval::MAX_TOP)));
-    }
-    Ok(n)
+    pairloc::relpose::checked_candidates("--candidates", n)
 }
 
 /// Says which relative poses a run uses, and how to get geometric ones

@@ -10,7 +10,7 @@ use pairloc::data::poses::PosedImage;
 use pairloc::features::{Backend, FeatureOptions};
 use pairloc::gpu::Gpu;
 use pairloc::geometry::camera::Camera;
-use pairloc::mapping::{add_images, add_map_features, build_map, scene_counts, MapFeatures};
+use pairloc::mapping::{add_images, add_map_features, build_map, dataset_root, scene_counts, MapFeatures};
 use pairloc::nn::model::Model;
 use pairloc::nn::resnet::Engine;
 use pairloc::{Error, Result};
@@ -124,7 +124,7 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
             let gpu = a.data.device.open()?;
             eprintln!("encoding {} images...", images.len());
             let bar = crate::localize::progress_bar(images.len());
-            let map = build_map(gpu.clone(), &model, prep, &images, &root_of(&a.data.dataset), a.data.batch, on_bad, &mut |done, _| bar.set_position(done as u64))?;
+            let map = build_map(gpu.clone(), &model, prep, &images, &dataset_root(&a.data.dataset), a.data.batch, on_bad, &mut |done, _| bar.set_position(done as u64))?;
             bar.finish_and_clear();
             map.write(&a.out)?;
             eprintln!("wrote {} ({} images)", a.out.display(), map.entries.len());
@@ -148,10 +148,6 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
         }
         MapCommand::Info { map } => info(map),
     }
-}
-
-fn root_of(dataset: &Path) -> PathBuf {
-    pairloc::mapping::dataset_root(dataset)
 }
 
 impl FeatureArgs {
@@ -202,7 +198,7 @@ fn add_to(gpu: Arc<Gpu>, map: &mut Map, path: &Path, a: &DatasetArgs, images: &[
     let mut report = |path: &Path, e: &Error| eprintln!("skipped {}: {e}", path.display());
     let on_bad = if a.skip_bad { OnBadImage::Skip(&mut report) } else { OnBadImage::Fail };
     let bar = crate::localize::progress_bar(images.len());
-    let added = add_images(map, &mut engine, images, &root_of(&a.dataset), a.batch, on_bad, &mut |done, all| {
+    let added = add_images(map, &mut engine, images, &dataset_root(&a.dataset), a.batch, on_bad, &mut |done, all| {
         bar.set_length(all as u64);
         bar.set_position(done as u64);
     });
