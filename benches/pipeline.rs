@@ -243,7 +243,7 @@ fn matching(c: &mut Criterion) {
 fn sift_and_ransac(c: &mut Criterion) {
     use pairloc::features::{Backend, Extractor, FeatureOptions, Gray};
     use pairloc::geometry::camera::Intrinsics;
-    use pairloc::geometry::twoview::{TwoView, TwoViewOptions};
+    use pairloc::geometry::twoview::{Solver, TwoView, TwoViewOptions};
     // A photo at 640x480 (the fixture resized), the size of 7-Scenes frames.
     let photo = image::open(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/images/coffee.png")).unwrap().to_rgb8();
     let photo = image::imageops::resize(&photo, 640, 480, image::imageops::FilterType::Triangle);
@@ -272,8 +272,11 @@ fn sift_and_ransac(c: &mut Criterion) {
             b.push(if a.len() % 5 == 0 { [640.0 * u(), 480.0 * u()] } else { [q.0, q.1] });
         }
     }
-    let solver = TwoView::new(TwoViewOptions::default());
-    group.bench_function("5-point RANSAC + LM, 300 matches (20 % wrong)", |bench| bench.iter(|| solver.estimate(&a, &b, &k, &k).unwrap()));
+    // kornia-3d's solver (native) beside the pure-Rust one (the browser's).
+    for (which, label) in [(Solver::Kornia, "kornia-3d"), (Solver::PureRust, "pure Rust")] {
+        let solver = TwoView::new(TwoViewOptions { solver: which, ..Default::default() });
+        group.bench_function(format!("5-point RANSAC + LM, 300 matches (20 % wrong), {label}"), |bench| bench.iter(|| solver.estimate(&a, &b, &k, &k).unwrap()));
+    }
     group.finish();
 }
 

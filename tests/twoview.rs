@@ -1,10 +1,12 @@
 //! Two-view relative poses against exact geometry: random points seen by two
 //! random cameras give the relative pose back in pairloc's conventions
 //! (`dR = R_map^T R_query`, world direction of `C_query - C_map`); pixel
-//! noise degrades it smoothly; degenerate pairs take their paths.
+//! noise degrades it smoothly; degenerate pairs take their paths. Every
+//! test runs both solvers: kornia-3d's and the pure-Rust one (the
+//! browser's), which must pass the same bounds.
 
 use pairloc::geometry::camera::Intrinsics;
-use pairloc::geometry::twoview::{Model, Rejection, TwoView, TwoViewOptions};
+use pairloc::geometry::twoview::{Model, Rejection, Solver, TwoView, TwoViewOptions};
 use pairloc::geometry::{rotation_angle_deg, vector_angle_deg, Pose, Rot, Vec3};
 mod common;
 
@@ -15,6 +17,13 @@ use common::Rng;
 /// (kornia's LM refinement stops at its step tolerance, and the direction
 /// is the least constrained part).
 const EXACT_TOLERANCE_RAD: f64 = 1e-6;
+
+/// Both implementations.
+const SOLVERS: [Solver; 2] = [Solver::Kornia, Solver::PureRust];
+
+fn solver(which: Solver) -> TwoView {
+    TwoView::new(TwoViewOptions { solver: which, ..Default::default() })
+}
 
 fn camera() -> Intrinsics {
     Intrinsics { fx: 525.0, fy: 525.0, cx: 319.5, cy: 239.5 }
@@ -60,8 +69,14 @@ fn errors(s: &Scene, solver: &TwoView) -> (f64, Option<f64>) {
 
 #[test]
 fn exact_correspondences_give_the_exact_relative_pose() {
+    for which in SOLVERS {
+        exact_with(which);
+    }
+}
+
+fn exact_with(which: Solver) {
     let mut rng = Rng::new(7);
-    let solver = TwoView::new(TwoViewOptions::default());
+    let solver = solver(which);
     let mut worst = (0.0f64, 0.0f64);
     for _ in 0..20 {
         let baseline = 0.3 + rng.uniform();
@@ -71,31 +86,42 @@ fn exact_correspondences_give_the_exact_relative_pose() {
         worst = (worst.0.max(r), worst.1.max(d));
     }
     let worst = (worst.0.to_radians(), worst.1.to_radians());
-    eprintln!("exact: worst rotation {:.2e} rad, direction {:.2e} rad", worst.0, worst.1);
+    eprintln!("{which:?}: exact: worst rotation {:.2e} rad, direction {:.2e} rad", worst.0, worst.1);
     assert!(worst.0 < EXACT_TOLERANCE_RAD && worst.1 < EXACT_TOLERANCE_RAD, "{worst:?}");
 }
 
 #[test]
 fn results_are_deterministic_and_report_inliers() {
+    for which in SOLVERS {
+        deterministic_with(which);
+    }
+}
+
+fn deterministic_with(which: Solver) {
     let mut rng = Rng::new(8);
     let mut s = scene(&mut rng, 150, false, 0.8);
     // A fifth of the matches wrong.
     for i in (0..s.query_px.len()).step_by(5) {
         s.query_px[i] = [640.0 * rng.uniform(), 480.0 * rng.uniform()];
     }
-    let solver = TwoView::new(TwoViewOptions::default());
-    let a = solver.estimate(&s.map_px, &s.query_px, &camera(), &camera()).unwrap();
-    let b = TwoView::new(TwoViewOptions::default()).estimate(&s.map_px, &s.query_px, &camera(), &camera()).unwrap();
+    let a = solver(which).estimate(&s.map_px, &s.query_px, &camera(), &camera()).unwrap();
+    let b = solver(which).estimate(&s.map_px, &s.query_px, &camera(), &camera()).unwrap();
     assert_eq!(a, b);
     assert_eq!(a.model, Model::Essential);
-    assert!((118..=122).contains(&a.inliers), "{} inliers of 120 true", a.inliers);
+    assert!((118..=122).contains(&a.inliers), "{which:?}: {} inliers of 120 true", a.inliers);
     assert!(a.parallax_deg > 1.0);
 }
 
 /// Median errors over 40 scenes per noise level (Gaussian, per coordinate).
 #[test]
 fn pixel_noise_degrades_smoothly() {
-    let solver = TwoView::new(TwoViewOptions { threshold_px: 3.0, ..Default::default() });
+    for which in SOLVERS {
+        noise_with(which);
+    }
+}
+
+fn noise_with(which: Solver) {
+    let solver = TwoView::new(TwoViewOptions { threshold_px: 3.0, solver: which, ..Default::default() });
     let mut table = Vec::new();
     for sigma in [0.0, 0.25, 0.5, 1.0, 2.0] {
         let mut rng = Rng::new(11);
@@ -118,7 +144,7 @@ fn pixel_noise_degrades_smoothly() {
         table.push((sigma, median(rot), median(dir)));
     }
     for (s, r, d) in &table {
-        eprintln!("sigma {s:.2} px: median rotation {r:.4} deg, direction {d:.3} deg");
+        eprintln!("{which:?}: sigma {s:.2} px: median rotation {r:.4} deg, direction {d:.3} deg");
     }
     for w in table.windows(2) {
         assert!(w[1].1 >= w[0].1 * 0.8 && w[1].2 >= w[0].2 * 0.8, "errors should grow with noise: {table:?}");
@@ -130,33 +156,50 @@ fn pixel_noise_degrades_smoothly() {
 
 #[test]
 fn no_baseline_gives_a_rotation_only() {
+    for which in SOLVERS {
+        no_baseline_with(which);
+    }
+}
+
+fn no_baseline_with(which: Solver) {
     let mut rng = Rng::new(12);
     let s = scene(&mut rng, 200, false, 0.0);
-    let solver = TwoView::new(TwoViewOptions::default());
-    match solver.estimate(&s.map_px, &s.query_px, &camera(), &camera()) {
+    match solver(which).estimate(&s.map_px, &s.query_px, &camera(), &camera()) {
         Ok(g) => {
-            assert_eq!(g.direction_in_map, None, "pure rotation must not give a direction: {g:?}");
+            assert_eq!(g.direction_in_map, None, "{which:?}: pure rotation must not give a direction: {g:?}");
             let (dr, _) = s.map.relative_to(&s.query);
             assert!(rotation_angle_deg(&g.rotation, &dr) < 0.01);
         }
-        Err(why) => assert!(matches!(why, Rejection::Ambiguous | Rejection::NoModel), "{why:?}"),
+        Err(why) => assert!(matches!(why, Rejection::Ambiguous | Rejection::NoModel), "{which:?}: {why:?}"),
     }
 }
 
 #[test]
 fn a_plane_gives_a_rotation_only() {
-    let mut rng = Rng::new(13);
-    let s = scene(&mut rng, 200, true, 0.6);
-    let g = TwoView::new(TwoViewOptions::default()).estimate(&s.map_px, &s.query_px, &camera(), &camera()).unwrap();
-    assert_eq!(g.model, Model::Homography);
-    assert_eq!(g.direction_in_map, None);
+    for which in SOLVERS {
+        let mut rng = Rng::new(13);
+        let s = scene(&mut rng, 200, true, 0.6);
+        let g = solver(which).estimate(&s.map_px, &s.query_px, &camera(), &camera()).unwrap();
+        assert_eq!(g.model, Model::Homography, "{which:?}");
+        assert_eq!(g.direction_in_map, None, "{which:?}");
+        let (dr, _) = s.map.relative_to(&s.query);
+        let error = rotation_angle_deg(&g.rotation, &dr);
+        eprintln!("{which:?}: plane: rotation error {error:.2e} deg");
+        assert!(error < 1e-6, "{which:?}: {error} deg");
+    }
 }
 
 #[test]
 fn too_few_or_random_matches_give_nothing() {
+    for which in SOLVERS {
+        nothing_with(which);
+    }
+}
+
+fn nothing_with(which: Solver) {
     let mut rng = Rng::new(14);
     let s = scene(&mut rng, 10, false, 0.6);
-    let solver = TwoView::new(TwoViewOptions::default());
+    let solver = solver(which);
     assert_eq!(solver.estimate(&s.map_px, &s.query_px, &camera(), &camera()), Err(Rejection::TooFewMatches));
     let random: Vec<[f64; 2]> = (0..100).map(|_| [640.0 * rng.uniform(), 480.0 * rng.uniform()]).collect();
     let other: Vec<[f64; 2]> = (0..100).map(|_| [640.0 * rng.uniform(), 480.0 * rng.uniform()]).collect();

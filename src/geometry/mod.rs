@@ -7,6 +7,7 @@
 //!   `dt = C_query - C_map` in the WORLD frame (used as a direction only).
 
 pub mod camera;
+pub mod epipolar;
 pub mod twoview;
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};

@@ -1,7 +1,8 @@
 //! Relative pose of a (map image, query) pair from matched keypoints.
 //!
 //! ```text
-//! matches (pixels, undistorted) ─┬─ 5-point essential matrix in RANSAC (Nistér, kornia-3d)
+//! matches (pixels, undistorted) ─┬─ 5-point essential matrix in RANSAC (Nistér; kornia-3d,
+//!                                │  or the pure-Rust epipolar.rs: `Solver`)
 //!                                └─ 4-point homography in RANSAC (model selection)
 //!   ─→ E wins unless H explains > 0.8 of its inliers (plane or pure rotation)
 //!   ─→ cheirality vote of E's four decompositions, LM refinement on Sampson errors
@@ -16,13 +17,34 @@
 //! or an ambiguous decomposition, give nothing.
 
 use super::camera::Intrinsics;
+use super::epipolar::{self, SolveError, SolverOptions, Winner};
 use super::{Pose, Rot, Vec3};
 #[cfg(not(target_arch = "wasm32"))]
 use kornia_3d::pose::{EssentialNister5ptSolver, RansacParams, TwoViewError, TwoViewEstimator, TwoViewModel};
 #[cfg(not(target_arch = "wasm32"))]
 use kornia_algebra::{Mat3F64, Vec2F64};
-#[cfg(not(target_arch = "wasm32"))]
 use nalgebra::{Matrix3, Rotation3};
+
+/// Which implementation of the same pipeline runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Solver {
+    /// kornia-3d's `TwoViewEstimator` (native builds only).
+    Kornia,
+    /// `geometry::epipolar`, nalgebra only: every target, the browser's too.
+    PureRust,
+}
+
+impl Solver {
+    /// kornia where it builds (the reference the project was measured
+    /// with), the pure-Rust solver in the browser.
+    pub const fn platform_default() -> Self {
+        if cfg!(target_arch = "wasm32") {
+            Solver::PureRust
+        } else {
+            Solver::Kornia
+        }
+    }
+}
 
 /// RANSAC and acceptance settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -41,11 +63,13 @@ pub struct TwoViewOptions {
     pub min_parallax_deg: f64,
     /// RANSAC's seed: the same inputs always give the same pose.
     pub seed: u64,
+    /// The implementation ([`Solver::platform_default`]).
+    pub solver: Solver,
 }
 
 impl Default for TwoViewOptions {
     fn default() -> Self {
-        TwoViewOptions { threshold_px: 1.0, max_iterations: 2000, min_inliers: 15, min_parallax_deg: 1.0, seed: 0 }
+        TwoViewOptions { threshold_px: 1.0, max_iterations: 2000, min_inliers: 15, min_parallax_deg: 1.0, seed: 0, solver: Solver::platform_default() }
     }
 }
 
@@ -112,10 +136,18 @@ pub struct TwoView {
     estimator: TwoViewEstimator,
 }
 
+/// A motion `x_query = R x_map + t` with its inliers, from either solver.
+struct Found {
+    r: Matrix3<f64>,
+    t: Vec3,
+    inliers: Vec<bool>,
+    model: Model,
+}
+
 impl TwoView {
     #[cfg(target_arch = "wasm32")]
     pub fn new(options: TwoViewOptions) -> Self {
-        TwoView { options }
+        TwoView { options: TwoViewOptions { solver: Solver::PureRust, ..options } }
     }
 
     #[cfg(not(target_arch = "wasm32"))]
@@ -169,17 +201,38 @@ impl TwoView {
         if !all_finite || !map_camera.is_valid() || !query_camera.is_valid() {
             return Err(Rejection::Numerical);
         }
-        self.solve(map_points, query_points, map_camera, query_camera)
+        let found = match self.options.solver {
+            Solver::PureRust => self.solve_pure(map_points, query_points, map_camera, query_camera)?,
+            Solver::Kornia => self.solve_kornia(map_points, query_points, map_camera, query_camera)?,
+        };
+        self.conventions(found, map_points, query_points, map_camera, query_camera)
+    }
+
+    /// The pure-Rust pipeline (geometry::epipolar), on checked input.
+    fn solve_pure(&self, map_points: &[[f64; 2]], query_points: &[[f64; 2]], map_camera: &Intrinsics, query_camera: &Intrinsics) -> Result<Found, Rejection> {
+        let o = &self.options;
+        let options = SolverOptions { threshold_px: o.threshold_px, max_iterations: o.max_iterations, min_inliers: o.min_inliers, seed: o.seed, ..SolverOptions::default() };
+        let motion = epipolar::solve(map_points, query_points, &k_matrix(map_camera), &k_matrix(query_camera), &options).map_err(|e| match e {
+            SolveError::TooFewMatches => Rejection::TooFewMatches,
+            SolveError::NoModel => Rejection::NoModel,
+            SolveError::Ambiguous => Rejection::Ambiguous,
+            SolveError::Numerical => Rejection::Numerical,
+        })?;
+        let model = match motion.model {
+            Winner::Essential => Model::Essential,
+            Winner::Homography => Model::Homography,
+        };
+        Ok(Found { r: motion.rotation, t: motion.translation, inliers: motion.inliers, model })
     }
 
     #[cfg(target_arch = "wasm32")]
-    fn solve(&self, _: &[[f64; 2]], _: &[[f64; 2]], _: &Intrinsics, _: &Intrinsics) -> Result<(RelativeGeometry, Vec<bool>), Rejection> {
+    fn solve_kornia(&self, _: &[[f64; 2]], _: &[[f64; 2]], _: &Intrinsics, _: &Intrinsics) -> Result<Found, Rejection> {
         Err(Rejection::Unavailable)
     }
 
     /// RANSAC, model selection and the decomposition (kornia-3d), on checked input.
     #[cfg(not(target_arch = "wasm32"))]
-    fn solve(&self, map_points: &[[f64; 2]], query_points: &[[f64; 2]], map_camera: &Intrinsics, query_camera: &Intrinsics) -> Result<(RelativeGeometry, Vec<bool>), Rejection> {
+    fn solve_kornia(&self, map_points: &[[f64; 2]], query_points: &[[f64; 2]], map_camera: &Intrinsics, query_camera: &Intrinsics) -> Result<Found, Rejection> {
         let x1: Vec<Vec2F64> = map_points.iter().map(|p| Vec2F64::new(p[0], p[1])).collect();
         let x2: Vec<Vec2F64> = query_points.iter().map(|p| Vec2F64::new(p[0], p[1])).collect();
         let (k1, k2) = (kornia_k(map_camera), kornia_k(query_camera));
@@ -189,25 +242,38 @@ impl TwoView {
             TwoViewError::AmbiguousCheirality { .. } => Rejection::Ambiguous,
             _ => Rejection::Numerical,
         })?;
-        let inliers = found.inliers.iter().filter(|&&b| b).count();
-        if inliers < self.options.min_inliers {
-            return Err(Rejection::NoModel);
-        }
-        let r = to_nalgebra(&found.rotation);
-        let parallax_deg = median_parallax_deg(&x1, &x2, &found.inliers, map_camera, query_camera, &r);
-        let rotation = Rot::from_rotation_matrix(&Rotation3::from_matrix(&r.transpose()));
-        let t = Vec3::new(found.translation.x, found.translation.y, found.translation.z);
         let model = match found.model {
             TwoViewModel::Homography(_) => Model::Homography,
             _ => Model::Essential,
         };
+        let t = Vec3::new(found.translation.x, found.translation.y, found.translation.z);
+        Ok(Found { r: to_nalgebra(&found.rotation), t, inliers: found.inliers, model })
+    }
+
+    /// pairloc's conventions, the parallax and the acceptance tests.
+    fn conventions(&self, found: Found, map_points: &[[f64; 2]], query_points: &[[f64; 2]], map_camera: &Intrinsics, query_camera: &Intrinsics) -> Result<(RelativeGeometry, Vec<bool>), Rejection> {
+        let Found { r, t, inliers: flags, model } = found;
+        let inliers = flags.iter().filter(|&&b| b).count();
+        if inliers < self.options.min_inliers {
+            return Err(Rejection::NoModel);
+        }
+        let parallax_deg = median_parallax_deg(map_points, query_points, &flags, map_camera, query_camera, &r);
+        if !r.iter().chain(t.iter()).all(|v| v.is_finite()) {
+            return Err(Rejection::Numerical);
+        }
+        let rotation = Rot::from_rotation_matrix(&Rotation3::from_matrix(&r.transpose()));
         let supports_direction = model == Model::Essential && parallax_deg >= self.options.min_parallax_deg && t.norm() > 1e-12;
         let direction_in_map = supports_direction.then(|| (-(r.transpose() * t)).normalize());
         if !rotation.coords.iter().all(|v| v.is_finite()) {
             return Err(Rejection::Numerical);
         }
-        Ok((RelativeGeometry { rotation, direction_in_map, inliers, parallax_deg, model }, found.inliers))
+        Ok((RelativeGeometry { rotation, direction_in_map, inliers, parallax_deg, model }, flags))
     }
+}
+
+/// The intrinsic matrix.
+fn k_matrix(k: &Intrinsics) -> Matrix3<f64> {
+    Matrix3::new(k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0)
 }
 
 #[cfg(not(target_arch = "wasm32"))]
@@ -225,9 +291,8 @@ fn to_nalgebra(m: &Mat3F64) -> Matrix3<f64> {
 /// Median angle between the two bearings of each inlier, the map's rotated
 /// into the query's frame (`R b_map` against `b_query`): what is left is
 /// the baseline's parallax alone (a pure rotation gives 0).
-#[cfg(not(target_arch = "wasm32"))]
-fn median_parallax_deg(x1: &[Vec2F64], x2: &[Vec2F64], inliers: &[bool], k1: &Intrinsics, k2: &Intrinsics, r: &Matrix3<f64>) -> f64 {
-    let bearing = |p: &Vec2F64, k: &Intrinsics| Vec3::new((p.x - k.cx) / k.fx, (p.y - k.cy) / k.fy, 1.0).normalize();
+fn median_parallax_deg(x1: &[[f64; 2]], x2: &[[f64; 2]], inliers: &[bool], k1: &Intrinsics, k2: &Intrinsics, r: &Matrix3<f64>) -> f64 {
+    let bearing = |p: &[f64; 2], k: &Intrinsics| Vec3::new((p[0] - k.cx) / k.fx, (p[1] - k.cy) / k.fy, 1.0).normalize();
     let mut angles: Vec<f64> = x1
         .iter()
         .zip(x2)
