@@ -522,7 +522,7 @@ impl Localizer {
         let learned = self.predict(&descriptors, &hits)?;
         let per = |x: Duration| x / n.max(1) as u32;
         let times = StageTimes { encode: per(encode), retrieve: per(retrieve), head: per(t.elapsed()), ..StageTimes::default() };
-        self.finish(hits, learned, grays, times)
+        self.finish(hits, learned, grays, times).await
     }
 
     /// Whether [`Localizer::localize_frames`] takes the GPU-resident path:
@@ -558,7 +558,7 @@ impl Localizer {
             learned.extend(l);
         }
         let times = StageTimes { resident: t.elapsed() / n.max(1) as u32, ..StageTimes::default() };
-        self.finish(hits, learned, grays, times)
+        self.finish(hits, learned, grays, times).await
     }
 
     /// One submission for `n` frames; `k` hits each.
@@ -620,7 +620,7 @@ impl Localizer {
     /// descriptor (the oracle experiment passes the true nearest map images).
     pub fn localize_with_neighbours(&mut self, descriptors: &[f32], neighbours: Vec<Vec<Hit>>, grays: &[Gray]) -> Result<Vec<Localization>> {
         let learned = self.predict(descriptors, &neighbours)?;
-        self.finish(neighbours, learned, grays, StageTimes::default())
+        crate::gpu::block_on(self.finish(neighbours, learned, grays, StageTimes::default()))
     }
 
     /// Map images retrieved per query: N, or the geometric candidates.
@@ -634,7 +634,7 @@ impl Localizer {
     /// Geometric checks (where the mode runs them), pair choice and fusion,
     /// per query; `learned` holds the head's prediction per hit (empty where
     /// the mode runs no head); `times` the batch's stages so far, per frame.
-    fn finish(&mut self, hits: Vec<Vec<Hit>>, learned: Vec<Vec<RelativePose>>, grays: &[Gray], times: StageTimes) -> Result<Vec<Localization>> {
+    async fn finish(&mut self, hits: Vec<Vec<Hit>>, learned: Vec<Vec<RelativePose>>, grays: &[Gray], times: StageTimes) -> Result<Vec<Localization>> {
         if self.mode == RelPoseMode::Learned && self.head.is_none() {
             return Err(Error::Invalid("learned relative poses need a model with a head (head.* tensors)".into()));
         }
@@ -648,7 +648,7 @@ impl Localizer {
                 }
                 // The verifier is lent out for the rounds, which read the rest of self.
                 let mut verifier = self.verifier.take().expect("matched Some");
-                let checked = self.verify_in_rounds(&mut verifier, &hits, grays);
+                let checked = self.verify_in_rounds(&mut verifier, &hits, grays).await;
                 self.verifier = Some(verifier);
                 checked?
             }
@@ -710,9 +710,9 @@ impl Localizer {
     /// next round; each round's pairs of all queries in one matching
     /// submission. Easy frames pay for one round, hard ones (a place the
     /// descriptor ranks poorly) reach deeper into the candidates.
-    fn verify_in_rounds(&self, verifier: &mut Verifier, hits: &[Vec<Hit>], grays: &[Gray]) -> Result<(Vec<QueryChecks>, crate::relpose::GeometryTimes)> {
+    async fn verify_in_rounds(&self, verifier: &mut Verifier, hits: &[Vec<Hit>], grays: &[Gray]) -> Result<(Vec<QueryChecks>, crate::relpose::GeometryTimes)> {
         let t = Instant::now();
-        let queries = verifier.extract_queries(grays)?;
+        let queries = verifier.extract_queries_async(grays).await?;
         let mut times = crate::relpose::GeometryTimes { features: t.elapsed(), ..Default::default() };
         let mut checks: Vec<QueryChecks> = queries.iter().map(|q| QueryChecks { pairs: Vec::new(), focal_px: q.focal_px() }).collect();
         let round = self.options.geometry.round.max(1);
@@ -726,7 +726,7 @@ impl Localizer {
                 break;
             }
             let set: Vec<&crate::relpose::QueryFeatures> = pending.iter().map(|&q| &queries[q]).collect();
-            let (fresh, t) = verifier.check(&set, &next)?;
+            let (fresh, t) = verifier.check_async(&set, &next).await?;
             times.matching += t.matching;
             times.ransac += t.ransac;
             for (&q, found) in pending.iter().zip(fresh) {

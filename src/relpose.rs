@@ -158,10 +158,15 @@ impl Verifier {
     /// The queries' local features and cameras, for any number of
     /// [`Verifier::check`] rounds.
     pub fn extract_queries(&mut self, queries: &[Gray]) -> Result<Vec<QueryFeatures>> {
+        crate::gpu::block_on(self.extract_queries_async(queries))
+    }
+
+    /// [`Verifier::extract_queries`], awaiting the device.
+    pub async fn extract_queries_async(&mut self, queries: &[Gray]) -> Result<Vec<QueryFeatures>> {
         let mut out = Vec::with_capacity(queries.len());
         for gray in queries {
             let (camera, k) = self.query_camera(gray)?;
-            let features = self.extractor.extract(gray)?;
+            let features = self.extractor.extract_async(gray).await?;
             out.push(QueryFeatures { points: camera.undistort_points(&k, &features.keypoints), camera: k, features });
         }
         Ok(out)
@@ -172,6 +177,11 @@ impl Verifier {
     /// matching submission (`features` time stays 0: extraction is
     /// [`Verifier::extract_queries`]'s).
     pub fn check(&mut self, query_sets: &[&QueryFeatures], candidates: &[Vec<PathBuf>]) -> Result<(Vec<QueryChecks>, GeometryTimes)> {
+        crate::gpu::block_on(self.check_async(query_sets, candidates))
+    }
+
+    /// [`Verifier::check`], awaiting the device.
+    pub async fn check_async(&mut self, query_sets: &[&QueryFeatures], candidates: &[Vec<PathBuf>]) -> Result<(Vec<QueryChecks>, GeometryTimes)> {
         let mut times = GeometryTimes::default();
         let t = Instant::now();
         let mut records = Vec::new();
@@ -187,7 +197,7 @@ impl Verifier {
                 sets.push(&r.features);
             }
         }
-        let matches = self.matcher.match_pairs(&sets, &pairs, &self.options.matching)?;
+        let matches = self.matcher.match_pairs_async(&sets, &pairs, &self.options.matching).await?;
         times.matching = t.elapsed();
         let t = Instant::now();
         // Every pair's points first, then the solver over all of them at once.

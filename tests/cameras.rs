@@ -182,4 +182,13 @@ fn feature_file_round_trip_append_and_damage() {
     let junk = dir.join("junk.features");
     std::fs::write(&junk, b"PAIRLOC-MAP\0....").unwrap();
     assert!(FeatureFile::open(&junk).map(|_| ()).unwrap_err().to_string().contains("not a pairloc feature file"));
+    // The same bytes held in memory (a browser's download) read the same,
+    // and their damage is named by the given name.
+    let mut in_memory = FeatureFile::from_bytes("download.features", bytes.clone()).unwrap();
+    assert_eq!((in_memory.images(), in_memory.keypoints()), (3, 8));
+    for r in first.iter().chain(&second) {
+        assert_eq!(in_memory.read(&r.path).unwrap().as_ref(), Some(r));
+    }
+    let e = FeatureFile::from_bytes("download.features", bytes[..bytes.len() - 5].to_vec()).map(|_| ()).unwrap_err().to_string();
+    assert!(e.contains("download.features") && e.contains("truncated"), "{e}");
 }

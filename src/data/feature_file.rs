@@ -131,10 +131,15 @@ pub fn write(path: &Path, existing: Option<&Path>, fresh: &[FeatureRecord]) -> R
     })
 }
 
+/// Where a feature file's bytes come from: a file on disk, or bytes in
+/// memory (a browser's download).
+trait Source: Read + Seek + Send {}
+impl<T: Read + Seek + Send> Source for T {}
+
 /// An open feature file: an index of its records, read one at a time.
 pub struct FeatureFile {
     path: PathBuf,
-    reader: BufReader<std::fs::File>,
+    reader: Box<dyn Source>,
     /// Stored path -> (offset, length) of its record.
     index: HashMap<PathBuf, (u64, usize)>,
     keypoints: usize,
@@ -144,10 +149,20 @@ pub struct FeatureFile {
 
 impl FeatureFile {
     pub fn open(path: &Path) -> Result<Self> {
-        let bad = |why: String| Error::Invalid(format!("feature file {}: {why}", path.display()));
         let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
         let size = file.metadata().map_err(|e| Error::io(path, e))?.len();
-        let mut reader = BufReader::new(file);
+        Self::index(path, Box::new(BufReader::new(file)), size)
+    }
+
+    /// A feature file held in memory; `name` names it in errors.
+    pub fn from_bytes(name: &str, bytes: Vec<u8>) -> Result<Self> {
+        let size = bytes.len() as u64;
+        Self::index(Path::new(name), Box::new(std::io::Cursor::new(bytes)), size)
+    }
+
+    /// Reads every record's header into the index.
+    fn index(path: &Path, mut reader: Box<dyn Source>, size: u64) -> Result<Self> {
+        let bad = |why: String| Error::Invalid(format!("feature file {}: {why}", path.display()));
         let mut head = [0u8; 16];
         reader.read_exact(&mut head).map_err(|_| bad("not a pairloc feature file".into()))?;
         if &head[..12] != MAGIC {
@@ -209,7 +224,7 @@ struct RecordHead {
 }
 
 /// Reads one record's header and skips its payload.
-fn scan_record(reader: &mut BufReader<std::fs::File>, left: u64) -> std::result::Result<RecordHead, String> {
+fn scan_record(reader: &mut dyn Source, left: u64) -> std::result::Result<RecordHead, String> {
     let mut word = [0u8; 4];
     reader.read_exact(&mut word).map_err(|_| "truncated")?;
     let path_len = u32::from_le_bytes(word) as usize;
@@ -230,7 +245,7 @@ fn scan_record(reader: &mut BufReader<std::fs::File>, left: u64) -> std::result:
         return Err("truncated".into());
     }
     let rest = (n * BYTES_PER_KEYPOINT + 8) as i64;
-    reader.seek_relative(rest).map_err(|e| e.to_string())?;
+    reader.seek(SeekFrom::Current(rest)).map_err(|e| e.to_string())?;
     let u32_at = |i: usize| u32::from_le_bytes(fixed[i..i + 4].try_into().expect("4 bytes"));
     let f64_at = |i: usize| f64::from_le_bytes(fixed[i..i + 8].try_into().expect("8 bytes"));
     let k = Intrinsics { fx: f64_at(8), fy: f64_at(16), cx: f64_at(24), cy: f64_at(32) };

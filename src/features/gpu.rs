@@ -178,6 +178,8 @@ struct Plan {
     readback: wgpu::Buffer,
     tasks: wgpu::Buffer,
     descriptors: wgpu::Buffer,
+    /// The descriptors' readback, as large as `descriptors`.
+    describe_readback: wgpu::Buffer,
     detect: Vec<Step>,
     /// Buffers only the recorded launches read (the DoGs, the upper
     /// layers): held here so that their life is the plan's.
@@ -269,6 +271,11 @@ impl GpuSift {
     /// RootSIFT u8 descriptors of a grey image (0..255, row-major). A blank
     /// or tiny image gives none.
     pub fn detect(&mut self, pixels: &[f32], width: usize, height: usize) -> Result<Sift> {
+        crate::gpu::block_on(self.detect_async(pixels, width, height))
+    }
+
+    /// [`GpuSift::detect`], awaiting the device (a browser's readbacks).
+    pub async fn detect_async(&mut self, pixels: &[f32], width: usize, height: usize) -> Result<Sift> {
         if width == 0 || height == 0 || pixels.len() != width * height {
             return Err(Error::Invalid(format!("SIFT on a {width}x{height} image with {} pixels", pixels.len())));
         }
@@ -281,11 +288,18 @@ impl GpuSift {
             self.plan = None;
             self.plan = Some(self.build_plan(width, height, doubled, &sizes, Capacity::for_sizes(&sizes))?);
         }
+        let mut runs = 0;
         let oriented = loop {
             let plan = self.plan.as_ref().expect("a plan was just made");
             self.gpu.queue.write_buffer(&plan.input, 0, bytemuck::cast_slice(pixels));
-            let (counts, oriented) = self.run_detect(plan)?;
+            let (counts, oriented) = self.run_detect(plan).await?;
+            runs += 1;
             match grown(plan, &counts) {
+                // Each run grows the lists to the counts it saw, so a second
+                // overflow means counts the image cannot have.
+                Some(_) if runs >= MAX_RUNS || !plausible(&counts, &sizes) => {
+                    return Err(Error::Gpu(format!("SIFT keypoint counts {counts:?} after {runs} runs on a {width}x{height} image: the device returned what the kernels cannot write")));
+                }
                 Some(bigger) => {
                     self.plan = None;
                     self.plan = Some(self.build_plan(width, height, doubled, &sizes, bigger)?);
@@ -296,7 +310,7 @@ impl GpuSift {
         let scale = if doubled { 0.5 } else { 1.0 };
         let keypoints: Vec<Keypoint> = oriented.iter().map(|k| image_keypoint(k, scale, doubled)).collect();
         let order = super::final_order(&keypoints, self.options.max_keypoints);
-        let descriptors = self.describe(&oriented, &order)?;
+        let descriptors = self.describe(&oriented, &order).await?;
         Ok(Sift { width: width as u32, height: height as u32, keypoints: order.iter().map(|&i| keypoints[i]).collect(), descriptors })
     }
 
@@ -331,6 +345,7 @@ impl GpuSift {
         });
         let tasks = gpu.storage("sift descriptor tasks", capacity.oriented as u64 * std::mem::size_of::<Task>() as u64)?;
         let descriptors = gpu.storage("sift descriptors", capacity.oriented as u64 * DESCRIPTOR_LEN as u64)?;
+        let describe_readback = gpu.readback_buffer(descriptors.size().next_multiple_of(16));
         let mut held = Vec::new();
         let readback = gpu.readback_buffer(4 * (1 + sizes.len() as u64) + (self.prefetch as u64).min(capacity.oriented as u64) * RAW_BYTES + 16);
 
@@ -433,12 +448,12 @@ impl GpuSift {
             octaves.push(OctavePlan { width: w as u32, height: h as u32, gauss, describe_params, describe_bind });
         }
         held.extend([taps, tmp, unused_read, unused_write, raw]);
-        Ok(Plan { width, height, capacity, input, octaves, counts, oriented, grid, readback, tasks, descriptors, detect, _held: held })
+        Ok(Plan { width, height, capacity, input, octaves, counts, oriented, grid, readback, tasks, descriptors, describe_readback, detect, _held: held })
     }
 
     /// Runs the scale space, the extrema and the orientations; returns the
     /// counts and the oriented keypoints (those that fit).
-    fn run_detect(&self, plan: &Plan) -> Result<(Vec<u32>, Vec<OrientedKeypoint>)> {
+    async fn run_detect(&self, plan: &Plan) -> Result<(Vec<u32>, Vec<OrientedKeypoint>)> {
         let gpu = &*self.gpu;
         let count_bytes = 4 * (1 + plan.octaves.len() as u64);
         let prefetch = self.prefetch.min(plan.capacity.oriented as usize);
@@ -461,19 +476,19 @@ impl GpuSift {
         let count_words = count_bytes.next_multiple_of(16);
         encoder.copy_buffer_to_buffer(&plan.oriented, 0, &plan.readback, count_words, prefetch as u64 * RAW_BYTES);
         gpu.queue.submit([encoder.finish()]);
-        let words = gpu.read_f32(&plan.readback, (count_words as usize + prefetch * RAW_BYTES as usize) / 4)?;
+        let words = gpu.read_f32_async(&plan.readback, (count_words as usize + prefetch * RAW_BYTES as usize) / 4).await?;
         let counts: Vec<u32> = words[..1 + plan.octaves.len()].iter().map(|v| v.to_bits()).collect();
         let total = (counts[0] as usize).min(plan.capacity.oriented as usize);
         let mut oriented: Vec<OrientedKeypoint> = bytemuck::cast_slice(&words[count_words as usize / 4..])[..total.min(prefetch)].to_vec();
         if total > prefetch {
-            let rest = gpu.download(&plan.oriented, total * RAW_BYTES as usize / 4)?;
+            let rest = gpu.download_async(&plan.oriented, total * RAW_BYTES as usize / 4).await?;
             oriented.extend_from_slice(&bytemuck::cast_slice::<f32, OrientedKeypoint>(&rest)[prefetch..total]);
         }
         Ok((counts, oriented))
     }
 
     /// Descriptors of `oriented[order[i]]` as row i, RootSIFT u8.
-    fn describe(&self, oriented: &[OrientedKeypoint], order: &[usize]) -> Result<Vec<u8>> {
+    async fn describe(&self, oriented: &[OrientedKeypoint], order: &[usize]) -> Result<Vec<u8>> {
         if order.is_empty() {
             return Ok(Vec::new());
         }
@@ -504,7 +519,6 @@ impl GpuSift {
             gpu.queue.write_buffer(&octave.describe_params, 0, bytemuck::bytes_of(&params));
         }
         let bytes = (order.len() * DESCRIPTOR_LEN) as u64;
-        let staging = gpu.readback_buffer(bytes);
         let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift describe") });
         {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("sift describe"), timestamp_writes: None });
@@ -517,14 +531,24 @@ impl GpuSift {
                 pass.dispatch_workgroups(count.div_ceil(KEYPOINT_WORKGROUP), 1, 1);
             }
         }
-        encoder.copy_buffer_to_buffer(&plan.descriptors, 0, &staging, 0, bytes.next_multiple_of(16).min(plan.descriptors.size()));
+        encoder.copy_buffer_to_buffer(&plan.descriptors, 0, &plan.describe_readback, 0, bytes.next_multiple_of(16).min(plan.descriptors.size()));
         gpu.queue.submit([encoder.finish()]);
-        let words = gpu.read_f32(&staging, order.len() * DESCRIPTOR_WORDS)?;
+        let words = gpu.read_f32_async(&plan.describe_readback, order.len() * DESCRIPTOR_WORDS).await?;
         Ok(words.iter().flat_map(|w| w.to_bits().to_le_bytes()).collect())
     }
 }
 
 /// The capacity to run again with when a list overflowed.
+/// Detection runs per image at most: the first, and one with lists grown
+/// to its counts (more would only follow counts that never settle).
+const MAX_RUNS: usize = 3;
+
+/// Whether every octave's extremum count fits its pixels (three DoG
+/// layers, one extremum per pixel at most).
+fn plausible(counts: &[u32], sizes: &[(usize, usize)]) -> bool {
+    sizes.iter().enumerate().all(|(o, &(w, h))| counts.get(1 + o).is_some_and(|&c| c as usize <= 3 * w * h))
+}
+
 fn grown(plan: &Plan, counts: &[u32]) -> Option<Capacity> {
     let mut capacity = plan.capacity.clone();
     for (o, room) in capacity.raw.iter_mut().enumerate() {

@@ -151,7 +151,12 @@ impl Backend {
     /// there the WGSL kernels share the same cores and took 2.2x kornia's
     /// time per 640x480 image (314 vs 145 ms, llvmpipe, 2 cores: `cargo
     /// bench --bench pipeline -- SIFT`); the GPU on every hardware adapter.
+    /// In a browser always the GPU: kornia-imgproc's SIFT reads
+    /// `std::time::Instant`, which panics on wasm32-unknown-unknown.
     pub fn resolve(self, device: &Gpu) -> Backend {
+        if cfg!(target_arch = "wasm32") {
+            return Backend::Gpu;
+        }
         match self {
             Backend::Auto if device.info.device_type == wgpu::DeviceType::Cpu => Backend::Cpu,
             Backend::Auto => Backend::Gpu,
@@ -234,11 +239,21 @@ impl Extractor {
         Ok(self.detect(image)?.into_features())
     }
 
+    /// [`Extractor::extract`], awaiting the device (a browser's readbacks).
+    pub async fn extract_async(&mut self, image: &Gray) -> Result<Features> {
+        Ok(self.detect_async(image).await?.into_features())
+    }
+
     /// [`Extractor::extract`] with each keypoint's size, angle, response
     /// and octave.
     pub fn detect(&mut self, image: &Gray) -> Result<Sift> {
+        crate::gpu::block_on(self.detect_async(image))
+    }
+
+    /// [`Extractor::detect`], awaiting the device.
+    pub async fn detect_async(&mut self, image: &Gray) -> Result<Sift> {
         match &mut self.engine {
-            Engine::Gpu(sift) => sift.detect(&image.pixels, image.width, image.height),
+            Engine::Gpu(sift) => sift.detect_async(&image.pixels, image.width, image.height).await,
             Engine::Cpu(workspace) => detect_cpu(workspace, &self.options, image),
         }
     }

@@ -44,6 +44,22 @@ impl Solver {
             Solver::Kornia
         }
     }
+
+    /// `kornia` or `rust` (the CLI's `--two-view`).
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "kornia" => Some(Solver::Kornia),
+            "rust" => Some(Solver::PureRust),
+            _ => None,
+        }
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Solver::Kornia => "kornia",
+            Solver::PureRust => "rust",
+        }
+    }
 }
 
 /// RANSAC and acceptance settings.

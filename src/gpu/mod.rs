@@ -153,12 +153,17 @@ impl Gpu {
 
     /// Copies `len` floats out of a storage buffer (tests and tools).
     pub fn download(&self, buffer: &wgpu::Buffer, len: usize) -> Result<Vec<f32>> {
+        block_on(self.download_async(buffer, len))
+    }
+
+    /// [`Gpu::download`], awaiting the device.
+    pub async fn download_async(&self, buffer: &wgpu::Buffer, len: usize) -> Result<Vec<f32>> {
         let bytes = ((len * 4) as u64).next_multiple_of(16);
         let staging = self.readback_buffer(bytes);
         let mut encoder = self.device.create_command_encoder(&Default::default());
         encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes.min(buffer.size()));
         self.queue.submit([encoder.finish()]);
-        self.read_f32(&staging, len)
+        self.read_f32_async(&staging, len).await
     }
 }
 

@@ -194,14 +194,24 @@ impl Matcher {
 
     /// Matches of every pair `(a, b)` of indices into `sets`, in one submission.
     pub fn match_pairs(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
+        crate::gpu::block_on(self.match_pairs_async(sets, pairs, options))
+    }
+
+    /// [`Matcher::match_pairs`], awaiting the device (a browser's readback).
+    pub async fn match_pairs_async(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
         let directed: Vec<(usize, usize)> = pairs.iter().flat_map(|&(a, b)| [(a, b), (b, a)]).collect();
-        let nearest = self.nearest_two(sets, &directed)?;
+        let nearest = self.nearest_two_async(sets, &directed).await?;
         Ok(nearest.chunks(2).map(|fb| select_matches(&fb[0], &fb[1], options)).collect())
     }
 
     /// Two nearest neighbours for each directed pair `(a, b)`: every row of
     /// `sets[a]` against `sets[b]`.
     pub fn nearest_two(&self, sets: &[&Features], pairs: &[(usize, usize)]) -> Result<Vec<Vec<NearestTwo>>> {
+        crate::gpu::block_on(self.nearest_two_async(sets, pairs))
+    }
+
+    /// [`Matcher::nearest_two`], awaiting the device.
+    pub async fn nearest_two_async(&self, sets: &[&Features], pairs: &[(usize, usize)]) -> Result<Vec<Vec<NearestTwo>>> {
         if let Some(&(a, b)) = pairs.iter().find(|&&(a, b)| a >= sets.len() || b >= sets.len()) {
             return Err(Error::Invalid(format!("pair ({a}, {b}) names a set beyond the {} given", sets.len())));
         }
@@ -215,7 +225,7 @@ impl Matcher {
         if tasks.is_empty() {
             return Ok(pairs.iter().map(|&(a, _)| vec![empty_nearest(); sets[a].len()]).collect());
         }
-        let nearest = self.run(&words, &tasks, outputs)?;
+        let nearest = self.run(&words, &tasks, outputs).await?;
         let mut offset = 0usize;
         Ok(pairs
             .iter()
@@ -231,7 +241,7 @@ impl Matcher {
             .collect())
     }
 
-    fn run(&self, words: &[u32], tasks: &[Task], outputs: usize) -> Result<Vec<NearestTwo>> {
+    async fn run(&self, words: &[u32], tasks: &[Task], outputs: usize) -> Result<Vec<NearestTwo>> {
         let gpu = &self.gpu;
         let descriptor_bytes = bytemuck::cast_slice::<u32, f32>(words);
         let descriptors = gpu.storage_init("match descriptors", descriptor_bytes)?;
@@ -252,7 +262,7 @@ impl Matcher {
         };
         let staging = gpu.readback_buffer(out_bytes);
         submit(gpu, &[dispatch], |encoder| encoder.copy_buffer_to_buffer(&out, 0, &staging, 0, out_bytes.next_multiple_of(16).min(out.size())));
-        let raw = gpu.read_f32(&staging, outputs * 4)?;
+        let raw = gpu.read_f32_async(&staging, outputs * 4).await?;
         Ok(raw
             .chunks_exact(4)
             .map(|r| NearestTwo { index: r[0].to_bits(), best: r[1], second: r[2] })

@@ -127,6 +127,15 @@ pub struct RelPoseArgs {
     /// software one). The map's features may come from either.
     #[arg(long, default_value = "auto", value_parser = parse_sift_backend)]
     pub sift: pairloc::features::Backend,
+    /// The two-view solver: kornia (kornia-3d) or rust (pairloc's own, the
+    /// one the browser runs; the same pipeline, tests/twoview.rs).
+    #[arg(long = "two-view", default_value = "kornia", value_parser = parse_two_view)]
+    pub two_view: pairloc::geometry::twoview::Solver,
+}
+
+/// `--two-view` values.
+pub fn parse_two_view(s: &str) -> std::result::Result<pairloc::geometry::twoview::Solver, String> {
+    pairloc::geometry::twoview::Solver::parse(s).ok_or_else(|| format!("--two-view must be kornia or rust, not {s:?}"))
 }
 
 impl RelPoseArgs {
@@ -146,6 +155,7 @@ impl RelPoseArgs {
         options.good_sigma_m = self.good_sigma;
         options.good_min_inliers = self.good_min_inliers;
         options.geometry.features.backend = self.sift;
+        options.geometry.twoview.solver = self.two_view;
         Ok(options)
     }
 }
