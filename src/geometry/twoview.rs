@@ -129,7 +129,8 @@ pub enum Rejection {
     Ambiguous,
     /// Non-finite input or a failed decomposition.
     Numerical,
-    /// A build without two-view geometry (the browser's: see Cargo.toml).
+    /// kornia's solver in a build without it (the browser's: see
+    /// Cargo.toml; `TwoView::new` takes the pure-Rust one there).
     Unavailable,
 }
 

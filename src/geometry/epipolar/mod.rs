@@ -2,7 +2,8 @@
 //! every target, the browser's wasm32 among them; kornia-3d's (the native
 //! build's, see `twoview.rs`) takes faer and rayon, which do not. The same
 //! pipeline as kornia's `TwoViewEstimator` with the 5-point solver, and
-//! tested against it on the same matches (tests/epipolar.rs).
+//! tested beside it on exact geometry (tests/twoview.rs) and on the same
+//! SIFT matches of rendered pairs (tests/geometric_pairs.rs).
 //!
 //! ```text
 //! matches (pixels) ─┬─ RANSAC, 5-point essential matrix (five_point.rs),
@@ -236,16 +237,14 @@ fn ransac_homography(x1: &[[f64; 2]], x2: &[[f64; 2]], o: &SolverOptions, rng: &
             cap = adaptive_cap(count as f64 / n as f64, 4, 0.99, o.max_iterations, iteration);
         }
     }
-    let (mut best, mut best_sum) = best?;
+    let (best, best_sum) = best?;
     // Refit on the inliers; kept where it does not lose any.
     let (p1, p2): (Vec<[f64; 2]>, Vec<[f64; 2]>) = x1.iter().zip(x2).zip(&best.inliers).filter(|(_, &f)| f).map(|((a, b), _)| (*a, *b)).unzip();
-    if let Some(h) = homography::dlt(&p1, &p2) {
+    let refit = homography::dlt(&p1, &p2).and_then(|h| {
         let (count, sum) = score(errors(h), threshold_sq, &mut flags);
-        if count > best.count || (count == best.count && sum < best_sum) {
-            (best, best_sum) = (Consensus { model: h, inliers: flags.clone(), count }, sum);
-        }
-    }
-    let _ = best_sum;
+        (count > best.count || (count == best.count && sum < best_sum)).then(|| Consensus { model: h, inliers: flags.clone(), count })
+    });
+    let best = refit.unwrap_or(best);
     (best.count >= 4).then_some(best)
 }
 
