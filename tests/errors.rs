@@ -174,3 +174,11 @@ fn no_vulkan_driver_says_how_to_install_lavapipe() {
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(stderr.contains("no Vulkan adapter") && stderr.contains("mesa-vulkan-drivers"), "{stderr}");
 }
+
+#[test]
+fn an_unknown_two_view_solver_names_the_choices() {
+    let out = pairloc().args(["localize", "--two-view", "opencv", "--map", "m.map", "--weights", "synthetic:resnet18", "--out", "r.csv", "a.png"]).output().unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--two-view must be kornia or rust") && stderr.contains("opencv"), "{stderr}");
+}
