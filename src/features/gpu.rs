@@ -295,8 +295,10 @@ impl GpuSift {
             let (counts, oriented) = self.run_detect(plan).await?;
             runs += 1;
             match grown(plan, &counts) {
-                // Each run grows the lists to the counts it saw, so a second
-                // overflow means counts the image cannot have.
+                // A run grows the lists to the counts it saw: the second run
+                // stores every extremum, and so may orient more of them than
+                // the first could; a third overflow means counts that never
+                // settle.
                 Some(_) if runs >= MAX_RUNS || !plausible(&counts, &sizes) => {
                     return Err(Error::Gpu(format!("SIFT keypoint counts {counts:?} after {runs} runs on a {width}x{height} image: the device returned what the kernels cannot write")));
                 }
@@ -539,8 +541,9 @@ impl GpuSift {
 }
 
 /// The capacity to run again with when a list overflowed.
-/// Detection runs per image at most: the first, and one with lists grown
-/// to its counts (more would only follow counts that never settle).
+/// Detection runs per image at most: the first, one with the extrema
+/// lists grown to its counts, one with the oriented list grown to the
+/// second's (more would only follow counts that never settle).
 const MAX_RUNS: usize = 3;
 
 /// Whether every octave's extremum count fits its pixels (three DoG

@@ -17,6 +17,11 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
+    /// The intrinsic matrix `K`.
+    pub fn matrix(&self) -> nalgebra::Matrix3<f64> {
+        nalgebra::Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
+    }
+
     /// 7-Scenes' focal length (525 px at 640 x 480), scaled to the size,
     /// principal point at the image centre.
     pub fn default_for(width: u32, height: u32) -> Self {

@@ -53,13 +53,6 @@ impl Solver {
             _ => None,
         }
     }
-
-    pub fn name(&self) -> &'static str {
-        match self {
-            Solver::Kornia => "kornia",
-            Solver::PureRust => "rust",
-        }
-    }
 }
 
 /// RANSAC and acceptance settings.
@@ -229,7 +222,7 @@ impl TwoView {
     fn solve_pure(&self, map_points: &[[f64; 2]], query_points: &[[f64; 2]], map_camera: &Intrinsics, query_camera: &Intrinsics) -> Result<Found, Rejection> {
         let o = &self.options;
         let options = SolverOptions { threshold_px: o.threshold_px, max_iterations: o.max_iterations, min_inliers: o.min_inliers, seed: o.seed, ..SolverOptions::default() };
-        let motion = epipolar::solve(map_points, query_points, &k_matrix(map_camera), &k_matrix(query_camera), &options).map_err(|e| match e {
+        let motion = epipolar::solve(map_points, query_points, &map_camera.matrix(), &query_camera.matrix(), &options).map_err(|e| match e {
             SolveError::TooFewMatches => Rejection::TooFewMatches,
             SolveError::NoModel => Rejection::NoModel,
             SolveError::Ambiguous => Rejection::Ambiguous,
@@ -288,15 +281,10 @@ impl TwoView {
     }
 }
 
-/// The intrinsic matrix.
-fn k_matrix(k: &Intrinsics) -> Matrix3<f64> {
-    Matrix3::new(k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0)
-}
-
 #[cfg(not(target_arch = "wasm32"))]
 fn kornia_k(k: &Intrinsics) -> Mat3F64 {
-    // Column-major.
-    Mat3F64::from_cols_array(&[k.fx, 0.0, 0.0, 0.0, k.fy, 0.0, k.cx, k.cy, 1.0])
+    // Both column-major.
+    Mat3F64::from_cols_array(k.matrix().as_slice().try_into().expect("3 x 3"))
 }
 
 #[cfg(not(target_arch = "wasm32"))]

@@ -130,6 +130,19 @@ struct Consensus {
     model: Matrix3<f64>,
     inliers: Vec<bool>,
     count: usize,
+    /// The inliers' summed squared error: the tie-break.
+    error_sq: f64,
+}
+
+/// Whether a model with `count` inliers of summed squared error `error_sq`
+/// beats `best`: more inliers, or as many with less error.
+fn beats(count: usize, error_sq: f64, best: Option<&Consensus>) -> bool {
+    best.is_none_or(|b| count > b.count || (count == b.count && error_sq < b.error_sq))
+}
+
+/// The matches flagged in `flags`, as two lists.
+fn flagged(x1: &[[f64; 2]], x2: &[[f64; 2]], flags: &[bool]) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+    x1.iter().zip(x2).zip(flags).filter(|(_, &f)| f).map(|((a, b), _)| (*a, *b)).unzip()
 }
 
 /// `k` distinct indices below `n`.
@@ -184,7 +197,7 @@ fn ransac_essential(x1: &[[f64; 2]], x2: &[[f64; 2]], k1_inv: &Matrix3<f64>, k2_
     let q2: Vec<[f64; 2]> = x2.iter().map(|p| normalise(p, k2_inv)).collect();
     let (k1_inv_m, k2_inv_t) = (*k1_inv, k2_inv.transpose());
     let threshold_sq = o.threshold_px * o.threshold_px;
-    let mut best: Option<(Consensus, f64)> = None;
+    let mut best: Option<Consensus> = None;
     let mut flags = vec![false; n];
     let (mut cap, mut iteration) = (o.max_iterations, 0);
     while iteration < cap {
@@ -195,20 +208,20 @@ fn ransac_essential(x1: &[[f64; 2]], x2: &[[f64; 2]], k1_inv: &Matrix3<f64>, k2_
         for e in five_point::essential_matrices(&s1, &s2) {
             let f = k2_inv_t * e * k1_inv_m;
             let (count, sum) = score(x1.iter().zip(x2).map(|(a, b)| sampson(&f, a, b).powi(2)), threshold_sq, &mut flags);
-            if best.as_ref().is_none_or(|(b, s)| count > b.count || (count == b.count && sum < *s)) {
-                best = Some((Consensus { model: e, inliers: flags.clone(), count }, sum));
+            if beats(count, sum, best.as_ref()) {
+                best = Some(Consensus { model: e, inliers: flags.clone(), count, error_sq: sum });
                 improved = true;
             }
         }
         if improved {
-            let count = best.as_ref().map_or(0, |(b, _)| b.count);
+            let count = best.as_ref().map_or(0, |b| b.count);
             if count == n {
                 break;
             }
             cap = adaptive_cap(count as f64 / n as f64, 5, 0.9999, o.max_iterations, iteration);
         }
     }
-    best.map(|(c, _)| c).filter(|c| c.count >= o.min_inliers)
+    best.filter(|c| c.count >= o.min_inliers)
 }
 
 fn ransac_homography(x1: &[[f64; 2]], x2: &[[f64; 2]], o: &SolverOptions, rng: &mut SplitMix64) -> Option<Consensus> {
@@ -219,7 +232,7 @@ fn ransac_homography(x1: &[[f64; 2]], x2: &[[f64; 2]], o: &SolverOptions, rng: &
     }
     let threshold_sq = o.threshold_px * o.threshold_px;
     let errors = |h: Matrix3<f64>| x1.iter().zip(x2).map(move |(a, b)| homography::transfer_error_sq(&h, a, b));
-    let mut best: Option<(Consensus, f64)> = None;
+    let mut best: Option<Consensus> = None;
     let mut flags = vec![false; n];
     let (mut cap, mut iteration, mut last_gain) = (o.max_iterations, 0, 0);
     while iteration < cap && iteration - last_gain < STAGNATION {
@@ -231,18 +244,18 @@ fn ransac_homography(x1: &[[f64; 2]], x2: &[[f64; 2]], o: &SolverOptions, rng: &
         }
         let Some(h) = homography::dlt(&s1, &s2) else { continue };
         let (count, sum) = score(errors(h), threshold_sq, &mut flags);
-        if best.as_ref().is_none_or(|(b, s)| count > b.count || (count == b.count && sum < *s)) {
-            best = Some((Consensus { model: h, inliers: flags.clone(), count }, sum));
+        if beats(count, sum, best.as_ref()) {
+            best = Some(Consensus { model: h, inliers: flags.clone(), count, error_sq: sum });
             last_gain = iteration;
             cap = adaptive_cap(count as f64 / n as f64, 4, 0.99, o.max_iterations, iteration);
         }
     }
-    let (best, best_sum) = best?;
+    let best = best?;
     // Refit on the inliers; kept where it does not lose any.
-    let (p1, p2): (Vec<[f64; 2]>, Vec<[f64; 2]>) = x1.iter().zip(x2).zip(&best.inliers).filter(|(_, &f)| f).map(|((a, b), _)| (*a, *b)).unzip();
+    let (p1, p2) = flagged(x1, x2, &best.inliers);
     let refit = homography::dlt(&p1, &p2).and_then(|h| {
         let (count, sum) = score(errors(h), threshold_sq, &mut flags);
-        (count > best.count || (count == best.count && sum < best_sum)).then(|| Consensus { model: h, inliers: flags.clone(), count })
+        beats(count, sum, Some(&best)).then(|| Consensus { model: h, inliers: flags.clone(), count, error_sq: sum })
     });
     let best = refit.unwrap_or(best);
     (best.count >= 4).then_some(best)
@@ -318,7 +331,7 @@ fn best_two(votes: &[usize]) -> (Option<usize>, usize) {
 fn polish(r: Matrix3<f64>, t: Vector3<f64>, x1: &[[f64; 2]], x2: &[[f64; 2]], inliers: &[bool], k1_inv: &Matrix3<f64>, k2_inv_t: &Matrix3<f64>, model: Winner, o: &SolverOptions) -> (Matrix3<f64>, Vector3<f64>) {
     const ANNEAL: [f64; 2] = [0.5, 0.25];
     const ANNEAL_MIN_INLIERS: usize = 30;
-    let (p1, p2): (Vec<[f64; 2]>, Vec<[f64; 2]>) = x1.iter().zip(x2).zip(inliers).filter(|(_, &f)| f).map(|((a, b), _)| (*a, *b)).unzip();
+    let (p1, p2) = flagged(x1, x2, inliers);
     if p1.len() < 6 {
         return (r, t);
     }
