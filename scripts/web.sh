@@ -6,10 +6,13 @@
 #   scripts/web.sh --serve    the same, then serve it on http://localhost:8000
 #                             (PORT=... to change; open it in a WebGPU browser)
 #
-# The bundle: models/pairloc-synth-r18.safetensors and a map of the test
-# fixtures' 7-Scenes layout (six 80x60 images, built here by the native
-# `pairloc map build`), listed in bundle.json so that the page loads them
-# at start; any other model and map can be chosen in the page.
+# The bundle: models/pairloc-synth-r18.safetensors, a rendered room mapped
+# with its local features (`pairloc synth`, 200 map images of 320x240 and a
+# test walk; the page's default, in hybrid mode) and a map of the test
+# fixtures' 7-Scenes layout (six 80x60 images, no features), each built
+# here by the native `pairloc map build`; bundle.json names what the page
+# loads at start, and any other model, map and features can be chosen in
+# the page.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # wasm-bindgen's CLI must match the crate web/Cargo.toml pins.
@@ -40,7 +43,12 @@ cp "$MODEL" "$out/model.safetensors"
 target/release/pairloc map build --weights "$MODEL" --dataset "$DATASET" --no-features --out "$out/fixture.map" >/dev/null
 mkdir -p "$out/map-images"
 cp -r "$DATASET"/. "$out/map-images/"
-printf '{"model": "model.safetensors", "map": "fixture.map", "images": "map-images/"}\n' > "$out/bundle.json"
+# The room, mapped as a place is: eight walks of 100 frames around it
+# (every 4th frame kept, as `pairloc demo` keeps), so that SIFT matches
+# verify from most places; a ninth walk (seq-09) is the test one.
+target/release/pairloc synth --out "$out/room" --rooms 1 --frames 900 --train-sequences 8 --size 320x240 --seed 3 --train-stride 4 >/dev/null
+target/release/pairloc map build --weights "$MODEL" --dataset "$out/room" --out "$out/room.map" >/dev/null
+printf '{"model": "model.safetensors", "map": "room.map", "features": "room.features", "images": "room/"}\n' > "$out/bundle.json"
 echo "built $out (page, wasm $(du -h "$out/pkg/pairloc_web_bg.wasm" | cut -f1), bundled model and map)"
 
 if [ "${1:-}" = "--serve" ]; then

@@ -63,26 +63,65 @@ fn is_extremum(v: f32, below: vec2<f32>, own: vec2<f32>, above: vec2<f32>) -> bo
     return v <= min(min(below.y, own.y), above.y);
 }
 
-// Gradient (dx, dy, ds) and Hessian of the DoG at (layer, r, c), in the
-// fit's units (values / 255).
+// The 3 x 3 x 3 DoG values around (layer, r, c): index 9 * (layer offset
+// + 1) + 3 * (row offset + 1) + column offset + 1. The refinement moves
+// between layers, so its layer is not a literal; one switch here picks the
+// three bindings for all 27 reads. (A switch per read, as `dog_at` with a
+// variable layer gives, made SwiftShader's compiler run for minutes on
+// this kernel, until Chromium's GPU watchdog killed the GPU process.)
+fn cube_at(layer: i32, r: i32, c: i32) -> array<f32, 27> {
+    var v: array<f32, 27>;
+    for (var dr = -1; dr <= 1; dr++) {
+        for (var dc = -1; dc <= 1; dc++) {
+            let i = u32(r + dr) * octave.width + u32(c + dc);
+            let k = 3 * (dr + 1) + dc + 1;
+            switch layer {
+                case 1: {
+                    v[k] = dog0[i];
+                    v[k + 9] = dog1[i];
+                    v[k + 18] = dog2[i];
+                }
+                case 2: {
+                    v[k] = dog1[i];
+                    v[k + 9] = dog2[i];
+                    v[k + 18] = dog3[i];
+                }
+                default: {
+                    v[k] = dog2[i];
+                    v[k + 9] = dog3[i];
+                    v[k + 18] = dog4[i];
+                }
+            }
+        }
+    }
+    return v;
+}
+
+// Gradient (dx, dy, ds) and Hessian of the DoG at the centre of a cube, in
+// the fit's units (values / 255).
 struct Fit {
     g: vec3<f32>,
     h: mat3x3<f32>,
 }
 
-fn fit_at(layer: i32, r: i32, c: i32) -> Fit {
-    let v2 = dog_at(layer, r, c) * 2.0;
+// The cube's value at (layer offset, row offset, column offset).
+fn at(v: array<f32, 27>, ds: i32, dr: i32, dc: i32) -> f32 {
+    return v[9 * (ds + 1) + 3 * (dr + 1) + dc + 1];
+}
+
+fn fit_of(v: array<f32, 27>) -> Fit {
+    let v2 = at(v, 0, 0, 0) * 2.0;
     let deriv = IMG_SCALE * 0.5;
     let cross = IMG_SCALE * 0.25;
-    let dx = (dog_at(layer, r, c + 1) - dog_at(layer, r, c - 1)) * deriv;
-    let dy = (dog_at(layer, r + 1, c) - dog_at(layer, r - 1, c)) * deriv;
-    let ds = (dog_at(layer + 1, r, c) - dog_at(layer - 1, r, c)) * deriv;
-    let dxx = (dog_at(layer, r, c + 1) + dog_at(layer, r, c - 1) - v2) * IMG_SCALE;
-    let dyy = (dog_at(layer, r + 1, c) + dog_at(layer, r - 1, c) - v2) * IMG_SCALE;
-    let dss = (dog_at(layer + 1, r, c) + dog_at(layer - 1, r, c) - v2) * IMG_SCALE;
-    let dxy = (dog_at(layer, r + 1, c + 1) - dog_at(layer, r + 1, c - 1) - dog_at(layer, r - 1, c + 1) + dog_at(layer, r - 1, c - 1)) * cross;
-    let dxs = (dog_at(layer + 1, r, c + 1) - dog_at(layer + 1, r, c - 1) - dog_at(layer - 1, r, c + 1) + dog_at(layer - 1, r, c - 1)) * cross;
-    let dys = (dog_at(layer + 1, r + 1, c) - dog_at(layer + 1, r - 1, c) - dog_at(layer - 1, r + 1, c) + dog_at(layer - 1, r - 1, c)) * cross;
+    let dx = (at(v, 0, 0, 1) - at(v, 0, 0, -1)) * deriv;
+    let dy = (at(v, 0, 1, 0) - at(v, 0, -1, 0)) * deriv;
+    let ds = (at(v, 1, 0, 0) - at(v, -1, 0, 0)) * deriv;
+    let dxx = (at(v, 0, 0, 1) + at(v, 0, 0, -1) - v2) * IMG_SCALE;
+    let dyy = (at(v, 0, 1, 0) + at(v, 0, -1, 0) - v2) * IMG_SCALE;
+    let dss = (at(v, 1, 0, 0) + at(v, -1, 0, 0) - v2) * IMG_SCALE;
+    let dxy = (at(v, 0, 1, 1) - at(v, 0, 1, -1) - at(v, 0, -1, 1) + at(v, 0, -1, -1)) * cross;
+    let dxs = (at(v, 1, 0, 1) - at(v, 1, 0, -1) - at(v, -1, 0, 1) + at(v, -1, 0, -1)) * cross;
+    let dys = (at(v, 1, 1, 0) - at(v, 1, -1, 0) - at(v, -1, 1, 0) + at(v, -1, -1, 0)) * cross;
     // Symmetric, so column-major is row-major.
     return Fit(vec3<f32>(dx, dy, ds), mat3x3<f32>(vec3<f32>(dxx, dxy, dxs), vec3<f32>(dxy, dyy, dys), vec3<f32>(dxs, dys, dss)));
 }
@@ -97,11 +136,15 @@ fn refine_and_append(layer0: i32, r0: i32, c0: i32) {
     var c = c0;
     var offset = vec3<f32>(0.0);  // (xc, xr, xi): column, row, layer
     var step = 0;
+    // The cube and fit where the loop stops are the ones the tests use.
+    var v: array<f32, 27>;
+    var f: Fit;
     loop {
         if (step >= MAX_INTERP_STEPS) {
             return;
         }
-        let f = fit_at(layer, r, c);
+        v = cube_at(layer, r, c);
+        f = fit_of(v);
         let det = determinant(f.h);
         if (det == 0.0) {
             return;
@@ -123,8 +166,7 @@ fn refine_and_append(layer0: i32, r0: i32, c0: i32) {
         }
         step++;
     }
-    let f = fit_at(layer, r, c);
-    let contrast = dog_at(layer, r, c) * IMG_SCALE + dot(f.g, offset) * 0.5;
+    let contrast = at(v, 0, 0, 0) * IMG_SCALE + dot(f.g, offset) * 0.5;
     if (abs(contrast) * f32(OCTAVE_LAYERS) < octave.contrast) {
         return;
     }

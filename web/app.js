@@ -4,7 +4,7 @@
 import init, { WebLocalizer } from "./pkg/pairloc_web.js";
 
 const $ = (id) => document.getElementById(id);
-const state = { localizer: null, model: null, map: null, imagesBase: null };
+const state = { localizer: null, model: null, map: null, features: null, relpose: "", intrinsics: "", imagesBase: null };
 
 function status(text, kind = "") {
   const el = $("status");
@@ -39,13 +39,16 @@ async function adapterName() {
 
 async function open() {
   if (!state.model || !state.map) return;
-  status(`Opening ${state.model.name} and ${state.map.name} on WebGPU…`);
+  const features = state.features ? ` and ${state.features.name}` : "";
+  status(`Opening ${state.model.name}, ${state.map.name}${features} on WebGPU…`);
   state.localizer = null;
   $("bench").disabled = true;
-  state.localizer = await WebLocalizer.open(state.model.bytes, state.model.name, state.map.bytes, state.map.name);
+  state.localizer = await WebLocalizer.open(state.model.bytes, state.model.name, state.map.bytes, state.map.name,
+    state.features ? state.features.bytes : undefined, state.features ? state.features.name : "", state.relpose, state.intrinsics);
   const info = JSON.parse(state.localizer.info());
   const adapter = await adapterName();
-  $("loaded").textContent = `${state.model.name} · ${state.map.name}: ${info.map_images} map images, crop ${info.crop} · adapter ${adapter} · ${info.conv_kernel}`;
+  $("loaded").textContent = `${state.model.name} · ${state.map.name}${features}: ${info.map_images} map images, crop ${info.crop}, ` +
+    `relative poses ${info.relpose} · adapter ${adapter} · ${info.conv_kernel}`;
   $("bench").disabled = false;
   status(`Ready on ${adapter}. Choose a photo.`, "ok");
   return info;
@@ -72,10 +75,13 @@ function show(result, photoUrl) {
     row(["translation inliers", String(result.translation_inliers)]),
     row(["rotation inliers", String(result.rotation_inliers)]),
     row(["relative poses", result.relpose]),
+    row(["pose from", result.pose_source]),
   );
-  const stages = [["decode", "decode"], ["preprocess", "preprocess"], ["gpu_submission", "GPU: encode, retrieve, head"], ["fuse", "fuse"], ["total", "whole photo"]];
-  $("times").replaceChildren(...stages.map(([key, label]) => row([label, result.times_ms[key].toFixed(2)])));
-  const fused = new Set(result.neighbours.map((n) => n.path));
+  const stages = [["decode", "decode"], ["preprocess", "preprocess"], ["gpu_submission", "GPU: encode, retrieve, head"],
+    ["features", "SIFT"], ["matching", "matching"], ["ransac", "two-view RANSAC"], ["fuse", "fuse"], ["solve", "all-matches solve"], ["total", "whole photo"]];
+  $("times").replaceChildren(...stages.filter(([key]) => key === "total" || result.times_ms[key] > 0)
+    .map(([key, label]) => row([label, result.times_ms[key].toFixed(2)])));
+  const fused = new Map(result.neighbours.map((n) => [n.path, n]));
   $("retrieved").replaceChildren(...result.retrieved.map((hit, i) => {
     const fig = document.createElement("figure");
     if (state.imagesBase) {
@@ -86,7 +92,8 @@ function show(result, photoUrl) {
       fig.append(img);
     }
     const caption = document.createElement("figcaption");
-    caption.textContent = `${i + 1}. ${hit.path} · ${hit.score.toFixed(3)}${fused.has(hit.path) ? " · fused" : ""}`;
+    const n = fused.get(hit.path);
+    caption.textContent = `${i + 1}. ${hit.path} · ${hit.score.toFixed(3)}${n ? ` · fused: ${n.source}, ${n.inliers} inliers` : ""}`;
     fig.append(caption);
     return fig;
   }));
@@ -129,6 +136,17 @@ async function main() {
   await init();
   onFile("model-file", "model");
   onFile("map-file", "map");
+  onFile("features-file", "features");
+  for (const [id, key] of [["relpose", "relpose"], ["intrinsics", "intrinsics"]]) {
+    $(id).addEventListener("change", async (e) => {
+      state[key] = e.target.value.trim();
+      try {
+        await open();
+      } catch (err) {
+        fail(`Could not apply ${id}`, err);
+      }
+    });
+  }
   $("photo-file").addEventListener("change", async (e) => {
     const file = e.target.files[0];
     if (!file) return;
@@ -145,6 +163,7 @@ async function main() {
     state.imagesBase = bundle.images || null;
     state.model = { name: bundle.model, bytes: await fetchBytes(bundle.model) };
     state.map = { name: bundle.map, bytes: await fetchBytes(bundle.map) };
+    state.features = bundle.features ? { name: bundle.features, bytes: await fetchBytes(bundle.features) } : null;
     await open();
   } else {
     status("Choose a model (.safetensors) and a map (.map) built with it.");
@@ -170,6 +189,21 @@ window.pairloc = {
       return await open();
     } catch (err) {
       throw new Error(fail(`Could not open ${mapName}`, err));
+    }
+  },
+  // Opens a model, a map and (where given) its features by URL, with
+  // `relpose` ("" for the default), as the page's inputs do.
+  openUrls: async ({ model, map, features, relpose = "", intrinsics = "", images = null }) => {
+    try {
+      state.model = { name: model, bytes: await fetchBytes(model) };
+      state.map = { name: map, bytes: await fetchBytes(map) };
+      state.features = features ? { name: features, bytes: await fetchBytes(features) } : null;
+      state.relpose = relpose;
+      state.intrinsics = intrinsics;
+      state.imagesBase = images;
+      return await open();
+    } catch (err) {
+      throw new Error(fail(`Could not open ${map}`, err));
     }
   },
   localizeUrl: async (name, url) => localize(name, await fetchBytes(url), url),

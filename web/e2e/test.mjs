@@ -1,22 +1,27 @@
 // End-to-end test of the page in headless Chromium (run by
 // scripts/web-test.sh, which builds the page and the native results):
 // serves target/web and the repository's test fixtures on localhost,
-// waits for the page to load its bundled model and map, then
-//  1. encodes every map image in the browser and compares the descriptor
+// waits for the page to load its bundled model, map and features, then
+//  1. encodes 24 of the map images in the browser and compares the descriptor
 //     with the one the native engine stored in the map (the torchvision
 //     parity tolerances);
-//  2. localizes each query through the page and compares the record with
-//     the native `pairloc localize --format jsonl` one, field by field;
-//  3. benchmarks the backbone in the page (its adapter);
-// and saves a screenshot of the page showing the last result.
+//  2. localizes each query (committed photos) through the page in learned
+//     mode on the fixture map and compares the record with the native
+//     `pairloc localize --format jsonl` one, field by field;
+//  3. localizes the bundled room's test frames in hybrid mode (SIFT,
+//     matching and the pure-Rust two-view solver in the page) and compares
+//     them with the native `--relpose hybrid --two-view rust` records;
+//  4. benchmarks the backbone in the page (its adapter);
+// and saves screenshots of the page: a frame solved over all matches
+// (page-hybrid.png) and the last one (page.png).
 //
-//   node web/e2e/test.mjs NATIVE_JSONL OUT_DIR QUERY...
+//   node web/e2e/test.mjs NATIVE_JSONL NATIVE_HYBRID_JSONL OUT_DIR QUERY...
 import { chromium } from "playwright-core";
 import fs from "node:fs";
 import http from "node:http";
 import path from "node:path";
 
-const [nativePath, outDir, ...queries] = process.argv.slice(2);
+const [nativePath, nativeHybridPath, outDir, ...queries] = process.argv.slice(2);
 const repo = path.resolve(path.dirname(new URL(import.meta.url).pathname), "../..");
 const site = path.join(repo, "target/web");
 const chromiumPath = process.env.CHROMIUM || "/usr/bin/chromium";
@@ -36,6 +41,21 @@ const SCORE_MAX_ABS = 2e-6;
 // differences) and rotation (degrees).
 const POSITION_MAX_M = 1.5e-3;
 const ROTATION_MAX_DEG = 2e-4;
+// Hybrid: the same SIFT (the WGSL kernels: `--sift gpu` natively, the only
+// SIFT in a browser), matching and two-view solver on both sides; what
+// differs is the adapters' floating point (SwiftShader's against
+// llvmpipe's exp, atan2, fused multiply-adds), which moves a few keypoints
+// and matches, so inlier counts differ by a few per cent. A pose solved
+// over all matches (hundreds of inliers) barely moves: measured at most
+// 1.5 mm and 0.07 deg over the test walk, so the bounds are 5 mm and
+// 0.2 deg. A pose fused from a few weakly verified pairs moves by
+// decimetres when one pair gains two inliers (both sides are metres from
+// the truth there), so it is held to the same source only; one that fell
+// back to the head on every pair is held to the learned bounds above.
+const SOLVED_POSITION_MAX_M = 5e-3;
+const SOLVED_ROTATION_MAX_DEG = 0.2;
+// Map images verified by geometry, over the walk: page against native.
+const GEOMETRIC_PAIRS_MAX_REL = 0.1;
 
 const types = { ".html": "text/html", ".js": "text/javascript", ".mjs": "text/javascript", ".wasm": "application/wasm", ".json": "application/json", ".png": "image/png", ".jpg": "image/jpeg" };
 
@@ -84,7 +104,10 @@ function check(ok, message) {
   if (!ok) failures.push(message);
 }
 
-const native = new Map(fs.readFileSync(nativePath, "utf8").split("\n").filter((l) => l.trim()).map((l) => JSON.parse(l)).map((r) => [r.image, r]));
+const readJsonl = (file) => fs.readFileSync(file, "utf8").split("\n").filter((l) => l.trim()).map((l) => JSON.parse(l));
+const native = new Map(readJsonl(nativePath).map((r) => [r.image, r]));
+const nativeHybrid = readJsonl(nativeHybridPath);
+const bundle = JSON.parse(fs.readFileSync(path.join(site, "bundle.json"), "utf8"));
 const server = await serve();
 const base = `http://127.0.0.1:${server.address().port}/`;
 const browser = await chromium.launch({
@@ -105,14 +128,16 @@ try {
   });
   console.log(`page ready on WebGPU adapter "${adapter}" (${info.conv_kernel}; subgroups used: ${info.subgroups}), map of ${info.map_images} images, crop ${info.crop}`);
 
-  // 1. Descriptors of the map's own images against the native engine's.
-  let [worstRel, worstCos] = [0, 1];
-  for (let i = 0; i < info.map_images; i++) {
-    const { pathName, browserDescriptor, nativeDescriptor } = await page.evaluate(async (i) => {
+  // 1. Descriptors of the map's own images against the native engine's
+  // (24 of them, spread over the map: each is a forward in the page).
+  let [worstRel, worstCos, checked] = [0, 1, 0];
+  for (let i = 0; i < info.map_images; i += Math.ceil(info.map_images / 24)) {
+    checked += 1;
+    const { pathName, browserDescriptor, nativeDescriptor } = await page.evaluate(async ([i, images]) => {
       const loc = window.pairloc;
       const pathName = loc.mapPath(i);
-      return { pathName, browserDescriptor: await loc.descriptorUrl(`map-images/${pathName}`), nativeDescriptor: loc.mapDescriptor(i) };
-    }, i);
+      return { pathName, browserDescriptor: await loc.descriptorUrl(`${images}${pathName}`), nativeDescriptor: loc.mapDescriptor(i) };
+    }, [i, bundle.images]);
     const rel = maxRel(browserDescriptor, nativeDescriptor);
     const cos = cosine(browserDescriptor, nativeDescriptor);
     [worstRel, worstCos] = [Math.max(worstRel, rel), Math.min(worstCos, cos)];
@@ -120,9 +145,10 @@ try {
     check(rel <= DESCRIPTOR_MAX_REL, `${pathName}: descriptor max rel error ${rel.toExponential(2)} > ${DESCRIPTOR_MAX_REL}`);
     check(cos >= DESCRIPTOR_MIN_COSINE, `${pathName}: descriptor 1 - cosine ${(1 - cos).toExponential(2)} > ${(1 - DESCRIPTOR_MIN_COSINE).toExponential(0)}`);
   }
-  console.log(`descriptors, browser vs native, ${info.map_images} map images: max rel error ${worstRel.toExponential(2)}, 1 - cosine ${(1 - worstCos).toExponential(2)}`);
+  console.log(`descriptors, browser vs native, ${checked} of the ${info.map_images} map images: max rel error ${worstRel.toExponential(2)}, 1 - cosine ${(1 - worstCos).toExponential(2)}`);
 
-  // 2. Poses against the native localize.
+  // 2. Poses against the native localize, learned, on the fixture map.
+  await page.evaluate(() => window.pairloc.openUrls({ model: "model.safetensors", map: "fixture.map", relpose: "learned", images: "map-images/" }));
   let [worstPos, worstRot, worstScore] = [0, 0, 0];
   const results = [];
   for (const query of queries) {
@@ -151,7 +177,44 @@ try {
   console.log(`poses, browser vs native, ${queries.length} photos: centre ${worstPos.toExponential(2)} m, rotation ${worstRot.toExponential(2)} deg, scores ${worstScore.toExponential(2)}`);
   fs.writeFileSync(path.join(outDir, "browser.jsonl"), results.map((r) => JSON.stringify(r)).join("\n") + "\n");
 
-  // 3. The backbone's speed on the page's adapter.
+  // 3. Hybrid on the bundled room: the same pose source per frame as
+  // native; poses within the bounds above where they are held to any.
+  await page.evaluate(() => window.pairloc.openUrls({ model: "model.safetensors", map: "room.map", features: "room.features", relpose: "hybrid", images: "room/" }));
+  let [solvedPos, solvedRot, solved] = [0, 0, 0];
+  const geometric = { page: 0, native: 0 };
+  const hybridResults = [];
+  for (const want of nativeHybrid) {
+    const url = "/" + path.relative(site, path.resolve(repo, want.image));
+    const got = await page.evaluate(([name, url]) => window.pairloc.localizeUrl(name, url), [want.image, url]);
+    hybridResults.push(got);
+    const pos = Math.hypot(...got.position.map((v, i) => v - want.position[i]));
+    const rot = rotationDeg(got.rotation, want.rotation);
+    const verified = (r) => r.neighbours.filter((n) => n.source === "geometric").length;
+    geometric.page += verified(got);
+    geometric.native += verified(want);
+    check(got.relpose === "hybrid", `${want.image}: relpose ${got.relpose} in the page`);
+    check(got.pose_source === want.pose_source, `${want.image}: pose from ${got.pose_source} in the page, ${want.pose_source} natively`);
+    check(got.times_ms.features > 0 && got.times_ms.matching > 0, `${want.image}: no SIFT or matching time in the page`);
+    if (want.pose_source === "all_matches") {
+      solved += 1;
+      // The page as a user sees a solved frame: pose source, inliers per map image.
+      if (solved === 1) await page.screenshot({ path: path.join(outDir, "page-hybrid.png"), fullPage: true });
+      [solvedPos, solvedRot] = [Math.max(solvedPos, pos), Math.max(solvedRot, rot)];
+      check(pos <= SOLVED_POSITION_MAX_M, `${want.image}: solved centre ${pos.toExponential(2)} m from native`);
+      check(rot <= SOLVED_ROTATION_MAX_DEG, `${want.image}: solved rotation ${rot.toExponential(2)} deg from native`);
+    } else if (want.neighbours.every((n) => n.source === "learned")) {
+      check(pos <= POSITION_MAX_M && rot <= ROTATION_MAX_DEG, `${want.image}: head-only pose ${pos.toExponential(2)} m, ${rot.toExponential(2)} deg from native`);
+    }
+  }
+  check(solved > nativeHybrid.length / 2, `hybrid: ${solved} of ${nativeHybrid.length} frames solved over all matches natively: the room no longer tests the geometric path`);
+  check(Math.abs(geometric.page - geometric.native) <= GEOMETRIC_PAIRS_MAX_REL * geometric.native, `hybrid: ${geometric.page} geometric pairs in the page, ${geometric.native} natively`);
+  const sources = hybridResults.map((r) => r.pose_source).join(", ");
+  const perFrame = hybridResults.map((r) => r.times_ms.total).sort((a, b) => a - b)[hybridResults.length >> 1];
+  console.log(`hybrid poses, browser vs native, ${nativeHybrid.length} rendered frames (poses from ${sources}; ${geometric.page} geometric pairs in the page, ${geometric.native} natively): ` +
+    `solved over all matches (${solved}): centre ${solvedPos.toExponential(2)} m, rotation ${solvedRot.toExponential(2)} deg; median ${perFrame.toFixed(0)} ms per frame in the page`);
+  fs.writeFileSync(path.join(outDir, "browser-hybrid.jsonl"), hybridResults.map((r) => JSON.stringify(r)).join("\n") + "\n");
+
+  // 4. The backbone's speed on the page's adapter.
   const bench = await page.evaluate(() => window.pairloc.bench(20));
   console.log(`browser: ${bench.median_ms.toFixed(2)} ms per forward (median of ${bench.forwards}, min ${bench.min_ms.toFixed(2)}), ${bench.size}x${bench.size}, WebGPU adapter "${adapter}"`);
   fs.writeFileSync(path.join(outDir, "browser-bench.json"), JSON.stringify({ ...bench, adapter }) + "\n");

@@ -16,8 +16,10 @@
 
 use pairloc::data::map_file::Map;
 use pairloc::data::results::{format_record, ResultFormat};
+use pairloc::geometry::camera::Camera;
 use pairloc::gpu::Gpu;
-use pairloc::localizer::{Localization, Localizer, LocalizerOptions, StageTimes};
+use pairloc::data::feature_file::FeatureFile;
+use pairloc::localizer::{Localization, Localizer, LocalizerOptions, RelPoseMode, StageTimes};
 use pairloc::nn::model::Model;
 use std::cell::RefCell;
 use std::rc::Rc;
@@ -56,22 +58,51 @@ fn js_error(e: impl std::fmt::Display) -> JsValue {
 #[wasm_bindgen]
 impl WebLocalizer {
     /// Opens WebGPU, loads the model (safetensors bytes) and the map (a
-    /// `.map` file's bytes, built with that model); `model_name` and
-    /// `map_name` name them in errors. Learned relative poses: the
-    /// geometric modes need two-view geometry, which the browser build
-    /// leaves out.
-    pub async fn open(model: Vec<u8>, model_name: String, map: Vec<u8>, map_name: String) -> Result<WebLocalizer, JsValue> {
+    /// `.map` file's bytes, built with that model) and, where given, the
+    /// map's local features (its `.features` file's bytes); the names name
+    /// them in errors. `relpose` is learned, geometric, hybrid or empty
+    /// (hybrid with features, else learned), as `pairloc localize
+    /// --relpose`; the geometric modes run the pure-Rust two-view solver
+    /// (`--two-view rust` natively). `intrinsics` is the photos' camera as
+    /// `--intrinsics` takes it (fx,fy,cx,cy[,width,height] or 7scenes);
+    /// empty: the map's camera at the photo's size.
+    pub async fn open(
+        model: Vec<u8>,
+        model_name: String,
+        map: Vec<u8>,
+        map_name: String,
+        features: Option<Vec<u8>>,
+        features_name: String,
+        relpose: String,
+        intrinsics: String,
+    ) -> Result<WebLocalizer, JsValue> {
         let model = Model::from_safetensors_bytes(&model_name, &model).map_err(js_error)?;
         let map = Map::decode(&map).map_err(|reason| js_error(format!("map {map_name}: {reason}")))?;
         map.check_weights(&model.fingerprint, map_name.as_ref()).map_err(js_error)?;
         let head = model.require_head(&model_name).map_err(js_error)?;
+        let mut options = LocalizerOptions::default();
+        if !relpose.is_empty() {
+            let mode = RelPoseMode::parse(&relpose).ok_or_else(|| js_error(format!("relative poses must be learned, geometric or hybrid, not {relpose:?}")))?;
+            options.relpose = Some(mode);
+        }
+        if !intrinsics.trim().is_empty() {
+            options.geometry.query_camera = Some(Camera::parse_arg(intrinsics.trim()).map_err(js_error)?);
+        }
+        let features = features.map(|bytes| FeatureFile::from_bytes(&features_name, bytes)).transpose().map_err(js_error)?;
         let gpu = Arc::new(Gpu::open(None).await.map_err(js_error)?);
         let adapter = gpu.info.name.clone();
         let adapter_info = format!("{:?}", gpu.info);
         let conv_kernel = gpu.conv_variant.describe(gpu.subgroup_pixels);
         let subgroups = gpu.has_subgroups();
-        let options = LocalizerOptions { relpose: Some(pairloc::localizer::RelPoseMode::Learned), ..LocalizerOptions::default() };
-        let localizer = Localizer::new(gpu, &model.backbone, Some(head), &map, options).map_err(js_error)?;
+        let wanted = options.relpose;
+        let mut localizer = Localizer::new(gpu, &model.backbone, Some(head), &map, options).map_err(js_error)?;
+        if let Some(file) = features {
+            localizer = localizer.with_features(file).map_err(js_error)?;
+        }
+        // A geometric mode without features: the library's own message.
+        if let Some(mode) = wanted {
+            localizer.set_mode(mode).map_err(js_error)?;
+        }
         Ok(WebLocalizer { inner: Rc::new(RefCell::new(localizer)), adapter, adapter_info, conv_kernel, subgroups })
     }
 
@@ -84,6 +115,7 @@ impl WebLocalizer {
             "conv_kernel": self.conv_kernel,
             "subgroups": self.subgroups,
             "map_images": loc.map_poses().len(),
+            "relpose": loc.mode().name(),
             "crop": loc.preprocess().crop,
             "resize": loc.preprocess().resize,
         })
@@ -198,7 +230,11 @@ fn stage_times(t: &StageTimes, decode_ms: f64) -> serde_json::Value {
         "decode": decode_ms,
         "preprocess": ms(t.preprocess),
         "gpu_submission": ms(t.resident),
+        "features": ms(t.features),
+        "matching": ms(t.matching),
+        "ransac": ms(t.ransac),
         "fuse": ms(t.fuse),
+        "solve": ms(t.solve),
         "total": decode_ms + ms(t.total()),
     })
 }
