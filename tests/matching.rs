@@ -108,3 +108,29 @@ fn bad_pair_indices_are_an_error() {
     let matcher = Matcher::new(common::gpu());
     assert!(matcher.nearest_two(&[&a], &[(0, 1)]).is_err());
 }
+
+/// `match_pairs` scores only the picked rows of b on the way back; its
+/// matches must equal those of both full directions on the CPU, over
+/// related and unrelated pairs, empty and one-row sets, in one call.
+#[test]
+fn match_pairs_equal_both_full_directions() {
+    let mut rng = SplitMix64(6);
+    let query = random_features(&mut rng, 300);
+    let mut sets = vec![query.clone()];
+    for (shared, extra) in [(120, 80), (40, 300), (0, 200), (1, 0), (0, 0), (299, 1)] {
+        sets.push(related(&mut rng, &query, shared, extra));
+    }
+    let refs: Vec<&Features> = sets.iter().collect();
+    let pairs: Vec<(usize, usize)> = (1..sets.len()).flat_map(|m| [(m, 0), (0, m)]).collect();
+    for options in [MatchOptions::default(), MatchOptions { ratio: 0.95, mutual: true }, MatchOptions { ratio: 0.8, mutual: false }] {
+        let want: Vec<_> = pairs.iter().map(|&(a, b)| select_matches(&nearest_two_cpu(&sets[a], &sets[b]), &nearest_two_cpu(&sets[b], &sets[a]), &options)).collect();
+        let kept: usize = want.iter().map(Vec::len).sum();
+        assert!(kept > 300, "{options:?}: only {kept} matches: the test checks little");
+        for_each_kernel(|matcher, kernel| {
+            let got = matcher.match_pairs(&refs, &pairs, &options).unwrap();
+            for ((&(a, b), g), w) in pairs.iter().zip(&got).zip(&want) {
+                assert_eq!(g, w, "{kernel}, {options:?}: pair ({a}, {b})");
+            }
+        });
+    }
+}

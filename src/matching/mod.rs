@@ -1,8 +1,9 @@
 //! Feature matching on the GPU (`shaders/match.wgsl`, and
 //! `shaders/match_subgroup.wgsl` on adapters with 8-wide subgroups): for every keypoint
-//! of one image, its two nearest descriptors in another, both directions,
-//! every pair of a batch in one submission; then Lowe's ratio test and the
-//! mutual check on the host.
+//! of one image, its two nearest descriptors in another, every pair of a
+//! batch in one submission; then Lowe's ratio test and the mutual check on
+//! the host, whose backward pass (a second submission) scores only the rows
+//! the forward one picked.
 //!
 //! Scores are integer dot products of the u8 RootSIFT descriptors (exact in
 //! f32, see the shader), so [`nearest_two_cpu`] is a reference the GPU
@@ -198,10 +199,36 @@ impl Matcher {
     }
 
     /// [`Matcher::match_pairs`], awaiting the device (a browser's readback).
+    ///
+    /// Two submissions: every row of `a` against `b`, then, for the mutual
+    /// check, only the rows of `b` that some row of `a` picked and kept
+    /// through the ratio test, against `a`. The check reads the backward
+    /// best of no other row, so the matches equal those of both full
+    /// directions; the second pass scores a fraction of `b` (the rows a
+    /// wrong candidate image leaves are few) instead of all of it.
     pub async fn match_pairs_async(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
-        let directed: Vec<(usize, usize)> = pairs.iter().flat_map(|&(a, b)| [(a, b), (b, a)]).collect();
-        let nearest = self.nearest_two_async(sets, &directed).await?;
-        Ok(nearest.chunks(2).map(|fb| select_matches(&fb[0], &fb[1], options)).collect())
+        let forward = self.nearest_two_async(sets, pairs).await?;
+        if !options.mutual {
+            return Ok(forward.iter().map(|f| select_matches(f, &[], options)).collect());
+        }
+        let picked: Vec<Vec<u32>> = forward.iter().map(|f| picked_rows(f, options.ratio)).collect();
+        let subsets: Vec<Features> = pairs.iter().zip(&picked).map(|(&(_, b), rows)| rows_of(sets[b], rows)).collect();
+        let mut back_sets: Vec<&Features> = subsets.iter().collect();
+        back_sets.extend(sets);
+        let back_pairs: Vec<(usize, usize)> = pairs.iter().enumerate().map(|(p, &(a, _))| (p, subsets.len() + a)).collect();
+        let backward = self.nearest_two_async(&back_sets, &back_pairs).await?;
+        Ok(pairs
+            .iter()
+            .zip(forward.iter().zip(&picked).zip(&backward))
+            .map(|(&(_, b), ((f, rows), back))| {
+                // The backward bests at their rows of b; rows never picked stay empty.
+                let mut full = vec![empty_nearest(); sets[b].len()];
+                for (&row, n) in rows.iter().zip(back) {
+                    full[row as usize] = *n;
+                }
+                select_matches(f, &full, options)
+            })
+            .collect())
     }
 
     /// Two nearest neighbours for each directed pair `(a, b)`: every row of
@@ -268,6 +295,24 @@ impl Matcher {
             .map(|r| NearestTwo { index: r[0].to_bits(), best: r[1], second: r[2] })
             .collect())
     }
+}
+
+/// The rows of the other set that rows passing the ratio test picked,
+/// ascending, each once.
+fn picked_rows(forward: &[NearestTwo], ratio: f32) -> Vec<u32> {
+    let mut rows: Vec<u32> = forward.iter().filter(|n| passes_ratio(n, ratio)).map(|n| n.index).collect();
+    rows.sort_unstable();
+    rows.dedup();
+    rows
+}
+
+/// The given rows of a set (their descriptors; keypoints are not read by matching).
+fn rows_of(set: &Features, rows: &[u32]) -> Features {
+    let mut descriptors = Vec::with_capacity(rows.len() * DESCRIPTOR_LEN);
+    for &r in rows {
+        descriptors.extend_from_slice(set.descriptor(r as usize));
+    }
+    Features { width: set.width, height: set.height, keypoints: rows.iter().map(|&r| set.keypoints[r as usize]).collect(), descriptors }
 }
 
 fn empty_nearest() -> NearestTwo {
