@@ -1,11 +1,18 @@
 //! `pairloc bench`: warm-up, then timed forwards of the descriptor network;
-//! with `--localize`, timed frames of the whole `Localizer` on a large map.
+//! with `--localize`, timed frames of the whole `Localizer` on a large map;
+//! with `--localize --relpose geometric|hybrid`, on a rendered room mapped
+//! with its local features.
 
 use crate::DeviceArgs;
 use clap::Args;
+use pairloc::batch::OnBadImage;
+use pairloc::data::feature_file::{self, FeatureFile};
 use pairloc::data::map_file::{Map, MapEntry};
+use pairloc::data::seven_scenes::{self, Split};
+use pairloc::features::FeatureOptions;
 use pairloc::geometry::{Pose, Rot, Vec3};
 use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode, StageTimes};
+use pairloc::nn::head_weights::HeadWeights;
 use pairloc::nn::model::{load_backbone, Model};
 use pairloc::nn::resnet::Engine;
 use pairloc::rng::SplitMix64;
@@ -40,13 +47,28 @@ pub struct BenchArgs {
     /// retrieval and fusion cost is that of a real map of this size).
     #[arg(long, default_value_t = 10_000)]
     pub map_size: usize,
+    /// Relative poses for --localize: learned (on the random map), or
+    /// geometric or hybrid: then a rendered room of 640x480 frames, mapped
+    /// from four walks (every 4th frame) with local features, its fifth
+    /// walk the timed frames, at the default candidate count; the map's
+    /// and the query's SIFT as `--sift` says.
+    #[arg(long, default_value = "learned")]
+    pub relpose: String,
+    /// Where SIFT runs with --relpose geometric|hybrid: gpu, cpu or auto
+    /// (as `pairloc localize --sift`).
+    #[arg(long, default_value = "auto", value_parser = crate::parse_sift_backend)]
+    pub sift: pairloc::features::Backend,
     #[command(flatten)]
     pub device: DeviceArgs,
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
     if args.localize {
-        return localize(args);
+        return match RelPoseMode::parse(&args.relpose) {
+            Some(RelPoseMode::Learned) => localize(args),
+            Some(mode) => localize_geometric(args, mode),
+            None => Err(Error::Invalid(format!("--relpose must be learned, geometric or hybrid, not {:?}", args.relpose))),
+        };
     }
     let start = Instant::now();
     let spec = args.weights.as_deref().unwrap_or("synthetic:resnet34");
@@ -126,6 +148,97 @@ fn localize(args: &BenchArgs) -> Result<()> {
             ("encode", |f| f.1.encode),
             ("retrieve", |f| f.1.retrieve),
             ("head", |f| f.1.head),
+            ("fuse", |f| f.1.fuse),
+        ],
+    );
+    Ok(())
+}
+
+/// The rendered room `--relpose geometric|hybrid` maps and localizes in:
+/// four mapping walks of 100 frames (every 4th rendered, as `pairloc demo`
+/// maps) and a fifth, the timed one, all 640x480.
+fn bench_room() -> pairloc::synth::SynthOptions {
+    pairloc::synth::SynthOptions { rooms: 1, frames: 500, width: FRAME_SIZE.0, height: FRAME_SIZE.1, train_sequences: 4, test_sequences: 1, train_stride: 4, ..Default::default() }
+}
+
+/// `--localize --relpose geometric|hybrid`: the room mapped with its
+/// features (shown with progress), then its test walk through the
+/// `Localizer`, every stage timed.
+fn localize_geometric(args: &BenchArgs, mode: RelPoseMode) -> Result<()> {
+    let spec = match &args.weights {
+        Some(w) => w.clone(),
+        None => crate::demo::bundled_model()?,
+    };
+    let model = Model::load(&spec)?;
+    let head = match mode {
+        RelPoseMode::Hybrid => Some(model.require_head(&spec)?),
+        _ => model.head.as_ref(),
+    };
+    let gpu = args.device.open()?;
+    let dir = std::env::temp_dir().join(format!("pairloc-bench-room-{}", std::process::id()));
+    let result = time_room(args, mode, &spec, &model, head, &gpu, &dir);
+    let _ = std::fs::remove_dir_all(&dir);
+    result
+}
+
+fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, head: Option<&HeadWeights>, gpu: &std::sync::Arc<pairloc::gpu::Gpu>, dir: &std::path::Path) -> Result<()> {
+    let wanted = args.warmup + args.iters.max(1);
+    eprintln!("rendering the bench room into {}...", dir.display());
+    let bar = crate::localize::progress_bar(0);
+    pairloc::synth::generate(gpu, dir, &bench_room(), |done, all| {
+        bar.set_length(all as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    let train = seven_scenes::read(dir, Split::Train)?;
+    let test = seven_scenes::read(dir, Split::Test)?;
+    if test.len() < wanted {
+        return Err(Error::Invalid(format!("the bench room's test walk has {} frames: --warmup + --iters may be at most that, not {wanted}", test.len())));
+    }
+    eprintln!("mapping its {} frames, then their local features...", train.len());
+    let bar = crate::localize::progress_bar(train.len());
+    let map = pairloc::mapping::build_map(gpu.clone(), model, model.preprocess_or(None, None), &train, dir, 8, OnBadImage::Fail, &mut |done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    let sift = FeatureOptions { backend: args.sift, ..FeatureOptions::default() };
+    let bar = crate::localize::progress_bar(0);
+    let records = pairloc::mapping::extract_features(gpu, &map, &train, dir, None, sift, &|_| false, &mut |done, all| {
+        bar.set_length(all as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    let features_path = dir.join("bench.features");
+    feature_file::write(&features_path, None, &records)?;
+    let mut options = LocalizerOptions { relpose: Some(mode), ..LocalizerOptions::default() };
+    options.geometry.features = sift;
+    let candidates = options.geometry.candidates;
+    let mut localizer = Localizer::new(gpu.clone(), &model.backbone, head, &map, options)?.with_features(FeatureFile::open(&features_path)?)?;
+    println!("adapter:          {}", gpu.info.name);
+    println!("model:            {spec}");
+    println!("map:              {} rendered images with SIFT ({}), {} relative poses, {candidates} candidates", map.entries.len(), sift.backend.resolve(gpu).name(), mode.name());
+    println!("frames:           {} timed after {} warm-up, {}x{} renders of another walk", args.iters.max(1), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
+    let mut per_frame = Vec::new();
+    let mut solved = 0;
+    for (i, frame) in test.iter().take(wanted).enumerate() {
+        let t = Instant::now();
+        let image = pairloc::nn::preprocess::load(&frame.path)?;
+        let decode = t.elapsed();
+        let found = localizer.localize(&image)?;
+        if i >= args.warmup {
+            solved += found.solved.is_some() as usize;
+            per_frame.push((decode, found.times));
+        }
+    }
+    println!("default path, {solved} of {} frames solved over all matches:", per_frame.len());
+    print_stages(
+        &per_frame,
+        &[
+            ("decode", |f| f.0),
+            ("preprocess", |f| f.1.preprocess),
+            ("gpu submission", |f| f.1.resident),
+            ("features", |f| f.1.features),
+            ("matching", |f| f.1.matching),
+            ("ransac", |f| f.1.ransac),
+            ("solve", |f| f.1.solve),
             ("fuse", |f| f.1.fuse),
         ],
     );
