@@ -8,7 +8,8 @@
 # Runs, in order (each section headed in RESULTS):
 #   1. the adapter (`pairloc info`, nvidia-smi where present);
 #   2. the backbone, ResNet34 224x224, batch 1 and 8 (`pairloc bench`);
-#   3. the real-time learned frame on a 10 000-image map (`pairloc bench --localize`);
+#   3. the real-time learned frame on a 10 000-image map (`pairloc bench --localize`),
+#      and the hybrid frame on a rendered room (`--relpose hybrid --sift gpu`);
 #   4. criterion (benches/pipeline.rs): retrieval up to 1M f16 rows, the
 #      head, GPU matching, SIFT (GPU and kornia-imgproc), RANSAC, fusion,
 #      the learned frame, map building and the hybrid frame at 5/10/30
@@ -52,6 +53,9 @@ record "$pairloc" bench --batch 8 --iters 20
 
 section "learned frame (pairloc bench --localize, 10 000-image map)"
 record "$pairloc" bench --localize --iters 50
+
+section "hybrid frame (pairloc bench --localize --relpose hybrid, rendered 640x480 room, 30 candidates)"
+record "$pairloc" bench --localize --relpose hybrid --sift gpu --iters 40
 
 section "criterion (cargo bench --bench pipeline)"
 # Criterion's report lines: each benchmark's name and its time (or throughput).

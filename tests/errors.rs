@@ -182,3 +182,11 @@ fn an_unknown_two_view_solver_names_the_choices() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("--two-view must be kornia or rust") && stderr.contains("opencv"), "{stderr}");
 }
+
+#[test]
+fn an_unknown_bench_relpose_names_the_choices() {
+    let out = pairloc().args(["bench", "--localize", "--relpose", "essential", "--weights", "synthetic:resnet18"]).output().unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--relpose must be learned, geometric or hybrid") && stderr.contains("essential"), "{stderr}");
+}
