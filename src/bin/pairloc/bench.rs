@@ -103,12 +103,26 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// `--localize`'s weights: `--weights`, else the bundled model.
+fn localize_weights(args: &BenchArgs) -> Result<String> {
+    match &args.weights {
+        Some(w) => Ok(w.clone()),
+        None => crate::demo::bundled_model(),
+    }
+}
+
+/// One frame through `localizer`, its decode timed as a camera's would be.
+fn timed_frame(localizer: &mut Localizer, path: &std::path::Path) -> Result<(TimedFrame, pairloc::localizer::Localization)> {
+    let t = Instant::now();
+    let image = pairloc::nn::preprocess::load(path)?;
+    let decode = t.elapsed();
+    let found = localizer.localize(&image)?;
+    Ok(((decode, found.times), found))
+}
+
 /// `--localize`: frames of a rendered room through the whole `Localizer`.
 fn localize(args: &BenchArgs) -> Result<()> {
-    let spec = match &args.weights {
-        Some(w) => w.clone(),
-        None => crate::demo::bundled_model()?,
-    };
+    let spec = localize_weights(args)?;
     let model = Model::load(&spec)?;
     let head = model.require_head(&spec)?;
     let gpu = args.device.open()?;
@@ -127,12 +141,9 @@ fn localize(args: &BenchArgs) -> Result<()> {
     let mut paths = [(open(true)?, Vec::new()), (open(false)?, Vec::new())];
     for (i, path) in frames.iter().enumerate() {
         for (localizer, per_frame) in paths.iter_mut() {
-            let t = Instant::now();
-            let image = pairloc::nn::preprocess::load(path)?;
-            let decode = t.elapsed();
-            let found = localizer.localize(&image)?;
+            let (timed, _) = timed_frame(localizer, path)?;
             if i >= args.warmup {
-                per_frame.push((decode, found.times));
+                per_frame.push(timed);
             }
         }
     }
@@ -165,10 +176,7 @@ fn bench_room() -> pairloc::synth::SynthOptions {
 /// features (shown with progress), then its test walk through the
 /// `Localizer`, every stage timed.
 fn localize_geometric(args: &BenchArgs, mode: RelPoseMode) -> Result<()> {
-    let spec = match &args.weights {
-        Some(w) => w.clone(),
-        None => crate::demo::bundled_model()?,
-    };
+    let spec = localize_weights(args)?;
     let model = Model::load(&spec)?;
     let head = match mode {
         RelPoseMode::Hybrid => Some(model.require_head(&spec)?),
@@ -185,10 +193,7 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     let wanted = args.warmup + args.iters.max(1);
     eprintln!("rendering the bench room into {}...", dir.display());
     let bar = crate::localize::progress_bar(0);
-    pairloc::synth::generate(gpu, dir, &bench_room(), |done, all| {
-        bar.set_length(all as u64);
-        bar.set_position(done as u64);
-    })?;
+    pairloc::synth::generate(gpu, dir, &bench_room(), crate::localize::follow(&bar))?;
     bar.finish_and_clear();
     let train = seven_scenes::read(dir, Split::Train)?;
     let test = seven_scenes::read(dir, Split::Test)?;
@@ -201,10 +206,7 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     bar.finish_and_clear();
     let sift = FeatureOptions { backend: args.sift, ..FeatureOptions::default() };
     let bar = crate::localize::progress_bar(0);
-    let records = pairloc::mapping::extract_features(gpu, &map, &train, dir, None, sift, &|_| false, &mut |done, all| {
-        bar.set_length(all as u64);
-        bar.set_position(done as u64);
-    })?;
+    let records = pairloc::mapping::extract_features(gpu, &map, &train, dir, None, sift, &|_| false, &mut crate::localize::follow(&bar))?;
     bar.finish_and_clear();
     let features_path = dir.join("bench.features");
     feature_file::write(&features_path, None, &records)?;
@@ -219,13 +221,10 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     let mut per_frame = Vec::new();
     let mut solved = 0;
     for (i, frame) in test.iter().take(wanted).enumerate() {
-        let t = Instant::now();
-        let image = pairloc::nn::preprocess::load(&frame.path)?;
-        let decode = t.elapsed();
-        let found = localizer.localize(&image)?;
+        let (timed, found) = timed_frame(&mut localizer, &frame.path)?;
         if i >= args.warmup {
             solved += found.solved.is_some() as usize;
-            per_frame.push((decode, found.times));
+            per_frame.push(timed);
         }
     }
     println!("default path, {solved} of {} frames solved over all matches:", per_frame.len());

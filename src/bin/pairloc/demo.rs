@@ -119,10 +119,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     if !marker.exists() {
         eprintln!("rendering the demo building into {} (once)...", building.display());
         let bar = crate::localize::progress_bar(0);
-        generate(&gpu, &building, &options, |done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-        })?;
+        generate(&gpu, &building, &options, crate::localize::follow(&bar))?;
         bar.finish_and_clear();
         std::fs::write(&marker, "").map_err(|e| Error::io(&marker, e))?;
     }
@@ -176,10 +173,7 @@ fn cached_features(gpu: &Arc<Gpu>, map: &Map, train: &[PosedImage], building: &P
     }
     eprintln!("local features of the {} map images (once)...", map.entries.len());
     let bar = crate::localize::progress_bar(0);
-    let records = extract_features(gpu, map, train, building, None, o, &|_| false, &mut |done, all| {
-        bar.set_length(all as u64);
-        bar.set_position(done as u64);
-    })?;
+    let records = extract_features(gpu, map, train, building, None, o, &|_| false, &mut crate::localize::follow(&bar))?;
     bar.finish_and_clear();
     feature_file::write(&path, None, &records)?;
     FeatureFile::open(&path)

@@ -144,6 +144,16 @@ fn open_output(path: &Path, format: ResultFormat, resume: bool) -> Result<(std::
     Ok((file, Default::default()))
 }
 
+/// The `progress(done, all)` callback the library's long steps take,
+/// showing on `bar` (its length follows `all`, which may only be known once
+/// the step starts).
+pub fn follow(bar: &indicatif::ProgressBar) -> impl FnMut(usize, usize) + '_ {
+    |done, all| {
+        bar.set_length(all as u64);
+        bar.set_position(done as u64);
+    }
+}
+
 pub fn progress_bar(len: usize) -> indicatif::ProgressBar {
     if !std::io::stderr().is_terminal() {
         return indicatif::ProgressBar::hidden();

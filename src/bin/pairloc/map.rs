@@ -162,10 +162,7 @@ impl FeatureArgs {
 fn add_features(gpu: &Arc<Gpu>, map: &Map, map_path: &Path, images: &[PosedImage], dataset: &Path, camera: Option<Camera>, args: &FeatureArgs, keep: bool) -> Result<()> {
     let options = FeatureOptions { max_keypoints: args.max_keypoints, backend: args.sift, ..FeatureOptions::default() };
     let bar = crate::localize::progress_bar(0);
-    let mut progress = |done: usize, all: usize| {
-        bar.set_length(all as u64);
-        bar.set_position(done as u64);
-    };
+    let mut progress = crate::localize::follow(&bar);
     let done = add_map_features(gpu, map, map_path, images, dataset, camera, options, keep, &mut progress)?;
     bar.finish_and_clear();
     match done {
@@ -198,10 +195,7 @@ fn add_to(gpu: Arc<Gpu>, map: &mut Map, path: &Path, a: &DatasetArgs, images: &[
     let mut report = |path: &Path, e: &Error| eprintln!("skipped {}: {e}", path.display());
     let on_bad = if a.skip_bad { OnBadImage::Skip(&mut report) } else { OnBadImage::Fail };
     let bar = crate::localize::progress_bar(images.len());
-    let added = add_images(map, &mut engine, images, &dataset_root(&a.dataset), a.batch, on_bad, &mut |done, all| {
-        bar.set_length(all as u64);
-        bar.set_position(done as u64);
-    });
+    let added = add_images(map, &mut engine, images, &dataset_root(&a.dataset), a.batch, on_bad, &mut crate::localize::follow(&bar));
     bar.finish_and_clear();
     added
 }

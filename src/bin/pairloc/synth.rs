@@ -59,10 +59,7 @@ pub fn run(args: &SynthArgs) -> Result<()> {
         bar.set_style(style);
     }
     let start = std::time::Instant::now();
-    generate(&gpu, &args.out, &options, |done, total| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    })?;
+    generate(&gpu, &args.out, &options, crate::localize::follow(&bar))?;
     bar.finish_and_clear();
     eprintln!("rendered {} rooms into {} in {:.1} s", args.rooms, args.out.display(), start.elapsed().as_secs_f64());
     Ok(())

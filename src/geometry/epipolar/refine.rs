@@ -51,10 +51,7 @@ pub fn refine_pose(
     let mut lambda = 1e-3;
     for _ in 0..max_iterations {
         let (b1, b2) = tangent_basis(&t);
-        let step = |d: &SVector<f64, 5>| {
-            let dr = Rotation3::new(Vector3::new(d[0], d[1], d[2])).into_inner() * r;
-            (dr, (t + b1 * d[3] + b2 * d[4]).normalize())
-        };
+        let step = |d: &SVector<f64, 5>| perturbed(&r, &t, (&b1, &b2), d);
         let f = fundamental(&r, &t, k1_inv, k2_inv_t);
         let df = fundamental_derivatives(&r, &t, (&b1, &b2), k1_inv, k2_inv_t);
         let mut jtj = SMatrix::<f64, 5, 5>::zeros();
@@ -101,6 +98,13 @@ pub fn refine_pose(
         }
     }
     (r, t)
+}
+
+/// The pose moved by the parameters `d`: `R <- exp([d0..2]x) R`, `t` along
+/// `b1`, `b2` by `d3`, `d4` and back onto the unit sphere.
+fn perturbed(r: &Matrix3<f64>, t: &Vector3<f64>, (b1, b2): (&Vector3<f64>, &Vector3<f64>), d: &SVector<f64, 5>) -> (Matrix3<f64>, Vector3<f64>) {
+    let dr = Rotation3::new(Vector3::new(d[0], d[1], d[2])).into_inner() * r;
+    (dr, (t + b1 * d[3] + b2 * d[4]).normalize())
 }
 
 /// The derivatives of `F` along the five parameters at zero: rotation
@@ -160,10 +164,7 @@ mod tests {
             let k_inv = k.try_inverse().unwrap();
             let (x1, x2) = ([320.0 + 300.0 * u(), 240.0 + 200.0 * u()], [320.0 + 300.0 * u(), 240.0 + 200.0 * u()]);
             let (b1, b2) = tangent_basis(&t);
-            let step = |d: &SVector<f64, 5>| {
-                let dr = Rotation3::new(Vector3::new(d[0], d[1], d[2])).into_inner() * r;
-                (dr, (t + b1 * d[3] + b2 * d[4]).normalize())
-            };
+            let step = |d: &SVector<f64, 5>| perturbed(&r, &t, (&b1, &b2), d);
             let f = fundamental(&r, &t, &k_inv, &k_inv.transpose());
             let df = fundamental_derivatives(&r, &t, (&b1, &b2), &k_inv, &k_inv.transpose());
             let (e, gradient) = sampson_with_gradient(&f, &df, &x1, &x2);
