@@ -26,6 +26,9 @@ const WORKGROUP: usize = 64;
 /// B rows staged in workgroup memory at a time: 64 x 128 bytes = 8 KiB,
 /// a quarter of the 32 KiB a workgroup may hold on every adapter wgpu targets.
 const TILE_ROWS: usize = 64;
+/// A rows each lane of the subgroup kernel holds (`lo` and `hi` in
+/// shaders/match_subgroup.wgsl, written out there by name).
+const SUBGROUP_ROWS_PER_LANE: usize = 2;
 /// Largest score: 128 products of bytes.
 const FULL_SCORE: f32 = 255.0 * 255.0;
 
@@ -46,8 +49,9 @@ pub fn shader_source(subgroups: bool) -> String {
 pub enum MatchKernel {
     /// WORKGROUP rows of A per workgroup, B staged in workgroup memory (any adapter).
     Tiled,
-    /// SUBGROUP_WIDTH rows of A per subgroup, each B row gathered by one
-    /// lane and broadcast (adapters with 8-wide subgroups: llvmpipe).
+    /// 2 x SUBGROUP_WIDTH rows of A per subgroup (two per lane), each B row
+    /// gathered by one lane and broadcast (adapters with 8-wide subgroups:
+    /// llvmpipe).
     Subgroup,
 }
 
@@ -56,7 +60,7 @@ impl MatchKernel {
     fn rows_per_task(self) -> usize {
         match self {
             MatchKernel::Tiled => WORKGROUP,
-            MatchKernel::Subgroup => SUBGROUP_WIDTH as usize,
+            MatchKernel::Subgroup => SUBGROUP_ROWS_PER_LANE * SUBGROUP_WIDTH as usize,
         }
     }
 }
