@@ -34,19 +34,20 @@ fn dog_at(layer: i32, r: i32, c: i32) -> f32 {
     }
 }
 
-// The largest and smallest DoG value of the 3 x 3 patch at (r, c) of a
-// layer, centre included.
-fn patch_extent(layer: i32, r: i32, c: i32) -> vec2<f32> {
-    var hi = dog_at(layer, r, c);
-    var lo = hi;
-    for (var dr = -1; dr <= 1; dr++) {
-        for (var dc = -1; dc <= 1; dc++) {
-            let v = dog_at(layer, r + dr, c + dc);
-            hi = max(hi, v);
-            lo = min(lo, v);
-        }
-    }
-    return vec2<f32>(hi, lo);
+// The largest and smallest DoG value of the three pixels (r, c - 1..c + 1)
+// of a layer; a row outside the plane reads its nearest row (the extrema
+// kernel slides over such a row without testing next to it).
+fn row_extent(layer: i32, r: i32, c: i32) -> vec2<f32> {
+    let row = clamp(r, 0, i32(octave.height) - 1);
+    let left = dog_at(layer, row, c - 1);
+    let centre = dog_at(layer, row, c);
+    let right = dog_at(layer, row, c + 1);
+    return vec2<f32>(max(max(left, centre), right), min(min(left, centre), right));
+}
+
+// The extent of a 3 x 3 patch from its three rows' extents.
+fn patch_of(up: vec2<f32>, mid: vec2<f32>, down: vec2<f32>) -> vec2<f32> {
+    return vec2<f32>(max(max(up.x, mid.x), down.x), min(min(up.y, mid.y), down.y));
 }
 
 // OpenCV's test: a value over the threshold that is >= all 26 neighbours
@@ -205,32 +206,48 @@ fn inverse3(m: mat3x3<f32>, det: f32) -> mat3x3<f32> {
     return adj * (1.0 / det);
 }
 
-// One invocation per pixel; every extremum layer of the octave: each
-// layer's 3 x 3 patch is read once and serves the three tests it borders.
+// One invocation per EXTREMA_ROWS pixels of a column, every extremum
+// layer of each: the 3 x 3 patches of the five DoG layers slide down the
+// column a row at a time, so a pixel reads the three new values of each
+// layer's next row and its three centres (18 loads) instead of five whole
+// patches (48). llvmpipe turns each load into one per lane (measured on
+// a 640x480 photo: 25 -> 22 ms for all octaves, of which the refinement,
+// run by a SIMD group whenever one of its pixels is an extremum, is 9).
 @compute @workgroup_size(IMAGE_WORKGROUP, 1, 1)
 fn extrema(@builtin(global_invocation_id) gid: vec3<u32>) {
     let c = i32(gid.x);
-    let r = i32(gid.y);
-    if (c < IMG_BORDER || r < IMG_BORDER || c >= i32(octave.width) - IMG_BORDER || r >= i32(octave.height) - IMG_BORDER) {
+    let r0 = i32(gid.y * EXTREMA_ROWS);
+    if (c < IMG_BORDER || c >= i32(octave.width) - IMG_BORDER) {
         return;
     }
     // Layers spelt out (OCTAVE_LAYERS is 3, checked by the host): with
     // literal layers every `dog_at` resolves to one binding when the
     // driver inlines, instead of a switch per read.
-    let e0 = patch_extent(0, r, c);
-    let e1 = patch_extent(1, r, c);
-    let e2 = patch_extent(2, r, c);
-    let e3 = patch_extent(3, r, c);
-    let e4 = patch_extent(4, r, c);
-    var found = 0u;
-    found |= select(0u, 2u, is_extremum(dog_at(1, r, c), e0, e1, e2));
-    found |= select(0u, 4u, is_extremum(dog_at(2, r, c), e1, e2, e3));
-    found |= select(0u, 8u, is_extremum(dog_at(3, r, c), e2, e3, e4));
-    // One refinement in the program (it is long), entered per layer found.
-    for (var layer = 1; found != 0u; layer++) {
-        if ((found & (1u << u32(layer))) != 0u) {
-            found &= ~(1u << u32(layer));
-            refine_and_append(layer, r, c);
+    //#unroll l 5
+    var up{l} = row_extent({l}, r0 - 1, c);
+    var mid{l} = row_extent({l}, r0, c);
+    //#end
+    for (var i = 0; i < i32(EXTREMA_ROWS); i++) {
+        let r = r0 + i;
+        //#unroll l 5
+        let down{l} = row_extent({l}, r + 1, c);
+        let e{l} = patch_of(up{l}, mid{l}, down{l});
+        up{l} = mid{l};
+        mid{l} = down{l};
+        //#end
+        if (r < IMG_BORDER || r >= i32(octave.height) - IMG_BORDER) {
+            continue;
+        }
+        var found = 0u;
+        found |= select(0u, 2u, is_extremum(dog_at(1, r, c), e0, e1, e2));
+        found |= select(0u, 4u, is_extremum(dog_at(2, r, c), e1, e2, e3));
+        found |= select(0u, 8u, is_extremum(dog_at(3, r, c), e2, e3, e4));
+        // One refinement in the program (it is long), entered per layer found.
+        for (var layer = 1; found != 0u; layer++) {
+            if ((found & (1u << u32(layer))) != 0u) {
+                found &= ~(1u << u32(layer));
+                refine_and_append(layer, r, c);
+            }
         }
     }
 }

@@ -29,6 +29,9 @@ const IMAGE_WORKGROUP: u32 = 64;
 /// Outputs of a blur invocation along the blur's direction (the WGSL
 /// holds them in two vec4s, so 8).
 const BLUR_BLOCK: u32 = 8;
+/// Pixels of a column one invocation of the extrema kernel tests, its
+/// patches sliding down a row at a time.
+const EXTREMA_ROWS: u32 = 8;
 /// Keypoints per workgroup of the orientation and descriptor kernels.
 const KEYPOINT_WORKGROUP: u32 = 64;
 /// u32 words of one descriptor on the device (bytes packed four to a word).
@@ -40,7 +43,7 @@ const PREFETCH: usize = 8192;
 
 /// The WGSL modules as compiled: constants, the shared types, the kernels.
 pub fn shader_sources() -> [String; 4] {
-    let constants = [("IMAGE_WORKGROUP", IMAGE_WORKGROUP), ("BLUR_BLOCK", BLUR_BLOCK), ("KEYPOINT_WORKGROUP", KEYPOINT_WORKGROUP), ("OCTAVE_LAYERS", OCTAVE_LAYERS as u32)];
+    let constants = [("IMAGE_WORKGROUP", IMAGE_WORKGROUP), ("BLUR_BLOCK", BLUR_BLOCK), ("KEYPOINT_WORKGROUP", KEYPOINT_WORKGROUP), ("EXTREMA_ROWS", EXTREMA_ROWS), ("OCTAVE_LAYERS", OCTAVE_LAYERS as u32)];
     let types = include_str!("../../shaders/sift_types.wgsl");
     let assemble = |kernel: &str| crate::gpu::wgsl::assemble(&constants, &[types, kernel]);
     [
@@ -427,7 +430,7 @@ impl GpuSift {
             );
             let mut extrema: Vec<(u32, &wgpu::Buffer)> = dog.iter().enumerate().map(|(i, b)| (i as u32, b)).collect();
             extrema.extend([(5, &raw), (6, &counts), (7, &octave)]);
-            detect.push(Step::Direct(Dispatch { bind_group: bind(gpu, &k.extrema, &extrema), pipeline: k.extrema.clone(), workgroups: grid_of(w, h) }));
+            detect.push(Step::Direct(Dispatch { bind_group: bind(gpu, &k.extrema, &extrema), pipeline: k.extrema.clone(), workgroups: [(w as u32).div_ceil(IMAGE_WORKGROUP), (h as u32).div_ceil(EXTREMA_ROWS), 1] }));
             detect.push(Step::Direct(Dispatch {
                 bind_group: bind(gpu, &k.orientation_grid, &[(4, &counts), (6, &octave), (7, &grid)]),
                 pipeline: k.orientation_grid.clone(),
@@ -513,6 +516,11 @@ impl GpuSift {
                 }
                 tasks.push(Task { x: k.x, y: k.y, scale: k.size * 0.5, angle, layer: k.layer, out: row as u32, _pad: [0; 2] });
             }
+            // By size within the octave: a SIMD group of invocations
+            // (8 on llvmpipe) walks the largest window among its
+            // keypoints, so neighbours of one size waste no iterations.
+            // Each task carries its output row: the result is the same.
+            tasks[range.0 as usize..].sort_by(|a, b| b.scale.total_cmp(&a.scale));
             range.1 = tasks.len() as u32 - range.0;
         }
         gpu.queue.write_buffer(&plan.tasks, 0, bytemuck::cast_slice(&tasks));
