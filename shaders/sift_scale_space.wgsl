@@ -50,34 +50,47 @@ fn reflect101(i: i32, n: i32) -> u32 {
     return u32(clamp(j, 0, n - 1));
 }
 
-// BLUR_BLOCK (8, prepended by the host) outputs per invocation along the
-// blur's direction, from a sliding window held in two vec4s: each sample is
-// loaded once per block instead of once per tap and output, and the border
-// reflection is only paid by blocks that reach a border.
+// BLUR_BLOCK (16, prepended by the host) outputs per invocation along the
+// blur's direction, from a sliding window held in four vec4s: each sample
+// is loaded once per block instead of once per tap and output, and the
+// border reflection is only paid by blocks that reach a border. llvmpipe
+// turns every load into one per lane, so a block of 16 (2r + 16 loads for
+// 16 outputs) against 8 (2r + 8 for 8) takes about a tenth off the whole
+// SIFT (measured on llvmpipe at 640x480; the same planes bit for bit).
 struct Block {
     a: vec4<f32>,
     b: vec4<f32>,
+    c: vec4<f32>,
+    d: vec4<f32>,
 }
 
-// Outputs p0..p0+7 of the line of n samples at base + i * stride.
+// Outputs p0..p0+15 of the line of n samples at base + i * stride.
 fn blur_block(base: u32, stride: u32, n: i32, p0: i32) -> Block {
     let r = i32(plane.radius);
     let s = p0 - r;
     let inside = s >= 0 && p0 + i32(BLUR_BLOCK) - 1 + r < n;
-    // The window before the first shift: (unused, x[s], ..., x[s + 6]).
+    // The window before the first shift: (unused, x[s], ..., x[s + 14]).
     var wa = vec4<f32>(0.0, sample(base, stride, n, s, inside), sample(base, stride, n, s + 1, inside), sample(base, stride, n, s + 2, inside));
     var wb = vec4<f32>(sample(base, stride, n, s + 3, inside), sample(base, stride, n, s + 4, inside), sample(base, stride, n, s + 5, inside), sample(base, stride, n, s + 6, inside));
+    var wc = vec4<f32>(sample(base, stride, n, s + 7, inside), sample(base, stride, n, s + 8, inside), sample(base, stride, n, s + 9, inside), sample(base, stride, n, s + 10, inside));
+    var wd = vec4<f32>(sample(base, stride, n, s + 11, inside), sample(base, stride, n, s + 12, inside), sample(base, stride, n, s + 13, inside), sample(base, stride, n, s + 14, inside));
     var oa = vec4<f32>(0.0);
     var ob = vec4<f32>(0.0);
+    var oc = vec4<f32>(0.0);
+    var od = vec4<f32>(0.0);
     for (var k = 0; k <= 2 * r; k++) {
-        // Now the window is x[s + k .. s + k + 7]: output j gets tap k of x[s + k + j].
+        // Now the window is x[s + k .. s + k + 15]: output j gets tap k of x[s + k + j].
         wa = vec4<f32>(wa.yzw, wb.x);
-        wb = vec4<f32>(wb.yzw, sample(base, stride, n, s + k + 7, inside));
+        wb = vec4<f32>(wb.yzw, wc.x);
+        wc = vec4<f32>(wc.yzw, wd.x);
+        wd = vec4<f32>(wd.yzw, sample(base, stride, n, s + k + 15, inside));
         let t = taps[plane.taps_first + u32(k)];
         oa += t * wa;
         ob += t * wb;
+        oc += t * wc;
+        od += t * wd;
     }
-    return Block(oa, ob);
+    return Block(oa, ob, oc, od);
 }
 
 fn sample(base: u32, stride: u32, n: i32, i: i32, inside: bool) -> f32 {
@@ -86,7 +99,9 @@ fn sample(base: u32, stride: u32, n: i32, i: i32, inside: bool) -> f32 {
 }
 
 fn block_value(o: Block, j: u32) -> f32 {
-    return select(o.b[j - 4u], o.a[min(j, 3u)], j < 4u);
+    let q = j / 4u;
+    let v = select(select(o.c, o.d, q == 3u), select(o.a, o.b, q == 1u), q < 2u);
+    return v[j % 4u];
 }
 
 // One invocation per BLUR_BLOCK pixels of a row.

@@ -27,8 +27,8 @@ use std::sync::Arc;
 /// Pixels of a row per workgroup of the image kernels.
 const IMAGE_WORKGROUP: u32 = 64;
 /// Outputs of a blur invocation along the blur's direction (the WGSL
-/// holds them in two vec4s, so 8).
-const BLUR_BLOCK: u32 = 8;
+/// holds them in four vec4s, so 16).
+const BLUR_BLOCK: u32 = 16;
 /// Pixels of a column one invocation of the extrema kernel tests, its
 /// patches sliding down a row at a time.
 const EXTREMA_ROWS: u32 = 8;
