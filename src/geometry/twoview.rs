@@ -62,7 +62,9 @@ pub struct TwoViewOptions {
     /// SIFT keypoints are sub-pixel; a 2 px threshold let repeated textures
     /// in).
     pub threshold_px: f64,
-    /// RANSAC iterations at most (adaptive below it; kornia's default).
+    /// RANSAC iterations at most (adaptive below it; kornia's default). The
+    /// essential RANSAC stops sooner where no model it could accept is
+    /// left to find ([`epipolar::essential_draws`]: the same results).
     pub max_iterations: usize,
     /// Inliers an accepted model needs. 15 (kornia's default): five
     /// correspondences fix E, the rest must agree to trust it.
@@ -142,8 +144,6 @@ impl Rejection {
 /// A reusable estimator (kornia's builder, configured once).
 pub struct TwoView {
     options: TwoViewOptions,
-    #[cfg(not(target_arch = "wasm32"))]
-    estimator: TwoViewEstimator,
 }
 
 /// A motion `x_query = R x_map + t` with its inliers, from either solver.
@@ -162,21 +162,30 @@ impl TwoView {
 
     #[cfg(not(target_arch = "wasm32"))]
     pub fn new(options: TwoViewOptions) -> Self {
+        TwoView { options }
+    }
+
+    /// kornia's estimator for `n` matches: the essential RANSAC draws at
+    /// most [`epipolar::essential_draws`] (the same bound as the pure-Rust
+    /// solver's), the homography's RANSAC as configured.
+    #[cfg(not(target_arch = "wasm32"))]
+    fn kornia_estimator(&self, n: usize) -> TwoViewEstimator {
+        let o = &self.options;
         let ransac = RansacParams {
-            max_iterations: options.max_iterations,
-            threshold: options.threshold_px,
-            min_inliers: options.min_inliers,
-            random_seed: Some(options.seed),
+            max_iterations: o.max_iterations,
+            threshold: o.threshold_px,
+            min_inliers: o.min_inliers,
+            random_seed: Some(o.seed),
             refit: false,
         };
-        let estimator = TwoViewEstimator::builder()
-            .epipolar_solver(EssentialNister5ptSolver { ransac })
+        let essential = RansacParams { max_iterations: epipolar::essential_draws(n, o.min_inliers, o.max_iterations), ..ransac };
+        TwoViewEstimator::builder()
+            .epipolar_solver(EssentialNister5ptSolver { ransac: essential })
             // The homography only competes in model selection; kornia fails
             // the whole estimate when its RANSAC falls short of min_inliers,
             // so it takes its minimal sample (4) and loses the vote instead.
             .homography_ransac(RansacParams { refit: true, min_inliers: 4, ..ransac })
-            .build();
-        TwoView { options, estimator }
+            .build()
     }
 
     pub fn options(&self) -> TwoViewOptions {
@@ -246,7 +255,7 @@ impl TwoView {
         let x1: Vec<Vec2F64> = map_points.iter().map(|p| Vec2F64::new(p[0], p[1])).collect();
         let x2: Vec<Vec2F64> = query_points.iter().map(|p| Vec2F64::new(p[0], p[1])).collect();
         let (k1, k2) = (kornia_k(map_camera), kornia_k(query_camera));
-        let found = self.estimator.estimate(&x1, &x2, &k1, &k2).map_err(|e| match e {
+        let found = self.kornia_estimator(x1.len()).estimate(&x1, &x2, &k1, &k2).map_err(|e| match e {
             TwoViewError::InvalidInput { .. } => Rejection::TooFewMatches,
             TwoViewError::RansacFailure => Rejection::NoModel,
             TwoViewError::AmbiguousCheirality { .. } => Rejection::Ambiguous,

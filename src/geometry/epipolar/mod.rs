@@ -174,6 +174,30 @@ fn adaptive_cap(w: f64, s: i32, p: f64, cap: usize, done: usize) -> usize {
     }
 }
 
+/// RANSAC's confidence for the essential matrix (kornia's: E is fragile
+/// at low parallax).
+pub const ESSENTIAL_CONFIDENCE: f64 = 0.9999;
+
+/// The draws of the essential RANSAC over `n` matches: the adaptive
+/// bound at the lowest inlier ratio an accepted model may have
+/// (`min_inliers / n`), at most `max_iterations`.
+///
+/// Why: a model with at least `min_inliers` inliers, if there is one, gives
+/// an all-inlier sample within this many draws with the confidence the
+/// adaptive stop already trusts; and once one is found the adaptive bound
+/// (its own ratio, at least `min_inliers / n`) is at most this, so the
+/// draws, the model and the inliers are those of the uncapped run. What
+/// changes is the pair with no such model: a wrong candidate with 15-40
+/// matches used to draw `max_iterations` (2000) times, and those were most
+/// of a hybrid frame's RANSAC time (on `pairloc bench`'s room, 525 of 690
+/// pairs, 76 % of it); 20 matches now stop after 26 draws, 40 after 930.
+pub fn essential_draws(n: usize, min_inliers: usize, max_iterations: usize) -> usize {
+    if n == 0 {
+        return max_iterations;
+    }
+    adaptive_cap((min_inliers.max(5) as f64 / n as f64).min(1.0), 5, ESSENTIAL_CONFIDENCE, max_iterations, 0).max(1)
+}
+
 /// Inlier flags, their count and summed squared error of one model.
 fn score(errors_sq: impl Iterator<Item = f64>, threshold_sq: f64, inliers: &mut [bool]) -> (usize, f64) {
     let (mut count, mut sum) = (0, 0.0);
@@ -199,7 +223,8 @@ fn ransac_essential(x1: &[[f64; 2]], x2: &[[f64; 2]], k1_inv: &Matrix3<f64>, k2_
     let threshold_sq = o.threshold_px * o.threshold_px;
     let mut best: Option<Consensus> = None;
     let mut flags = vec![false; n];
-    let (mut cap, mut iteration) = (o.max_iterations, 0);
+    let draws = essential_draws(n, o.min_inliers, o.max_iterations);
+    let (mut cap, mut iteration) = (draws, 0);
     while iteration < cap {
         iteration += 1;
         let sample = draw::<5>(rng, n);
@@ -218,7 +243,7 @@ fn ransac_essential(x1: &[[f64; 2]], x2: &[[f64; 2]], k1_inv: &Matrix3<f64>, k2_
             if count == n {
                 break;
             }
-            cap = adaptive_cap(count as f64 / n as f64, 5, 0.9999, o.max_iterations, iteration);
+            cap = adaptive_cap(count as f64 / n as f64, 5, ESSENTIAL_CONFIDENCE, draws, iteration);
         }
     }
     best.filter(|c| c.count >= o.min_inliers)
