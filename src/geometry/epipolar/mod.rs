@@ -190,7 +190,7 @@ pub const ESSENTIAL_CONFIDENCE: f64 = 0.9999;
 /// changes is the pair with no such model: a wrong candidate with 15-40
 /// matches used to draw `max_iterations` (2000) times, and those were most
 /// of a hybrid frame's RANSAC time (on `pairloc bench`'s room, 525 of 690
-/// pairs, 76 % of it); 20 matches now stop after 26 draws, 40 after 930.
+/// pairs, 76 % of it); 20 matches now stop after 34 draws, 40 after 1238.
 pub fn essential_draws(n: usize, min_inliers: usize, max_iterations: usize) -> usize {
     if n == 0 {
         return max_iterations;
@@ -374,4 +374,33 @@ fn polish(r: Matrix3<f64>, t: Vector3<f64>, x1: &[[f64; 2]], x2: &[[f64; 2]], in
         (r, t) = refine_pose(r, t, &q1, &q2, k1_inv, k2_inv_t, (o.lm_iterations / 2).max(3));
     }
     (r, t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The bound is the textbook count log(1 - p) / log(1 - w^5) at the
+    /// lowest acceptable ratio, and never binds a run that found a model
+    /// RANSAC accepts: at every ratio from min_inliers / n up, the adaptive
+    /// stop is at most the bound.
+    #[test]
+    fn essential_draws_bound_every_acceptable_run() {
+        let textbook = |w: f64| ((1.0f64 - ESSENTIAL_CONFIDENCE).ln() / (1.0 - w.powi(5)).ln()).ceil() as usize;
+        assert_eq!(essential_draws(20, 15, 2000), textbook(0.75));
+        assert_eq!(essential_draws(20, 15, 2000), 34);
+        assert_eq!(essential_draws(40, 15, 2000), 1238);
+        assert_eq!(essential_draws(40, 15, 2000), textbook(0.375));
+        assert_eq!(essential_draws(300, 15, 2000), 2000, "many matches: max_iterations binds first");
+        assert_eq!(essential_draws(15, 15, 2000), 1, "every match must be an inlier: one draw");
+        assert_eq!(essential_draws(0, 15, 2000), 2000);
+        for n in 15..400 {
+            let draws = essential_draws(n, 15, 2000);
+            assert!((1..=2000).contains(&draws));
+            for count in 15..=n {
+                let adaptive = adaptive_cap(count as f64 / n as f64, 5, ESSENTIAL_CONFIDENCE, 2000, 0);
+                assert!(adaptive <= draws.max(1), "n {n}, count {count}: adaptive {adaptive} > bound {draws}");
+            }
+        }
+    }
 }
