@@ -50,6 +50,34 @@ fn gauss_at(layer: u32, i: u32) -> f32 {
     }
 }
 
+// The columns j of window row i whose rotated position can fall in the
+// 4 x 4 grid (-1 < bin < D on both axes): each axis is linear in j, so
+// the row crosses the rotated square in one interval. Widened by a column
+// each side against rounding; the loop still tests every sample, so the
+// samples taken, and their order, are those of the whole row, and a SIMD
+// group walks about half the window it did (the square's corners).
+fn inside_span(i: f32, cos_t: f32, sin_t: f32, half: f32, columns: vec2<i32>) -> vec2<i32> {
+    // cbin = j cos_t - i sin_t + half, rbin = j sin_t + i cos_t + half.
+    let c = axis_span(cos_t, half - i * sin_t);
+    let r = axis_span(sin_t, half + i * cos_t);
+    let lo = max(max(c.x, r.x) - 1.0, f32(columns.x));
+    let hi = min(min(c.y, r.y) + 1.0, f32(columns.y));
+    return vec2<i32>(i32(ceil(lo)), i32(floor(hi)));
+}
+
+// The j with -1 < slope * j + offset < D, as an interval (empty: lo > hi).
+fn axis_span(slope: f32, offset: f32) -> vec2<f32> {
+    if (abs(slope) < 1e-12) {
+        if (offset > -1.0 && offset < f32(D)) {
+            return vec2<f32>(-1e9, 1e9);
+        }
+        return vec2<f32>(1e9, -1e9);
+    }
+    let a = (-1.0 - offset) / slope;
+    let b = (f32(D) - offset) / slope;
+    return vec2<f32>(min(a, b), max(a, b));
+}
+
 @compute @workgroup_size(KEYPOINT_WORKGROUP, 1, 1)
 fn describe(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (gid.x >= params.count) {
@@ -75,7 +103,8 @@ fn describe(@builtin(global_invocation_id) gid: vec3<u32>) {
     let columns = vec2<i32>(max(-radius, 1 - px), min(radius, w - 2 - px));
     for (var i = rows.x; i <= rows.y; i++) {
         let row = u32(py + i) * params.width;
-        for (var j = columns.x; j <= columns.y; j++) {
+        let span = inside_span(f32(i), cos_t, sin_t, half, columns);
+        for (var j = span.x; j <= span.y; j++) {
             let c_rot = f32(j) * cos_t - f32(i) * sin_t;
             let r_rot = f32(j) * sin_t + f32(i) * cos_t;
             let rbin = r_rot + half;
