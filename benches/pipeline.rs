@@ -302,7 +302,7 @@ fn geometric_localizer(c: &mut Criterion) {
     let (backbone, head) = (&model.backbone, model.head.as_ref());
     let encode = t.elapsed();
     // The map's features with both SIFT backends (the default's are kept).
-    let default_sift = FeatureOptions::default().backend.resolve(&gpu);
+    let default_sift = FeatureOptions::default().backend.resolve();
     let mut records = Vec::new();
     let mut rates = Vec::new();
     for backend in [Backend::Gpu, Backend::Cpu] {

@@ -118,7 +118,7 @@ impl Sift {
 /// keypoints within 1e-2 px, descriptors equal at the median).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Backend {
-    /// The GPU on a hardware adapter, the CPU on a software one
+    /// The WGSL kernels on the engine's device, hardware or software
     /// ([`Backend::resolve`]).
     #[default]
     Auto,
@@ -146,22 +146,18 @@ impl Backend {
         }
     }
 
-    /// The backend `Auto` stands for on `device`: the CPU where the
-    /// adapter is itself software on the CPU (lavapipe, SwiftShader), since
-    /// there the WGSL kernels share the same cores and took 2.2x kornia's
-    /// time per 640x480 image (314 vs 145 ms, llvmpipe, 2 cores: `cargo
-    /// bench --bench pipeline -- SIFT`); the GPU on every hardware adapter.
-    /// In a browser always the GPU: kornia-imgproc's SIFT reads
-    /// `std::time::Instant`, which panics on wasm32-unknown-unknown.
-    pub fn resolve(self, device: &Gpu) -> Backend {
-        if cfg!(target_arch = "wasm32") {
-            return Backend::Gpu;
-        }
-        match self {
-            Backend::Auto if device.info.device_type == wgpu::DeviceType::Cpu => Backend::Cpu,
-            Backend::Auto => Backend::Gpu,
-            chosen => chosen,
-        }
+    /// The backend `Auto` stands for: the GPU kernels, on every adapter.
+    /// On a hardware GPU they are passes over planes of a megabyte; on
+    /// lavapipe, which runs them on the same two cores as kornia-imgproc,
+    /// they took 2.2x kornia's time per 640x480 image until the kernels
+    /// were fitted to it, and now take 0.80x (94.7 against 118.5 ms on the
+    /// coffee photo, llvmpipe, 2 cores, one run: `cargo bench --bench
+    /// pipeline -- SIFT`); `map build` of 200 rendered 640x480 images ran
+    /// 1.30x faster. In a browser it is the only choice: kornia-imgproc's
+    /// SIFT reads `std::time::Instant`, which panics on
+    /// wasm32-unknown-unknown. `Cpu` stays the reference, OpenCV's bit for bit.
+    pub fn resolve(self) -> Backend {
+        if self == Backend::Auto || cfg!(target_arch = "wasm32") { Backend::Gpu } else { self }
     }
 }
 
@@ -214,7 +210,7 @@ impl Extractor {
     /// SIFT on `options.backend` (resolved for `device`, where the GPU
     /// backend runs).
     pub fn new(options: FeatureOptions, device: &Arc<Gpu>) -> Self {
-        let engine = match options.backend.resolve(device) {
+        let engine = match options.backend.resolve() {
             Backend::Cpu => Engine::Cpu(SiftWorkspace::new()),
             _ => Engine::Gpu(Box::new(gpu::GpuSift::new(device.clone(), options))),
         };

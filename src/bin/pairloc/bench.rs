@@ -216,7 +216,7 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     let mut localizer = Localizer::new(gpu.clone(), &model.backbone, head, &map, options)?.with_features(FeatureFile::open(&features_path)?)?;
     println!("adapter:          {}", gpu.info.name);
     println!("model:            {spec}");
-    println!("map:              {} rendered images with SIFT ({}), {} relative poses, {candidates} candidates", map.entries.len(), sift.backend.resolve(gpu).name(), mode.name());
+    println!("map:              {} rendered images with SIFT ({}), {} relative poses, {candidates} candidates", map.entries.len(), sift.backend.resolve().name(), mode.name());
     println!("frames:           {} timed after {} warm-up, {}x{} renders of another walk", args.iters.max(1), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
     let mut per_frame = Vec::new();
     let mut solved = 0;

@@ -50,8 +50,8 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = pairloc::relpose::GeometryOptions::default().candidates)]
     pub candidates: usize,
     /// Where SIFT runs, for the map and the queries: gpu (WGSL), cpu
-    /// (kornia-imgproc, the reference) or auto (the GPU on a hardware
-    /// adapter, the CPU on a software one).
+    /// (kornia-imgproc, the reference) or auto (the WGSL kernels on any
+    /// adapter, software ones included: the faster on lavapipe too).
     #[arg(long, default_value = "auto", value_parser = crate::parse_sift_backend)]
     pub sift: pairloc::features::Backend,
     /// Short side after resizing (default: the model's, else 256).
@@ -164,7 +164,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
 
 /// The map's features, computed once per feature settings and kept in the cache.
 fn cached_features(gpu: &Arc<Gpu>, map: &Map, train: &[PosedImage], building: &Path, o: FeatureOptions) -> Result<FeatureFile> {
-    let path = building.join(format!("demo-stride{MAP_STRIDE}-sift-{}-{}-c{}-u{}.features", o.backend.resolve(gpu).name(), o.max_keypoints, o.contrast_threshold, o.upsample_below));
+    let path = building.join(format!("demo-stride{MAP_STRIDE}-sift-{}-{}-c{}-u{}.features", o.backend.resolve().name(), o.max_keypoints, o.contrast_threshold, o.upsample_below));
     if path.is_file() {
         let file = FeatureFile::open(&path)?;
         if map.entries.iter().all(|e| file.contains(&e.path)) {

@@ -24,8 +24,8 @@ pub struct FeaturesArgs {
     /// SIFT keypoints kept per image, strongest first (0: all).
     #[arg(long, default_value_t = FeatureOptions::default().max_keypoints)]
     pub max_keypoints: usize,
-    /// Where SIFT runs: gpu, cpu (kornia-imgproc) or auto (the GPU on a
-    /// hardware adapter, the CPU on a software one).
+    /// Where SIFT runs: gpu, cpu (kornia-imgproc) or auto (the WGSL
+    /// kernels on any adapter, software ones included).
     #[arg(long, default_value = "auto", value_parser = crate::parse_sift_backend)]
     pub sift: Backend,
     #[command(flatten)]

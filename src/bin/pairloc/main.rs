@@ -123,8 +123,8 @@ pub struct RelPoseArgs {
     #[arg(long, default_value_t = pairloc::localizer::GOOD_MIN_INLIERS)]
     pub good_min_inliers: usize,
     /// Where the query's SIFT runs: gpu (WGSL), cpu (kornia-imgproc, the
-    /// reference) or auto (the GPU on a hardware adapter, the CPU on a
-    /// software one). The map's features may come from either.
+    /// reference) or auto (the WGSL kernels on any adapter, software ones
+    /// included). The map's features may come from either.
     #[arg(long, default_value = "auto", value_parser = parse_sift_backend)]
     pub sift: pairloc::features::Backend,
     /// The two-view solver: kornia (kornia-3d) or rust (pairloc's own, the

@@ -77,7 +77,8 @@ pub struct FeatureArgs {
     pub max_keypoints: usize,
     /// Where SIFT runs: gpu (WGSL kernels on the engine's device), cpu
     /// (kornia-imgproc, OpenCV's bit for bit: the reference) or auto (the
-    /// GPU on a hardware adapter, the CPU on a software one such as lavapipe).
+    /// WGSL kernels on any adapter: on lavapipe too, where they are now
+    /// the faster).
     #[arg(long = "sift", default_value = "auto", value_parser = crate::parse_sift_backend)]
     pub sift: Backend,
 }
