@@ -48,7 +48,9 @@ const ROTATION_MAX_DEG = 2e-4;
 // and matches, so inlier counts differ by a few per cent. A pose solved
 // over all matches (hundreds of inliers) barely moves: measured at most
 // 1.5 mm and 0.07 deg over the test walk, so the bounds are 5 mm and
-// 0.2 deg. A pose fused from a few weakly verified pairs moves by
+// 0.2 deg. (After the SIFT kernels and RANSAC's draws changed, natively
+// to the byte the same poses here, the page's frame 20, 4 views, 499
+// inliers against 503, came 4.3 mm and 0.09 deg from native.) A pose fused from a few weakly verified pairs moves by
 // decimetres when one pair gains two inliers (both sides are metres from
 // the truth there), so it is held to the same source only; one that fell
 // back to the head on every pair is held to the learned bounds above.
