@@ -211,8 +211,10 @@ fn inverse3(m: mat3x3<f32>, det: f32) -> mat3x3<f32> {
 // column a row at a time, so a pixel reads the three new values of each
 // layer's next row and its three centres (18 loads) instead of five whole
 // patches (48). llvmpipe turns each load into one per lane (measured on
-// a 640x480 photo: 25 -> 22 ms for all octaves, of which the refinement,
-// run by a SIMD group whenever one of its pixels is an extremum, is 9).
+// a 640x480 photo: 25 -> 22 ms for all octaves). The refinement runs
+// after the walk, once per extremum of the busiest lane: run per row, a
+// SIMD group took it whenever any of its 8 pixels of that row was one
+// (9 of those 22 ms; the whole SIFT 91-96 -> 83-85 ms after the change).
 @compute @workgroup_size(IMAGE_WORKGROUP, 1, 1)
 fn extrema(@builtin(global_invocation_id) gid: vec3<u32>) {
     let c = i32(gid.x);
@@ -227,6 +229,8 @@ fn extrema(@builtin(global_invocation_id) gid: vec3<u32>) {
     var up{l} = row_extent({l}, r0 - 1, c);
     var mid{l} = row_extent({l}, r0, c);
     //#end
+    // Bit 4 i + layer: an extremum at row r0 + i of that layer.
+    var found = 0u;
     for (var i = 0; i < i32(EXTREMA_ROWS); i++) {
         let r = r0 + i;
         //#unroll l 5
@@ -238,16 +242,17 @@ fn extrema(@builtin(global_invocation_id) gid: vec3<u32>) {
         if (r < IMG_BORDER || r >= i32(octave.height) - IMG_BORDER) {
             continue;
         }
-        var found = 0u;
-        found |= select(0u, 2u, is_extremum(dog_at(1, r, c), e0, e1, e2));
-        found |= select(0u, 4u, is_extremum(dog_at(2, r, c), e1, e2, e3));
-        found |= select(0u, 8u, is_extremum(dog_at(3, r, c), e2, e3, e4));
-        // One refinement in the program (it is long), entered per layer found.
-        for (var layer = 1; found != 0u; layer++) {
-            if ((found & (1u << u32(layer))) != 0u) {
-                found &= ~(1u << u32(layer));
-                refine_and_append(layer, r, c);
-            }
-        }
+        let bits = 4u * u32(i);
+        found |= select(0u, 2u << bits, is_extremum(dog_at(1, r, c), e0, e1, e2));
+        found |= select(0u, 4u << bits, is_extremum(dog_at(2, r, c), e1, e2, e3));
+        found |= select(0u, 8u << bits, is_extremum(dog_at(3, r, c), e2, e3, e4));
+    }
+    // One refinement in the program (it is long), entered once per extremum
+    // after the walk: a SIMD group runs it as often as its busiest lane has
+    // extrema, not once for every row where any lane has one.
+    while (found != 0u) {
+        let bit = firstTrailingBit(found);
+        found &= found - 1u;
+        refine_and_append(i32(bit % 4u), r0 + i32(bit / 4u), c);
     }
 }

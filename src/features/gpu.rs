@@ -32,6 +32,7 @@ const BLUR_BLOCK: u32 = 16;
 /// Pixels of a column one invocation of the extrema kernel tests, its
 /// patches sliding down a row at a time.
 const EXTREMA_ROWS: u32 = 8;
+const _: () = assert!(4 * EXTREMA_ROWS <= 32, "sift_keypoints.wgsl marks an invocation's extrema as 4 bits a row of one u32");
 /// Keypoints per workgroup of the orientation and descriptor kernels.
 const KEYPOINT_WORKGROUP: u32 = 64;
 /// u32 words of one descriptor on the device (bytes packed four to a word).
