@@ -207,8 +207,8 @@ enum Engine {
 }
 
 impl Extractor {
-    /// SIFT on `options.backend` (resolved for `device`, where the GPU
-    /// backend runs).
+    /// SIFT on `options.backend` ([`Backend::resolve`]); the GPU backend
+    /// runs on `device`.
     pub fn new(options: FeatureOptions, device: &Arc<Gpu>) -> Self {
         let engine = match options.backend.resolve() {
             Backend::Cpu => Engine::Cpu(SiftWorkspace::new()),

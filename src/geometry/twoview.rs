@@ -141,7 +141,9 @@ impl Rejection {
     }
 }
 
-/// A reusable estimator (kornia's builder, configured once).
+/// A reusable estimator: the options; kornia's estimator is built per pair
+/// (`kornia_estimator`), its essential RANSAC's draws depending
+/// on the match count.
 pub struct TwoView {
     options: TwoViewOptions,
 }
@@ -155,14 +157,11 @@ struct Found {
 }
 
 impl TwoView {
-    #[cfg(target_arch = "wasm32")]
+    /// The solver `options` name; the pure-Rust one in a browser, where
+    /// kornia-3d does not build.
     pub fn new(options: TwoViewOptions) -> Self {
-        TwoView { options: TwoViewOptions { solver: Solver::PureRust, ..options } }
-    }
-
-    #[cfg(not(target_arch = "wasm32"))]
-    pub fn new(options: TwoViewOptions) -> Self {
-        TwoView { options }
+        let solver = if cfg!(target_arch = "wasm32") { Solver::PureRust } else { options.solver };
+        TwoView { options: TwoViewOptions { solver, ..options } }
     }
 
     /// kornia's estimator for `n` matches: the essential RANSAC draws at

@@ -399,7 +399,7 @@ mod tests {
             assert!((1..=2000).contains(&draws));
             for count in 15..=n {
                 let adaptive = adaptive_cap(count as f64 / n as f64, 5, ESSENTIAL_CONFIDENCE, 2000, 0);
-                assert!(adaptive <= draws.max(1), "n {n}, count {count}: adaptive {adaptive} > bound {draws}");
+                assert!(adaptive <= draws, "n {n}, count {count}: adaptive {adaptive} > bound {draws}");
             }
         }
     }
