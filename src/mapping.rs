@@ -97,19 +97,16 @@ pub fn extract_features(
         .map(|i| (i, stored_path(&i.path, root)))
         .filter(|(_, stored)| in_map.contains(stored.as_path()) && !have(stored))
         .collect();
-    let mut extractor = Extractor::new(options, gpu);
-    let mut out = Vec::with_capacity(todo.len());
-    for (done, (image, stored)) in todo.iter().enumerate() {
+    let job = |extractor: &mut Extractor, (image, stored): &(&PosedImage, PathBuf)| {
         let camera = camera.or(image.camera).ok_or_else(|| {
             Error::Invalid(format!(
                 "{}: the dataset gives no camera intrinsics for it; pass --intrinsics fx,fy,cx,cy (or 7scenes), or --no-features",
                 image.path.display()
             ))
         })?;
-        out.push(features_of(&mut extractor, &image.path, stored, &camera)?);
-        progress(done + 1, todo.len());
-    }
-    Ok(out)
+        features_of(extractor, &image.path, stored, &camera)
+    };
+    crate::par::ordered_pool(&todo, crate::features::CONCURRENT_IMAGES, |w| Extractor::for_worker(options, gpu, w), job, progress)
 }
 
 /// One image's record: SIFT on its grey image, keypoints undistorted.

@@ -194,6 +194,18 @@ impl Default for FeatureOptions {
     }
 }
 
+/// Images whose features are computed at once, each on its own thread
+/// and [`Extractor`] (`map build`, `pairloc features`): while one image's
+/// SIFT waits on a readback (between detection and description) or
+/// decodes its PNG, the other's kernels run. Each worker after the first
+/// opens its own device on the adapter ([`Extractor::for_worker`]): one
+/// device's queue runs one submission at a time. `map build` of 200
+/// rendered 640x480 images on lavapipe (2 cores), alternating in one hour:
+/// one at a time 20.2-21.2 s, two 17.0-17.2 s (the same features file),
+/// three 16.5-16.7 s. Two: a third gains 3 % for a third device's SIFT
+/// planes (tens of MiB at 640x480, hundreds for a 12-megapixel photo).
+pub const CONCURRENT_IMAGES: usize = 2;
+
 /// A reusable extractor: holds SIFT's planes between images (the GPU's
 /// buffers for one image size, or kornia's scratch).
 pub struct Extractor {
@@ -215,6 +227,19 @@ impl Extractor {
             _ => Engine::Gpu(Box::new(gpu::GpuSift::new(device.clone(), options))),
         };
         Extractor { options, engine }
+    }
+
+    /// The extractor of worker `worker` of [`CONCURRENT_IMAGES`]: the
+    /// first on `device`, each other on its own device on the same adapter
+    /// ([`Gpu::sibling`]) where SIFT runs on the GPU; in a browser (one
+    /// worker) on `device`.
+    pub fn for_worker(options: FeatureOptions, device: &Arc<Gpu>, worker: usize) -> Result<Self> {
+        #[cfg(not(target_arch = "wasm32"))]
+        if worker > 0 && options.backend.resolve() == Backend::Gpu {
+            return Ok(Self::new(options, &Arc::new(device.sibling()?)));
+        }
+        let _ = worker;
+        Ok(Self::new(options, device))
     }
 
     /// Where this extractor's SIFT runs (`Gpu` or `Cpu`, never `Auto`).

@@ -90,6 +90,9 @@ pub struct Gpu {
     pub bounds_checks: bool,
     /// Output pixels per workgroup of the subgroup conv kernel.
     pub subgroup_pixels: u32,
+    /// Where [`Gpu::sibling`] opens another device (native builds).
+    #[cfg_attr(target_arch = "wasm32", allow(dead_code))]
+    adapter: wgpu::Adapter,
 }
 
 /// Set (to anything but `0`) to keep naga's shader bounds checks in a
@@ -197,10 +200,24 @@ impl Gpu {
         };
         let bounds_checks = cfg!(debug_assertions) || std::env::var(BOUNDS_CHECKS_ENV).is_ok_and(|v| !v.is_empty() && v != "0");
         let subgroup_pixels = super::conv::subgroup_pixels()?;
-        let gpu = Gpu { device, queue, info, limits, conv_variant, bounds_checks, subgroup_pixels };
+        let gpu = Gpu { device, queue, info, limits, conv_variant, bounds_checks, subgroup_pixels, adapter };
         if !conv_variant.supported(&gpu) {
             return Err(Error::Invalid(format!("conv variant {} is not supported on {}", conv_variant.name(), gpu.info.name)));
         }
+        Ok(gpu)
+    }
+
+    /// Another device on this one's adapter, with its settings (conv
+    /// variant, bounds checks) and its own queue, for work that runs side
+    /// by side with this device's: a queue runs its submissions one after
+    /// another, and on lavapipe each device's queue is its own pool of CPU
+    /// threads, so two devices keep the cores busy through each other's
+    /// readbacks and small dispatches ([`crate::features::CONCURRENT_IMAGES`]).
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn sibling(&self) -> Result<Gpu> {
+        let mut gpu = super::block_on(Self::from_adapter(self.adapter.clone()))?;
+        gpu.conv_variant = self.conv_variant;
+        gpu.bounds_checks = self.bounds_checks;
         Ok(gpu)
     }
 

@@ -39,15 +39,18 @@ pub fn run(args: &FeaturesArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
     let gpu = args.device.open()?;
     let options = FeatureOptions { max_keypoints: args.max_keypoints, backend: args.sift, ..FeatureOptions::default() };
-    let mut extractor = Extractor::new(options, &gpu);
-    eprintln!("SIFT on {}", if extractor.backend() == Backend::Gpu { gpu.info.name.as_str() } else { "the CPU (kornia-imgproc)" });
+    let on = if options.backend.resolve() == Backend::Gpu { gpu.info.name.as_str() } else { "the CPU (kornia-imgproc)" };
+    eprintln!("SIFT on {on}");
     let bar = crate::localize::progress_bar(args.images.len());
-    for path in &args.images {
+    // Each image's files are written as it finishes; a failing image stops
+    // the ones after it, as one after another would.
+    let job = |extractor: &mut Extractor, path: &PathBuf| {
         let sift = extractor.detect(&Gray::from_rgb(&pairloc::nn::preprocess::load(path)?))?;
         let written = write(&args.out, path, &sift)?;
         bar.suspend(|| eprintln!("{}: {} keypoints -> {}", path.display(), sift.keypoints.len(), written.display()));
-        bar.inc(1);
-    }
+        Ok(())
+    };
+    pairloc::par::ordered_pool(&args.images, pairloc::features::CONCURRENT_IMAGES, |w| Extractor::for_worker(options, &gpu, w), job, &mut |_, _| bar.inc(1))?;
     bar.finish_and_clear();
     Ok(())
 }
