@@ -34,7 +34,7 @@ use crate::nn::resnet::Engine;
 use crate::nn::model::Model;
 use crate::nn::weights::BackboneWeights;
 use crate::multiview::{SolveOptions, Solved, Unsolved, View};
-use crate::relpose::{keep_rotation_consensus, select_spread, Candidate, GeometryOptions, PairCheck, QueryChecks, Verifier};
+use crate::relpose::{keep_rotation_consensus, select_spread, Candidate, GeometryOptions, PairCheck, QueryChecks, QueryFeatures, Verifier};
 use crate::retrieval::{Hit, MapIndex, Precision, Query};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -186,6 +186,10 @@ pub struct StageTimes {
     pub fuse: Duration,
     /// The multi-view solve over every match (geometric modes).
     pub solve: Duration,
+    /// Time two of the stages above ran side by side (the query's
+    /// features during the GPU submission), counted in both: not a stage,
+    /// [`StageTimes::total`] takes it off.
+    pub overlap: Duration,
 }
 
 impl std::ops::AddAssign for StageTimes {
@@ -200,13 +204,14 @@ impl std::ops::AddAssign for StageTimes {
         self.ransac += other.ransac;
         self.fuse += other.fuse;
         self.solve += other.solve;
+        self.overlap += other.overlap;
     }
 }
 
 impl StageTimes {
-    /// Every stage together.
+    /// The frame's time: every stage, less the time two ran side by side.
     pub fn total(&self) -> Duration {
-        self.stages().iter().map(|s| s.1).sum()
+        self.stages().iter().map(|s| s.1).sum::<Duration>().saturating_sub(self.overlap)
     }
 
     /// (name, time) of every stage, in pipeline order.
@@ -382,7 +387,7 @@ impl Localizer {
     /// (and hybrid the default where there is a head).
     pub fn with_features(mut self, file: FeatureFile) -> Result<Self> {
         let gpu = self.engine.gpu().clone();
-        self.verifier = Some(Verifier::new(gpu, file, self.options.geometry));
+        self.verifier = Some(Verifier::new(gpu, file, self.options.geometry)?);
         Ok(self.with_mode())
     }
 
@@ -522,7 +527,7 @@ impl Localizer {
         let learned = self.predict(&descriptors, &hits)?;
         let per = |x: Duration| x / n.max(1) as u32;
         let times = StageTimes { encode: per(encode), retrieve: per(retrieve), head: per(t.elapsed()), ..StageTimes::default() };
-        self.finish(hits, learned, grays, times).await
+        self.finish(hits, learned, grays, times, None).await
     }
 
     /// Whether [`Localizer::localize_frames`] takes the GPU-resident path:
@@ -542,6 +547,57 @@ impl Localizer {
     /// normalisation, retrieval and (where the mode runs it) the head; one
     /// readback of the top N and the head's outputs.
     async fn localize_resident(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> Result<Vec<Localization>> {
+        let t = Instant::now();
+        let (submitted, queries) = self.resident_beside_query_features(tensors, grays, n).await;
+        let wall = t.elapsed();
+        let (hits, learned, resident) = submitted?;
+        let (queries, features) = match queries.transpose()? {
+            Some((q, features)) => (Some(q), features),
+            None => (None, Duration::ZERO),
+        };
+        let per = |x: Duration| x / n.max(1) as u32;
+        // The query features' time, as the stage's, and the part of it spent beside the submission.
+        let times = StageTimes { resident: per(resident), features: per(features), overlap: per((resident + features).saturating_sub(wall)), ..StageTimes::default() };
+        self.finish(hits, learned, grays, times, queries).await
+    }
+
+    /// The resident submissions of `n` frames (hits, head outputs and the
+    /// time they took) and, where this mode verifies pairs, the frames'
+    /// query features (and their time), extracted on another thread on
+    /// the verifier's device ([`Gpu::beside`]) meanwhile: on lavapipe,
+    /// the two devices' kernels share the cores that one device's
+    /// submission leaves idle (docs/performance.md). The submission's
+    /// error comes first, as it would one after the other.
+    #[cfg(not(target_arch = "wasm32"))]
+    async fn resident_beside_query_features(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> (Result<Resident>, Option<Result<(Vec<QueryFeatures>, Duration)>>) {
+        let mut verifier = if self.mode == RelPoseMode::Learned || grays.len() != n { None } else { self.verifier.take() };
+        let out = std::thread::scope(|scope| {
+            let features = verifier.as_mut().map(|v| {
+                scope.spawn(move || {
+                    let t = Instant::now();
+                    v.extract_queries(grays).map(|q| (q, t.elapsed()))
+                })
+            });
+            let submitted = crate::gpu::block_on(self.resident_batches(tensors, n));
+            let features = features.map(|h| h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)));
+            (submitted, features)
+        });
+        if verifier.is_some() {
+            self.verifier = verifier;
+        }
+        out
+    }
+
+    /// [`Localizer::resident_beside_query_features`] in a browser (one
+    /// thread): the submissions only; the features follow in `finish`.
+    #[cfg(target_arch = "wasm32")]
+    async fn resident_beside_query_features(&mut self, tensors: &[f32], _grays: &[Gray], n: usize) -> (Result<Resident>, Option<Result<(Vec<QueryFeatures>, Duration)>>) {
+        (self.resident_batches(tensors, n).await, None)
+    }
+
+    /// Every frame's resident submission, as many frames to one as the
+    /// device and the kernels allow.
+    async fn resident_batches(&mut self, tensors: &[f32], n: usize) -> Result<Resident> {
         let side = self.preprocess.crop;
         let k = self.retrieved_count();
         let per_submission = self
@@ -557,8 +613,7 @@ impl Localizer {
             hits.extend(h);
             learned.extend(l);
         }
-        let times = StageTimes { resident: t.elapsed() / n.max(1) as u32, ..StageTimes::default() };
-        self.finish(hits, learned, grays, times).await
+        Ok((hits, learned, t.elapsed()))
     }
 
     /// One submission for `n` frames; `k` hits each.
@@ -620,7 +675,7 @@ impl Localizer {
     /// descriptor (the oracle experiment passes the true nearest map images).
     pub fn localize_with_neighbours(&mut self, descriptors: &[f32], neighbours: Vec<Vec<Hit>>, grays: &[Gray]) -> Result<Vec<Localization>> {
         let learned = self.predict(descriptors, &neighbours)?;
-        crate::gpu::block_on(self.finish(neighbours, learned, grays, StageTimes::default()))
+        crate::gpu::block_on(self.finish(neighbours, learned, grays, StageTimes::default(), None))
     }
 
     /// Map images retrieved per query: N, or the geometric candidates.
@@ -633,8 +688,9 @@ impl Localizer {
 
     /// Geometric checks (where the mode runs them), pair choice and fusion,
     /// per query; `learned` holds the head's prediction per hit (empty where
-    /// the mode runs no head); `times` the batch's stages so far, per frame.
-    async fn finish(&mut self, hits: Vec<Vec<Hit>>, learned: Vec<Vec<RelativePose>>, grays: &[Gray], times: StageTimes) -> Result<Vec<Localization>> {
+    /// the mode runs no head); `times` the batch's stages so far, per frame;
+    /// `queries` the frames' features where they were extracted already.
+    async fn finish(&mut self, hits: Vec<Vec<Hit>>, learned: Vec<Vec<RelativePose>>, grays: &[Gray], times: StageTimes, queries: Option<Vec<QueryFeatures>>) -> Result<Vec<Localization>> {
         if self.mode == RelPoseMode::Learned && self.head.is_none() {
             return Err(Error::Invalid("learned relative poses need a model with a head (head.* tensors)".into()));
         }
@@ -648,7 +704,7 @@ impl Localizer {
                 }
                 // The verifier is lent out for the rounds, which read the rest of self.
                 let mut verifier = self.verifier.take().expect("matched Some");
-                let checked = self.verify_in_rounds(&mut verifier, &hits, grays).await;
+                let checked = self.verify_in_rounds(&mut verifier, &hits, grays, queries).await;
                 self.verifier = Some(verifier);
                 checked?
             }
@@ -678,7 +734,7 @@ impl Localizer {
                 _ => None,
             };
             let times = StageTimes {
-                features: geometry_times.features / n,
+                features: times.features + geometry_times.features / n,
                 matching: geometry_times.matching / n,
                 ransac: geometry_times.ransac / n,
                 fuse: fuse_time,
@@ -710,9 +766,12 @@ impl Localizer {
     /// next round; each round's pairs of all queries in one matching
     /// submission. Easy frames pay for one round, hard ones (a place the
     /// descriptor ranks poorly) reach deeper into the candidates.
-    async fn verify_in_rounds(&self, verifier: &mut Verifier, hits: &[Vec<Hit>], grays: &[Gray]) -> Result<(Vec<QueryChecks>, crate::relpose::GeometryTimes)> {
+    async fn verify_in_rounds(&self, verifier: &mut Verifier, hits: &[Vec<Hit>], grays: &[Gray], queries: Option<Vec<QueryFeatures>>) -> Result<(Vec<QueryChecks>, crate::relpose::GeometryTimes)> {
         let t = Instant::now();
-        let queries = verifier.extract_queries_async(grays).await?;
+        let queries = match queries {
+            Some(q) => q,
+            None => verifier.extract_queries_async(grays).await?,
+        };
         let mut times = crate::relpose::GeometryTimes { features: t.elapsed(), ..Default::default() };
         let mut checks: Vec<QueryChecks> = queries.iter().map(|q| QueryChecks { pairs: Vec::new(), focal_px: q.focal_px() }).collect();
         let round = self.options.geometry.round.max(1);
@@ -946,6 +1005,9 @@ fn pose_source(solved: bool, pairs: &[ChosenPair]) -> PoseSource {
 /// Per query: its retrieved hits, and the head's predictions for them
 /// (empty where the mode runs no head).
 type HitsAndPredictions = (Vec<Vec<Hit>>, Vec<Vec<RelativePose>>);
+
+/// Every frame's hits and head outputs, and the submissions' time.
+type Resident = (Vec<Vec<Hit>>, Vec<Vec<RelativePose>>, Duration);
 
 struct ChosenPair {
     hit: Hit,

@@ -3,9 +3,9 @@
 //! Learn: Visual Localization from Essential Matrices"):
 //!
 //! ```text
-//! query grey image ─→ SIFT / RootSIFT (features)                    CPU
+//! query grey image ─→ SIFT / RootSIFT (features)                    GPU, on a thread beside the backbone
 //! candidates' features ←─ the map's feature file (only those read)  disk
-//! all (candidate, query) pairs of a batch ─→ nearest two, both ways GPU, one submission
+//! all (candidate, query) pairs of a round ─→ nearest two            GPU: all rows, then the picked back
 //!   ─→ ratio test + mutual check (matching)                         CPU
 //!   ─→ 5-point RANSAC + refinement (geometry::twoview)              CPU, pairs side by side
 //!   ─→ dR, world direction of C_query - C_map, inliers
@@ -141,14 +141,17 @@ pub struct Verifier {
 }
 
 impl Verifier {
-    pub fn new(gpu: Arc<Gpu>, file: FeatureFile, options: GeometryOptions) -> Self {
-        Verifier {
-            extractor: Extractor::new(options.features, &gpu),
+    /// The queries' SIFT runs on [`Gpu::beside`] `gpu` (its own device on
+    /// lavapipe): the localizer extracts it on another thread while `gpu`
+    /// runs the frame's backbone submission. Matching runs on `gpu`.
+    pub fn new(gpu: Arc<Gpu>, file: FeatureFile, options: GeometryOptions) -> Result<Self> {
+        Ok(Verifier {
+            extractor: Extractor::for_worker(options.features, &gpu, 1)?,
             matcher: Matcher::new(gpu),
             twoview: TwoView::new(options.twoview),
             file,
             options,
-        }
+        })
     }
 
     pub fn options(&self) -> GeometryOptions {

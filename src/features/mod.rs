@@ -197,9 +197,9 @@ impl Default for FeatureOptions {
 /// Images whose features are computed at once, each on its own thread
 /// and [`Extractor`] (`map build`, `pairloc features`): while one image's
 /// SIFT waits on a readback (between detection and description) or
-/// decodes its PNG, the other's kernels run. Each worker after the first
-/// opens its own device on the adapter ([`Extractor::for_worker`]): one
-/// device's queue runs one submission at a time. `map build` of 200
+/// decodes its PNG, the other's kernels run. On lavapipe each worker
+/// after the first opens its own device ([`Extractor::for_worker`],
+/// [`Gpu::beside`]): one device's queue runs one submission at a time. `map build` of 200
 /// rendered 640x480 images on lavapipe (2 cores), alternating in one hour:
 /// one at a time 20.2-21.2 s, two 17.0-17.2 s (the same features file),
 /// three 16.5-16.7 s. Two: a third gains 3 % for a third device's SIFT
@@ -229,16 +229,15 @@ impl Extractor {
         Extractor { options, engine }
     }
 
-    /// The extractor of worker `worker` of [`CONCURRENT_IMAGES`]: the
-    /// first on `device`, each other on its own device on the same adapter
-    /// ([`Gpu::sibling`]) where SIFT runs on the GPU; in a browser (one
-    /// worker) on `device`.
+    /// The extractor of the `worker`-th of several that run side by side
+    /// ([`CONCURRENT_IMAGES`]; the localizer's query SIFT beside its
+    /// backbone is worker 1): worker 0 on `device`, the others on
+    /// [`Gpu::beside`] where SIFT runs on the GPU (their own device on a
+    /// CPU adapter).
     pub fn for_worker(options: FeatureOptions, device: &Arc<Gpu>, worker: usize) -> Result<Self> {
-        #[cfg(not(target_arch = "wasm32"))]
         if worker > 0 && options.backend.resolve() == Backend::Gpu {
-            return Ok(Self::new(options, &Arc::new(device.sibling()?)));
+            return Ok(Self::new(options, &device.beside()?));
         }
-        let _ = worker;
         Ok(Self::new(options, device))
     }
 

@@ -3,6 +3,7 @@
 
 use super::conv::SUBGROUP_WIDTH;
 use crate::error::{Error, Result};
+use std::sync::Arc;
 
 /// Environment variable that selects an adapter by a substring of its name.
 pub const ADAPTER_ENV: &str = "PAIRLOC_ADAPTER";
@@ -208,17 +209,29 @@ impl Gpu {
     }
 
     /// Another device on this one's adapter, with its settings (conv
-    /// variant, bounds checks) and its own queue, for work that runs side
-    /// by side with this device's: a queue runs its submissions one after
-    /// another, and on lavapipe each device's queue is its own pool of CPU
-    /// threads, so two devices keep the cores busy through each other's
-    /// readbacks and small dispatches ([`crate::features::CONCURRENT_IMAGES`]).
+    /// variant, bounds checks) and its own queue.
     #[cfg(not(target_arch = "wasm32"))]
     pub fn sibling(&self) -> Result<Gpu> {
         let mut gpu = super::block_on(Self::from_adapter(self.adapter.clone()))?;
         gpu.conv_variant = self.conv_variant;
         gpu.bounds_checks = self.bounds_checks;
         Ok(gpu)
+    }
+
+    /// The device for work that runs on another thread beside this
+    /// device's (a second image's SIFT, a query's SIFT during the backbone):
+    /// on a CPU adapter a [`Gpu::sibling`], since lavapipe runs one queue's
+    /// submissions one after another, and each device's on its own CPU
+    /// threads, so two devices keep the cores busy through each other's
+    /// readbacks and small dispatches (measured: docs/performance.md);
+    /// elsewhere this device, shared (one GPU context; the other thread's
+    /// submissions queue behind this one's), and in a browser this device.
+    pub fn beside(self: &Arc<Self>) -> Result<Arc<Gpu>> {
+        #[cfg(not(target_arch = "wasm32"))]
+        if self.info.device_type == wgpu::DeviceType::Cpu {
+            return Ok(Arc::new(self.sibling()?));
+        }
+        Ok(self.clone())
     }
 
     /// Overrides the convolution variant (tests and benchmarks compare them);

@@ -235,12 +235,14 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
             ("preprocess", |f| f.1.preprocess),
             ("gpu submission", |f| f.1.resident),
             ("features", |f| f.1.features),
+            ("  beside gpu", |f| f.1.overlap),
             ("matching", |f| f.1.matching),
             ("ransac", |f| f.1.ransac),
             ("solve", |f| f.1.solve),
             ("fuse", |f| f.1.fuse),
         ],
     );
+    println!("  (features run on their own thread and device during the gpu submission; \"beside gpu\" is the time they overlapped, which the frame counts once)");
     Ok(())
 }
 
