@@ -12,6 +12,7 @@ use pairloc::eval::pose_error;
 use pairloc::synth::{generate, SynthOptions};
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::time::Duration;
 
 const WEIGHTS: &str = "synthetic:resnet18";
 
@@ -148,4 +149,51 @@ fn a_map_without_features_serves_learned_poses_until_map_add_gives_it_features()
     let (ok, _, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", s(&data), "--out", s(&dir.join("n.map"))]);
     assert!(ok && err.contains("no local features") && err.contains("--intrinsics"), "{err}");
     assert!(!dir.join("n.features").exists());
+}
+
+/// The GPU-resident path, where the query's SIFT runs on its own thread
+/// (and on lavapipe its own device) beside the backbone submission, gives
+/// what the staged path gives, SIFT after retrieval: the same verified
+/// pairs and poses, frame by frame in hybrid mode; and its times count the
+/// overlap once.
+#[test]
+fn query_features_beside_the_submission_change_nothing() {
+    use pairloc::data::feature_file::{self, FeatureFile};
+    use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode};
+    let dir = temp_dir("geometric-beside");
+    let options = SynthOptions { rooms: 1, frames: 48, width: 640, height: 480, train_sequences: 5, test_sequences: 1, ..Default::default() };
+    generate(&gpu(), &dir, &options, |_, _| {}).unwrap();
+    let model = pairloc::nn::model::Model::load(concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors")).unwrap();
+    let train = seven_scenes::read(&dir, Split::Train).unwrap();
+    let map = pairloc::mapping::build_map(gpu(), &model, model.preprocess_or(None, None), &train, &dir, 8, pairloc::batch::OnBadImage::Fail, &mut |_, _| {}).unwrap();
+    let records = pairloc::mapping::extract_features(&gpu(), &map, &train, &dir, None, Default::default(), &|_| false, &mut |_, _| {}).unwrap();
+    let path = dir.join("m.features");
+    feature_file::write(&path, None, &records).unwrap();
+    let queries = seven_scenes::read(&dir, Split::Test).unwrap();
+    let run = |resident: bool| {
+        let options = LocalizerOptions { gpu_resident: resident, relpose: Some(RelPoseMode::Hybrid), ..LocalizerOptions::default() };
+        let mut localizer = Localizer::new(gpu(), &model.backbone, model.head.as_ref(), &map, options).unwrap().with_features(FeatureFile::open(&path).unwrap()).unwrap();
+        queries.iter().map(|q| localizer.localize(&pairloc::nn::preprocess::load(&q.path).unwrap()).unwrap()).collect::<Vec<_>>()
+    };
+    let (beside, staged) = (run(true), run(false));
+    let mut verified = 0;
+    for (b, s) in beside.iter().zip(&staged) {
+        assert_eq!(b.retrieved.iter().map(|h| h.index).collect::<Vec<_>>(), s.retrieved.iter().map(|h| h.index).collect::<Vec<_>>());
+        assert_eq!(b.evidence.iter().map(|e| (e.source, e.inliers)).collect::<Vec<_>>(), s.evidence.iter().map(|e| (e.source, e.inliers)).collect::<Vec<_>>());
+        assert_eq!((b.source, b.solved.map(|x| x.inliers)), (s.source, s.solved.map(|x| x.inliers)));
+        // The same features and pairs: the same pose to the last bits that
+        // the paths' retrieval scores (4.8e-7 apart, tests/localize.rs) can reach.
+        let (m, deg) = pose_error(&b.pose, &s.pose);
+        assert!(m < 1e-9 && deg < 1e-7, "{m} m, {deg} deg");
+        verified += b.evidence.iter().filter(|e| e.inliers > 0).count();
+        // Features ran beside the submission: both timed, the shared time counted once.
+        assert!(b.times.features > Duration::ZERO && b.times.resident > Duration::ZERO && b.times.overlap > Duration::ZERO);
+        assert!(b.times.overlap <= b.times.features.min(b.times.resident));
+        let sum: Duration = b.times.stages().iter().map(|s| s.1).sum();
+        assert_eq!(b.times.total(), sum - b.times.overlap);
+        assert!(s.times.overlap.is_zero());
+    }
+    eprintln!("{} frames, {verified} verified pairs, the same on both paths", queries.len());
+    assert!(verified >= queries.len(), "{verified} verified pairs over {} frames: the comparison would prove little", queries.len());
+    let _ = std::fs::remove_dir_all(&dir);
 }
