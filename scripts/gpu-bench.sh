@@ -10,11 +10,12 @@
 #   2. the backbone, ResNet34 224x224, batch 1 and 8 (`pairloc bench`);
 #   3. the real-time learned frame on a 10 000-image map (`pairloc bench --localize`),
 #      and the hybrid frame on a rendered room (`--relpose hybrid --sift gpu`);
-#   4. criterion (benches/pipeline.rs): retrieval up to 1M f16 rows, the
+#   4. `map build` of 200 rendered 640x480 images, with and without features;
+#   5. criterion (benches/pipeline.rs): retrieval up to 1M f16 rows, the
 #      head, GPU matching, SIFT (GPU and kornia-imgproc), RANSAC, fusion,
 #      the learned frame, map building and the hybrid frame at 5/10/30
 #      candidates;
-#   5. the peers: PyTorch's ResNet34 (CUDA where torch sees a GPU, else the
+#   6. the peers: PyTorch's ResNet34 (CUDA where torch sees a GPU, else the
 #      CPU) batch 1 and 8, and OpenCV's SIFT at 640x480 (weights-tools/).
 # A peer whose Python package is missing is said so in RESULTS, not
 # skipped silently. PYTHON picks the interpreter (default python3).
@@ -56,6 +57,16 @@ record "$pairloc" bench --localize --iters 50
 
 section "hybrid frame (pairloc bench --localize --relpose hybrid, rendered 640x480 room, 30 candidates)"
 record "$pairloc" bench --localize --relpose hybrid --sift gpu --iters 40
+
+section "map build (pairloc map build, 200 rendered 640x480 images, SIFT on the adapter, the bundled model)"
+room="$(mktemp -d)"
+"$pairloc" synth --out "$room" --rooms 1 --frames 300 --size 640x480 --train-sequences 2 --seed 11 >/dev/null
+for features in "" --no-features; do
+    start=$(date +%s.%N)
+    record "$pairloc" map build --weights models/pairloc-synth-r18.safetensors --dataset "$room" --out "$room/m.map" $features
+    awk -v s="$start" -v e="$(date +%s.%N)" -v f="${features:-with features}" 'BEGIN { printf "map build (%s): %.1f s, %.1f images/s\n", f, e - s, 200 / (e - s) }' | tee -a "$results"
+done
+rm -rf "$room"
 
 section "criterion (cargo bench --bench pipeline)"
 # Criterion's report lines: each benchmark's name and its time (or throughput).
