@@ -106,7 +106,7 @@ pub fn extract_features(
         })?;
         features_of(extractor, &image.path, stored, &camera)
     };
-    crate::par::ordered_pool(&todo, crate::features::CONCURRENT_IMAGES, |w| Extractor::for_worker(options, gpu, w), job, progress)
+    crate::par::ordered_pool(&todo, crate::features::CONCURRENT_IMAGES, |w| Ok(Extractor::for_worker(options, gpu, w)), job, progress)
 }
 
 /// One image's record: SIFT on its grey image, keypoints undistorted.

@@ -21,13 +21,14 @@ pub fn map<T, R>(items: impl IntoIterator<Item = T>, f: impl Fn(T) -> R) -> Vec<
 }
 
 /// `job` over `items` on up to `workers` threads, results in item order;
-/// thread `w` makes its own state with `init(w)` when it takes its first
-/// item (an extractor: its device buffers are per thread; a failure is
-/// that item's) and pulls the next item when done, so a slow item holds
-/// up no other. `progress(done, all)` runs on the caller's thread as items
-/// finish. On failure no later item starts, the ones already started
-/// finish, and the error returned is the first failing item's: what one
-/// after another would give.
+/// thread `w` first makes its own state with `init(w)` (an extractor: its
+/// device buffers are per thread), then pulls the next item whenever it
+/// is done, so a slow item holds up no other. A thread after the first
+/// whose `init` fails leaves its share to the others (fewer at once, the
+/// same results); the first's failure is the run's. `progress(done, all)`
+/// runs on the caller's thread as items finish. When an item fails no
+/// later item starts, the ones already started finish, and the error
+/// returned is the first failing item's: what one after another would give.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn ordered_pool<T: Sync, S, R: Send, E: Send>(
     items: &[T],
@@ -47,24 +48,23 @@ pub fn ordered_pool<T: Sync, S, R: Send, E: Send>(
         for worker in 0..workers.clamp(1, items.len().max(1)) {
             let (sender, next, stop_at, init, job) = (sender.clone(), &next, &stop_at, &init, &job);
             scope.spawn(move || {
-                let mut state = None;
+                let mut state = match init(worker) {
+                    Ok(state) => state,
+                    Err(e) if worker == 0 => {
+                        // Reported as the first item's failure: nothing starts.
+                        stop_at.store(0, Ordering::Relaxed);
+                        let _ = sender.send((0, Err(e)));
+                        return;
+                    }
+                    Err(_) => return,
+                };
                 loop {
                     // Items are taken in order: all before `i` have started.
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     if i >= items.len() || i >= stop_at.load(Ordering::Relaxed) {
                         break;
                     }
-                    if state.is_none() {
-                        match init(worker) {
-                            Ok(s) => state = Some(s),
-                            Err(e) => {
-                                stop_at.fetch_min(i, Ordering::Relaxed);
-                                let _ = sender.send((i, Err(e)));
-                                break;
-                            }
-                        }
-                    }
-                    let result = job(state.as_mut().expect("made above"), &items[i]);
+                    let result = job(&mut state, &items[i]);
                     if result.is_err() {
                         stop_at.fetch_min(i, Ordering::Relaxed);
                     }
@@ -138,9 +138,10 @@ mod tests {
         // Each thread's state once, from its own index: 0 or 1, plus 10 for the second made.
         assert!(out.iter().all(|&(s, _)| [0, 1, 10, 11].contains(&s)));
         assert!((1..=2).contains(&made.into_inner()));
-        // A worker that cannot start fails the item it took, and the first such item is reported.
-        let failed = ordered_pool(&items, 2, |w| if w == 1 { Err("no device") } else { Ok(()) }, |_, &x| Ok(x), &mut |_, _| {});
-        assert!(failed.is_ok() || failed == Err("no device"));
-        assert_eq!(ordered_pool(&items, 1, |_| Err::<(), _>("no device"), |_, &x| Ok(x), &mut |_, _| {}), Err("no device"));
+        // A second worker that cannot start leaves the items to the first; the first's failure is the run's.
+        assert_eq!(ordered_pool(&items, 2, |w| if w == 1 { Err("no device") } else { Ok(()) }, |_, &x| Ok(x), &mut |_, _| {}), Ok(items.clone()));
+        for workers in [1, 2] {
+            assert_eq!(ordered_pool(&items, workers, |w| if w == 0 { Err("no device") } else { Ok(()) }, |_, &x| Ok(x), &mut |_, _| {}), Err("no device"));
+        }
     }
 }

@@ -144,14 +144,14 @@ impl Verifier {
     /// The queries' SIFT runs on [`Gpu::beside`] `gpu` (its own device on
     /// lavapipe): the localizer extracts it on another thread while `gpu`
     /// runs the frame's backbone submission. Matching runs on `gpu`.
-    pub fn new(gpu: Arc<Gpu>, file: FeatureFile, options: GeometryOptions) -> Result<Self> {
-        Ok(Verifier {
-            extractor: Extractor::for_worker(options.features, &gpu, 1)?,
+    pub fn new(gpu: Arc<Gpu>, file: FeatureFile, options: GeometryOptions) -> Self {
+        Verifier {
+            extractor: Extractor::for_worker(options.features, &gpu, 1),
             matcher: Matcher::new(gpu),
             twoview: TwoView::new(options.twoview),
             file,
             options,
-        })
+        }
     }
 
     pub fn options(&self) -> GeometryOptions {

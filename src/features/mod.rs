@@ -233,12 +233,15 @@ impl Extractor {
     /// ([`CONCURRENT_IMAGES`]; the localizer's query SIFT beside its
     /// backbone is worker 1): worker 0 on `device`, the others on
     /// [`Gpu::beside`] where SIFT runs on the GPU (their own device on a
-    /// CPU adapter).
-    pub fn for_worker(options: FeatureOptions, device: &Arc<Gpu>, worker: usize) -> Result<Self> {
+    /// CPU adapter; `device`, shared, where another cannot be opened: the
+    /// same features, fewer at once).
+    pub fn for_worker(options: FeatureOptions, device: &Arc<Gpu>, worker: usize) -> Self {
         if worker > 0 && options.backend.resolve() == Backend::Gpu {
-            return Ok(Self::new(options, &device.beside()?));
+            if let Ok(beside) = device.beside() {
+                return Self::new(options, &beside);
+            }
         }
-        Ok(Self::new(options, device))
+        Self::new(options, device)
     }
 
     /// Where this extractor's SIFT runs (`Gpu` or `Cpu`, never `Auto`).

@@ -50,7 +50,7 @@ pub fn run(args: &FeaturesArgs) -> Result<()> {
         bar.suspend(|| eprintln!("{}: {} keypoints -> {}", path.display(), sift.keypoints.len(), written.display()));
         Ok(())
     };
-    pairloc::par::ordered_pool(&args.images, pairloc::features::CONCURRENT_IMAGES, |w| Extractor::for_worker(options, &gpu, w), job, &mut |_, _| bar.inc(1))?;
+    pairloc::par::ordered_pool(&args.images, pairloc::features::CONCURRENT_IMAGES, |w| Ok(Extractor::for_worker(options, &gpu, w)), job, &mut |_, _| bar.inc(1))?;
     bar.finish_and_clear();
     Ok(())
 }
