@@ -569,7 +569,7 @@ impl Localizer {
     /// submission leaves idle (docs/performance.md). The submission's
     /// error comes first, as it would one after the other.
     #[cfg(not(target_arch = "wasm32"))]
-    async fn resident_beside_query_features(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> (Result<Resident>, Option<Result<(Vec<QueryFeatures>, Duration)>>) {
+    async fn resident_beside_query_features(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> ResidentAndFeatures {
         let mut verifier = if self.mode == RelPoseMode::Learned || grays.len() != n { None } else { self.verifier.take() };
         let out = std::thread::scope(|scope| {
             let features = verifier.as_mut().map(|v| {
@@ -591,7 +591,7 @@ impl Localizer {
     /// [`Localizer::resident_beside_query_features`] in a browser (one
     /// thread): the submissions only; the features follow in `finish`.
     #[cfg(target_arch = "wasm32")]
-    async fn resident_beside_query_features(&mut self, tensors: &[f32], _grays: &[Gray], n: usize) -> (Result<Resident>, Option<Result<(Vec<QueryFeatures>, Duration)>>) {
+    async fn resident_beside_query_features(&mut self, tensors: &[f32], _grays: &[Gray], n: usize) -> ResidentAndFeatures {
         (self.resident_batches(tensors, n).await, None)
     }
 
@@ -1008,6 +1008,10 @@ type HitsAndPredictions = (Vec<Vec<Hit>>, Vec<Vec<RelativePose>>);
 
 /// Every frame's hits and head outputs, and the submissions' time.
 type Resident = (Vec<Vec<Hit>>, Vec<Vec<RelativePose>>, Duration);
+
+/// The resident submissions, and the query features extracted beside them
+/// (`None` where the mode verifies no pairs, or in a browser) with their time.
+type ResidentAndFeatures = (Result<Resident>, Option<Result<(Vec<QueryFeatures>, Duration)>>);
 
 struct ChosenPair {
     hit: Hit,

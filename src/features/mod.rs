@@ -199,11 +199,12 @@ impl Default for FeatureOptions {
 /// SIFT waits on a readback (between detection and description) or
 /// decodes its PNG, the other's kernels run. On lavapipe each worker
 /// after the first opens its own device ([`Extractor::for_worker`],
-/// [`Gpu::beside`]): one device's queue runs one submission at a time. `map build` of 200
-/// rendered 640x480 images on lavapipe (2 cores), alternating in one hour:
-/// one at a time 20.2-21.2 s, two 17.0-17.2 s (the same features file),
-/// three 16.5-16.7 s. Two: a third gains 3 % for a third device's SIFT
-/// planes (tens of MiB at 640x480, hundreds for a 12-megapixel photo).
+/// [`Gpu::beside`]): one device's queue runs one submission at a time.
+/// `map build` of 200 rendered 640x480 images on lavapipe (2 cores),
+/// alternating in one hour: one at a time 20.2-21.2 s, two 17.0-17.2 s
+/// (the same features file), three 16.5-16.7 s. Two: a third gains 3 %
+/// for a third device's SIFT planes (tens of MiB at 640x480, hundreds for
+/// a 12-megapixel photo).
 pub const CONCURRENT_IMAGES: usize = 2;
 
 /// A reusable extractor: holds SIFT's planes between images (the GPU's
