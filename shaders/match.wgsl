@@ -25,9 +25,10 @@ struct Task {
     b_first: u32,   // descriptor index of B's first row
     b_rows: u32,
     out_first: u32, // where the task's first result goes
-    _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
+    // Read by the mutual check only (match_mutual.wgsl):
+    pair: u32,         // the task's pair
+    b_slot_first: u32, // the pair's first slot in the per-B-row lists
+    a_start: u32,      // the task's first A row within its pair
 }
 
 struct Nearest {
@@ -39,9 +40,14 @@ struct Nearest {
 
 struct Params {
     tasks: u32,
+    // Read by the mutual check only (match_mutual.wgsl):
+    back_tasks: u32,
+    ratio_sq: f32,       // Lowe's ratio, squared on the host (the same f32 as its test)
+    mutual: u32,         // 1: keep only matches that are each other's best
+    slot_row_first: u32, // descriptor index of slot 0 (past the sets)
+    task_rows: u32,      // A rows a forward task holds at most
+    pairs: u32,          // entries of the pair table
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
 @group(0) @binding(0) var<storage, read> descriptors: array<u32>;
@@ -88,6 +94,9 @@ fn nearest_two(
         return;
     }
     let task = tasks[task_id];
+    if (task.a_rows == 0u) {
+        return; // a way-back task left empty (match_mutual.wgsl)
+    }
     let has_row = lane < task.a_rows;
     let row = a_row(task, lane);
     //#unroll j 8

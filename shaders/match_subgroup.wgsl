@@ -27,6 +27,9 @@ fn nearest_two_subgroup(
         return; // whole workgroups past the last task
     }
     let task = tasks[task_id];
+    if (task.a_rows == 0u) {
+        return; // a way-back task left empty (match_mutual.wgsl)
+    }
     let row_lo = a_row(task, lane);
     let row_hi = a_row(task, lane + SUBGROUP_WIDTH);
     //#unroll j 8

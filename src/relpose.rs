@@ -5,8 +5,8 @@
 //! ```text
 //! query grey image ─→ SIFT / RootSIFT (features)                    GPU, on a thread beside the backbone
 //! candidates' features ←─ the map's feature file (only those read)  disk
-//! all (candidate, query) pairs of a round ─→ nearest two            GPU: all rows, then the picked back
-//!   ─→ ratio test + mutual check (matching)                         CPU
+//! all (candidate, query) pairs of a round ─→ nearest two            GPU, one submission: all rows,
+//!   ─→ ratio test + mutual check (matching)                           then the picked rows back
 //!   ─→ 5-point RANSAC + refinement (geometry::twoview)              CPU, pairs side by side
 //!   ─→ dR, world direction of C_query - C_map, inliers
 //! ```

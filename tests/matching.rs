@@ -109,9 +109,11 @@ fn bad_pair_indices_are_an_error() {
     assert!(matcher.nearest_two(&[&a], &[(0, 1)]).is_err());
 }
 
-/// `match_pairs` scores only the picked rows of b on the way back; its
-/// matches must equal those of both full directions on the CPU, over
-/// related and unrelated pairs, empty and one-row sets, in one call.
+/// `match_pairs` scores only the picked rows of b on the way back, listed
+/// on the device in any order; its matches must equal those of both full
+/// directions on the CPU, over related and unrelated pairs, empty and
+/// one-row sets, and a crowd (many rows of a picking one row of b at
+/// once), in one call.
 #[test]
 fn match_pairs_equal_both_full_directions() {
     let mut rng = SplitMix64(6);
@@ -120,6 +122,13 @@ fn match_pairs_equal_both_full_directions() {
     for (shared, extra) in [(120, 80), (40, 300), (0, 200), (1, 0), (0, 0), (299, 1)] {
         sets.push(related(&mut rng, &query, shared, extra));
     }
+    // 70 noisy copies of query row 7, then 30 of row 8.
+    let crowd: Vec<Features> = (0..100).map(|i| related(&mut rng, &Features { descriptors: query.descriptor(7 + i / 70).to_vec(), keypoints: vec![[0.0, 0.0]], ..query.clone() }, 1, 0)).collect();
+    sets.push(Features {
+        descriptors: crowd.iter().flat_map(|c| c.descriptors.iter().copied()).collect(),
+        keypoints: crowd.iter().flat_map(|c| c.keypoints.iter().copied()).collect(),
+        ..query.clone()
+    });
     let refs: Vec<&Features> = sets.iter().collect();
     let pairs: Vec<(usize, usize)> = (1..sets.len()).flat_map(|m| [(m, 0), (0, m)]).collect();
     for options in [MatchOptions::default(), MatchOptions { ratio: 0.95, mutual: true }, MatchOptions { ratio: 0.8, mutual: false }] {
@@ -133,4 +142,30 @@ fn match_pairs_equal_both_full_directions() {
             }
         });
     }
+}
+
+/// More pairs in one call than the device's planner of the way back takes
+/// at a time (256, shaders/match_mutual.wgsl), so that its tasks are
+/// packed over several chunks of pairs: the same matches as the CPU.
+#[test]
+fn many_pairs_in_one_call_equal_the_cpu() {
+    let mut rng = SplitMix64(7);
+    let query = random_features(&mut rng, 40);
+    let mut sets = vec![query.clone()];
+    for i in 0..150 {
+        sets.push(related(&mut rng, &query, i % 40, 30));
+    }
+    let refs: Vec<&Features> = sets.iter().collect();
+    let pairs: Vec<(usize, usize)> = (1..sets.len()).flat_map(|m| [(m, 0), (0, m)]).collect();
+    assert_eq!(pairs.len(), 300);
+    let options = MatchOptions::default();
+    let want: Vec<_> = pairs.iter().map(|&(a, b)| select_matches(&nearest_two_cpu(&sets[a], &sets[b]), &nearest_two_cpu(&sets[b], &sets[a]), &options)).collect();
+    let kept: usize = want.iter().map(Vec::len).sum();
+    assert!(kept > 3000, "only {kept} matches: the test checks little");
+    for_each_kernel(|matcher, kernel| {
+        let got = matcher.match_pairs(&refs, &pairs, &options).unwrap();
+        for ((&(a, b), g), w) in pairs.iter().zip(&got).zip(&want) {
+            assert_eq!(g, w, "{kernel}: pair ({a}, {b})");
+        }
+    });
 }

@@ -24,8 +24,8 @@ fn all_shaders_validate() {
     }
     validate("synth.wgsl", include_str!("../shaders/synth.wgsl"));
     validate("copy.wgsl", &pairloc::gpu::wgsl::assemble(&[("COPY_WORKGROUP", 64)], &[include_str!("../shaders/copy.wgsl")]));
-    validate("match.wgsl", &pairloc::matching::shader_source(false));
-    validate("match.wgsl + match_subgroup.wgsl", &pairloc::matching::shader_source(true));
+    validate("match.wgsl + match_mutual.wgsl", &pairloc::matching::shader_source(false));
+    validate("match.wgsl + match_subgroup.wgsl + match_mutual.wgsl", &pairloc::matching::shader_source(true));
     validate("normalize.wgsl", &pairloc::retrieval::normalize_source());
     validate("head_input.wgsl", &pairloc::nn::head::gather_source());
     let names = ["sift_scale_space.wgsl", "sift_keypoints.wgsl", "sift_orientation.wgsl", "sift_descriptors.wgsl"];

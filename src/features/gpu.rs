@@ -21,7 +21,7 @@
 
 use super::{FeatureOptions, Keypoint, Sift, DESCRIPTOR_LEN, EDGE_THRESHOLD, OCTAVE_LAYERS, SIGMA};
 use crate::error::{Error, Result};
-use crate::gpu::{Dispatch, Gpu};
+use crate::gpu::{bind_numbered, Dispatch, Gpu, Launch};
 use std::sync::Arc;
 
 /// Pixels of a row per workgroup of the image kernels.
@@ -151,13 +151,6 @@ impl Kernels {
     }
 }
 
-/// A recorded launch: direct, or with its grid read from a buffer that an
-/// earlier dispatch of the same pass wrote.
-enum Step {
-    Direct(Dispatch),
-    Indirect { pipeline: wgpu::ComputePipeline, bind_group: wgpu::BindGroup, offset: u64 },
-}
-
 /// One octave's planes and launches.
 struct OctavePlan {
     width: u32,
@@ -178,13 +171,12 @@ struct Plan {
     octaves: Vec<OctavePlan>,
     counts: wgpu::Buffer,
     oriented: wgpu::Buffer,
-    grid: wgpu::Buffer,
     readback: wgpu::Buffer,
     tasks: wgpu::Buffer,
     descriptors: wgpu::Buffer,
     /// The descriptors' readback, as large as `descriptors`.
     describe_readback: wgpu::Buffer,
-    detect: Vec<Step>,
+    detect: Vec<Launch>,
     /// Buffers only the recorded launches read (the DoGs, the upper
     /// layers): held here so that their life is the plan's.
     _held: Vec<wgpu::Buffer>,
@@ -363,17 +355,17 @@ impl GpuSift {
             gpu.uniform("sift plane", &PlaneParams { width: w as u32, height: h as u32, taps_first: first, radius, with_dog: with_dog as u32, _pad: [0; 3] })
         };
         // Row pass then column pass (with the DoG against `previous` when given).
-        let blur = |detect: &mut Vec<Step>, from: &wgpu::Buffer, to: &wgpu::Buffer, w: usize, h: usize, kernel: (u32, u32), dog: Option<(&wgpu::Buffer, &wgpu::Buffer)>| {
+        let blur = |detect: &mut Vec<Launch>, from: &wgpu::Buffer, to: &wgpu::Buffer, w: usize, h: usize, kernel: (u32, u32), dog: Option<(&wgpu::Buffer, &wgpu::Buffer)>| {
             let rows = plane_uniform(w, h, kernel, false);
-            detect.push(Step::Direct(Dispatch {
-                bind_group: bind(gpu, &k.blur_rows, &[(0, from), (1, &tmp), (2, &rows), (3, &taps)]),
+            detect.push(Launch::Direct(Dispatch {
+                bind_group: bind_numbered(gpu, &k.blur_rows, &[(0, from), (1, &tmp), (2, &rows), (3, &taps)]),
                 pipeline: k.blur_rows.clone(),
                 workgroups: row_blocks(w, h),
             }));
             let columns = plane_uniform(w, h, kernel, dog.is_some());
             let (previous, dog) = dog.unwrap_or((&unused_read, &unused_write));
-            detect.push(Step::Direct(Dispatch {
-                bind_group: bind(gpu, &k.blur_columns, &[(0, &tmp), (1, to), (2, &columns), (3, &taps), (4, previous), (5, dog)]),
+            detect.push(Launch::Direct(Dispatch {
+                bind_group: bind_numbered(gpu, &k.blur_columns, &[(0, &tmp), (1, to), (2, &columns), (3, &taps), (4, previous), (5, dog)]),
                 pipeline: k.blur_columns.clone(),
                 workgroups: column_blocks(w, h),
             }));
@@ -389,8 +381,8 @@ impl GpuSift {
                 let from = if doubled {
                     let up = gpu.storage("sift upsampled", plane_bytes(w, h))?;
                     let params = plane_uniform(w, h, (0, 0), false);
-                    detect.push(Step::Direct(Dispatch {
-                        bind_group: bind(gpu, &k.upsample, &[(0, &input), (1, &up), (2, &params)]),
+                    detect.push(Launch::Direct(Dispatch {
+                        bind_group: bind_numbered(gpu, &k.upsample, &[(0, &input), (1, &up), (2, &params)]),
                         pipeline: k.upsample.clone(),
                         workgroups: grid_of(w, h),
                     }));
@@ -404,8 +396,8 @@ impl GpuSift {
                 let below = &octaves[o - 1];
                 // `taps_first` carries the source row length (see `halve`).
                 let params = plane_uniform(w, h, (below.width, 0), false);
-                detect.push(Step::Direct(Dispatch {
-                    bind_group: bind(gpu, &k.halve, &[(0, &below.gauss[OCTAVE_LAYERS]), (1, &gauss[0]), (2, &params)]),
+                detect.push(Launch::Direct(Dispatch {
+                    bind_group: bind_numbered(gpu, &k.halve, &[(0, &below.gauss[OCTAVE_LAYERS]), (1, &gauss[0]), (2, &params)]),
                     pipeline: k.halve.clone(),
                     workgroups: grid_of(w, h),
                 }));
@@ -431,15 +423,16 @@ impl GpuSift {
             );
             let mut extrema: Vec<(u32, &wgpu::Buffer)> = dog.iter().enumerate().map(|(i, b)| (i as u32, b)).collect();
             extrema.extend([(5, &raw), (6, &counts), (7, &octave)]);
-            detect.push(Step::Direct(Dispatch { bind_group: bind(gpu, &k.extrema, &extrema), pipeline: k.extrema.clone(), workgroups: [(w as u32).div_ceil(IMAGE_WORKGROUP), (h as u32).div_ceil(EXTREMA_ROWS), 1] }));
-            detect.push(Step::Direct(Dispatch {
-                bind_group: bind(gpu, &k.orientation_grid, &[(4, &counts), (6, &octave), (7, &grid)]),
+            detect.push(Launch::Direct(Dispatch { bind_group: bind_numbered(gpu, &k.extrema, &extrema), pipeline: k.extrema.clone(), workgroups: [(w as u32).div_ceil(IMAGE_WORKGROUP), (h as u32).div_ceil(EXTREMA_ROWS), 1] }));
+            detect.push(Launch::Direct(Dispatch {
+                bind_group: bind_numbered(gpu, &k.orientation_grid, &[(4, &counts), (6, &octave), (7, &grid)]),
                 pipeline: k.orientation_grid.clone(),
                 workgroups: [1, 1, 1],
             }));
-            detect.push(Step::Indirect {
-                bind_group: bind(gpu, &k.orientation, &[(0, &gauss[1]), (1, &gauss[2]), (2, &gauss[3]), (3, &raw), (4, &counts), (5, &oriented), (6, &octave)]),
+            detect.push(Launch::Indirect {
+                bind_group: bind_numbered(gpu, &k.orientation, &[(0, &gauss[1]), (1, &gauss[2]), (2, &gauss[3]), (3, &raw), (4, &counts), (5, &oriented), (6, &octave)]),
                 pipeline: k.orientation.clone(),
+                grid: grid.clone(),
                 offset: 12 * o as u64,
             });
             let describe_params = gpu.device.create_buffer(&wgpu::BufferDescriptor {
@@ -448,13 +441,13 @@ impl GpuSift {
                 usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             });
-            let describe_bind = bind(gpu, &k.describe, &[(0, &gauss[1]), (1, &gauss[2]), (2, &gauss[3]), (3, &tasks), (4, &descriptors), (5, &describe_params)]);
+            let describe_bind = bind_numbered(gpu, &k.describe, &[(0, &gauss[1]), (1, &gauss[2]), (2, &gauss[3]), (3, &tasks), (4, &descriptors), (5, &describe_params)]);
             raw_first += capacity.raw[o];
             held.extend(dog);
             octaves.push(OctavePlan { width: w as u32, height: h as u32, gauss, describe_params, describe_bind });
         }
         held.extend([taps, tmp, unused_read, unused_write, raw]);
-        Ok(Plan { width, height, capacity, input, octaves, counts, oriented, grid, readback, tasks, descriptors, describe_readback, detect, _held: held })
+        Ok(Plan { width, height, capacity, input, octaves, counts, oriented, readback, tasks, descriptors, describe_readback, detect, _held: held })
     }
 
     /// Runs the scale space, the extrema and the orientations; returns the
@@ -467,15 +460,8 @@ impl GpuSift {
         encoder.clear_buffer(&plan.counts, 0, None);
         {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("sift detect"), timestamp_writes: None });
-            for step in &plan.detect {
-                match step {
-                    Step::Direct(d) => d.record(&mut pass),
-                    Step::Indirect { pipeline, bind_group, offset } => {
-                        pass.set_pipeline(pipeline);
-                        pass.set_bind_group(0, bind_group, &[]);
-                        pass.dispatch_workgroups_indirect(&plan.grid, *offset);
-                    }
-                }
+            for launch in &plan.detect {
+                launch.record(&mut pass);
             }
         }
         encoder.copy_buffer_to_buffer(&plan.counts, 0, &plan.readback, 0, count_bytes.next_multiple_of(16).min(plan.counts.size()));
@@ -580,13 +566,6 @@ fn image_keypoint(k: &OrientedKeypoint, scale: f32, doubled: bool) -> Keypoint {
     let to_base = (1u32 << k.octave_index) as f32;
     let octave = if doubled { (k.octave & !255) | ((k.octave - 1) & 255) } else { k.octave };
     Keypoint { x: k.x * to_base * scale, y: k.y * to_base * scale, size: k.size * to_base * scale, angle: k.angle, response: k.response, octave }
-}
-
-/// A bind group of `(binding, buffer)` pairs (the SIFT kernels leave
-/// bindings unused, so numbers are explicit).
-fn bind(gpu: &Gpu, pipeline: &wgpu::ComputePipeline, buffers: &[(u32, &wgpu::Buffer)]) -> wgpu::BindGroup {
-    let entries: Vec<wgpu::BindGroupEntry> = buffers.iter().map(|&(binding, b)| wgpu::BindGroupEntry { binding, resource: b.as_entire_binding() }).collect();
-    gpu.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some("sift"), layout: &pipeline.get_bind_group_layout(0), entries: &entries })
 }
 
 #[cfg(test)]

@@ -46,6 +46,29 @@ impl Dispatch {
     }
 }
 
+/// A launch whose grid is known at recording, or one whose grid an
+/// earlier kernel of the same submission writes (three u32 at `offset` of
+/// `grid`, a buffer with INDIRECT usage): sizes the host would otherwise
+/// have to read back.
+#[derive(Clone)]
+pub enum Launch {
+    Direct(Dispatch),
+    Indirect { pipeline: wgpu::ComputePipeline, bind_group: wgpu::BindGroup, grid: wgpu::Buffer, offset: u64 },
+}
+
+impl Launch {
+    pub fn record(&self, pass: &mut wgpu::ComputePass<'_>) {
+        match self {
+            Launch::Direct(d) => d.record(pass),
+            Launch::Indirect { pipeline, bind_group, grid, offset } => {
+                pass.set_pipeline(pipeline);
+                pass.set_bind_group(0, bind_group, &[]);
+                pass.dispatch_workgroups_indirect(grid, *offset);
+            }
+        }
+    }
+}
+
 /// Spreads `blocks` workgroups over y and z so neither exceeds the limit;
 /// kernels rebuild the block index as `z * num_workgroups.y + y` and skip the
 /// overhang.
@@ -56,12 +79,19 @@ pub fn split_blocks(blocks: u32) -> (u32, u32) {
 
 /// Records the dispatches into one compute pass and submits them.
 pub fn submit<'a>(gpu: &Gpu, dispatches: impl IntoIterator<Item = &'a Dispatch>, after: impl FnOnce(&mut wgpu::CommandEncoder)) {
+    submit_with(gpu, |pass| dispatches.into_iter().for_each(|d| d.record(pass)), after);
+}
+
+/// [`submit`] for launches, some of them indirect.
+pub fn submit_launches<'a>(gpu: &Gpu, launches: impl IntoIterator<Item = &'a Launch>, after: impl FnOnce(&mut wgpu::CommandEncoder)) {
+    submit_with(gpu, |pass| launches.into_iter().for_each(|l| l.record(pass)), after);
+}
+
+fn submit_with(gpu: &Gpu, record: impl FnOnce(&mut wgpu::ComputePass<'_>), after: impl FnOnce(&mut wgpu::CommandEncoder)) {
     let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("pairloc") });
     {
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("forward"), timestamp_writes: None });
-        for d in dispatches {
-            d.record(&mut pass);
-        }
+        record(&mut pass);
     }
     after(&mut encoder);
     gpu.queue.submit([encoder.finish()]);
@@ -179,6 +209,13 @@ pub fn bind_buffers(gpu: &Gpu, pipeline: &wgpu::ComputePipeline, buffers: &[&wgp
         layout: &pipeline.get_bind_group_layout(0),
         entries: &entries,
     })
+}
+
+/// A bind group of `(binding, buffer)` pairs, for kernels of one module
+/// that each use some of its bindings (numbers explicit).
+pub fn bind_numbered(gpu: &Gpu, pipeline: &wgpu::ComputePipeline, buffers: &[(u32, &wgpu::Buffer)]) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry> = buffers.iter().map(|&(binding, b)| wgpu::BindGroupEntry { binding, resource: b.as_entire_binding() }).collect();
+    gpu.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &pipeline.get_bind_group_layout(0), entries: &entries })
 }
 
 /// Shape of an NHWC activation; `c` is the real channel count, the buffer

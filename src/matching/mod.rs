@@ -1,9 +1,9 @@
 //! Feature matching on the GPU (`shaders/match.wgsl`, and
 //! `shaders/match_subgroup.wgsl` on adapters with 8-wide subgroups): for every keypoint
-//! of one image, its two nearest descriptors in another, every pair of a
-//! batch in one submission; then Lowe's ratio test and the mutual check on
-//! the host, whose backward pass (a second submission) scores only the rows
-//! the forward one picked.
+//! of one image, its two nearest descriptors in another; then Lowe's ratio
+//! test and the mutual check (`shaders/match_mutual.wgsl`), whose way back
+//! scores only the rows the forward pass picked. Every pair of a batch in
+//! one submission, one word per keypoint read back.
 //!
 //! Scores are integer dot products of the u8 RootSIFT descriptors (exact in
 //! f32, see the shader), so [`nearest_two_cpu`] is a reference the GPU
@@ -14,7 +14,7 @@
 use crate::error::{Error, Result};
 use crate::features::{Features, DESCRIPTOR_LEN};
 use crate::gpu::conv::SUBGROUP_WIDTH;
-use crate::gpu::{bind_buffers, split_blocks, submit, Dispatch, Gpu};
+use crate::gpu::{bind_buffers, bind_numbered, split_blocks, submit, submit_launches, Dispatch, Gpu, Launch};
 use std::sync::Arc;
 use wgpu::util::DeviceExt;
 
@@ -26,21 +26,37 @@ const WORKGROUP: usize = 64;
 /// B rows staged in workgroup memory at a time: 64 x 128 bytes = 8 KiB,
 /// a quarter of the 32 KiB a workgroup may hold on every adapter wgpu targets.
 const TILE_ROWS: usize = 64;
+/// Invocations per workgroup of the per-row kernels (ratio test and mutual
+/// check: a few dozen instructions each): llvmpipe pays per workgroup, so
+/// many rows to one.
+const ROW_GROUP: usize = 256;
 /// A rows each lane of the subgroup kernel holds (`lo` and `hi` in
 /// shaders/match_subgroup.wgsl, written out there by name).
 const SUBGROUP_ROWS_PER_LANE: usize = 2;
-/// Largest score: 128 products of bytes.
-const FULL_SCORE: f32 = 255.0 * 255.0;
+/// The score of a descriptor with itself, 255^2 (a unit vector quantised
+/// to bytes); the WGSL reads it as a u32.
+const FULL_SCORE_U32: u32 = 255 * 255;
+const FULL_SCORE: f32 = FULL_SCORE_U32 as f32;
 
 /// The WGSL as the matcher compiles it: the shared constants, then the
-/// tiled kernel; with `subgroups`, the subgroup kernel after it.
+/// tiled kernel; with `subgroups`, the subgroup kernel after it; then the
+/// ratio test and mutual check.
 pub fn shader_source(subgroups: bool) -> String {
-    let constants = [("D4", D4 as u32), ("TILE_ROWS", TILE_ROWS as u32), ("WORKGROUP", WORKGROUP as u32), ("SUBGROUP_WIDTH", SUBGROUP_WIDTH)];
+    let constants = [
+        ("D4", D4 as u32),
+        ("TILE_ROWS", TILE_ROWS as u32),
+        ("WORKGROUP", WORKGROUP as u32),
+        ("SUBGROUP_WIDTH", SUBGROUP_WIDTH),
+        ("FULL_SCORE", FULL_SCORE_U32),
+        ("ROW_GROUP", ROW_GROUP as u32),
+        ("MAX_WORKGROUPS_PER_DIM", crate::gpu::MAX_WORKGROUPS_PER_DIM),
+    ];
     let tiled = include_str!("../../shaders/match.wgsl");
+    let mutual = include_str!("../../shaders/match_mutual.wgsl");
     if subgroups {
-        crate::gpu::wgsl::assemble(&constants, &[tiled, include_str!("../../shaders/match_subgroup.wgsl")])
+        crate::gpu::wgsl::assemble(&constants, &[tiled, include_str!("../../shaders/match_subgroup.wgsl"), mutual])
     } else {
-        crate::gpu::wgsl::assemble(&constants, &[tiled])
+        crate::gpu::wgsl::assemble(&constants, &[tiled, mutual])
     }
 }
 
@@ -76,22 +92,31 @@ pub struct NearestTwo {
     pub second: f32,
 }
 
+/// Rows of A of one pair for one workgroup (see shaders/match.wgsl).
 #[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 struct Task {
     a_first: u32,
     a_rows: u32,
     b_first: u32,
     b_rows: u32,
     out_first: u32,
-    _pad: [u32; 3],
+    pair: u32,
+    b_slot_first: u32,
+    a_start: u32,
 }
 
 #[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+#[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
 struct Params {
     tasks: u32,
-    _pad: [u32; 3],
+    back_tasks: u32,
+    ratio_sq: f32,
+    mutual: u32,
+    slot_row_first: u32,
+    task_rows: u32,
+    pairs: u32,
+    _pad: u32,
 }
 
 /// Matching rules.
@@ -134,7 +159,11 @@ pub fn nearest_two_cpu(a: &Features, b: &Features) -> Vec<NearestTwo> {
         .collect()
 }
 
-/// Does the best score pass the ratio test against the second?
+/// Does the best score pass the ratio test against the second? Squared
+/// distances of unit vectors are `2 (FULL_SCORE - s) / FULL_SCORE`; the
+/// common factor is left out, so both sides are exact integers in f32 and
+/// the one product rounds as on the device (shaders/match_mutual.wgsl
+/// runs this test on the same f32s).
 fn passes_ratio(n: &NearestTwo, ratio: f32) -> bool {
     if n.index == u32::MAX {
         return false;
@@ -142,8 +171,7 @@ fn passes_ratio(n: &NearestTwo, ratio: f32) -> bool {
     if n.second < 0.0 {
         return true;
     }
-    let distance_sq = |s: f32| (2.0 - 2.0 * s / FULL_SCORE).max(0.0);
-    distance_sq(n.best) < ratio * ratio * distance_sq(n.second)
+    (FULL_SCORE - n.best).max(0.0) < (ratio * ratio) * (FULL_SCORE - n.second).max(0.0)
 }
 
 /// Matches of `a` to `b` from both directions' nearest neighbours.
@@ -164,6 +192,21 @@ pub struct Matcher {
     /// Where the adapter has 8-wide subgroups.
     subgroup: Option<wgpu::ComputePipeline>,
     use_subgroup: bool,
+    pick_rows: wgpu::ComputePipeline,
+    plan_back: wgpu::ComputePipeline,
+    keep_matches: wgpu::ComputePipeline,
+}
+
+/// A batch's descriptors on the device and its forward tasks.
+struct Batch {
+    descriptors: wgpu::Buffer,
+    /// Descriptor rows of the sets; the mutual check's slots follow.
+    set_rows: usize,
+    tasks: Vec<Task>,
+    /// Rows of A over all pairs (results of the forward pass).
+    outputs: usize,
+    /// Per-B-row slots of all pairs (see [`plan_tasks`]).
+    slots: usize,
 }
 
 impl Matcher {
@@ -174,7 +217,10 @@ impl Matcher {
         let module = gpu.shader("match", &shader_source(subgroups));
         let tiled = gpu.pipeline(&module, "nearest_two");
         let subgroup = subgroups.then(|| gpu.pipeline(&module, "nearest_two_subgroup"));
-        Matcher { gpu, tiled, subgroup, use_subgroup: true }
+        let pick_rows = gpu.pipeline(&module, "pick_rows");
+        let plan_back = gpu.pipeline(&module, "plan_back");
+        let keep_matches = gpu.pipeline(&module, "keep_matches");
+        Matcher { gpu, tiled, subgroup, use_subgroup: true, pick_rows, plan_back, keep_matches }
     }
 
     /// Whether the subgroup kernel runs where the adapter has it (default
@@ -204,33 +250,32 @@ impl Matcher {
 
     /// [`Matcher::match_pairs`], awaiting the device (a browser's readback).
     ///
-    /// Two submissions: every row of `a` against `b`, then, for the mutual
-    /// check, only the rows of `b` that some row of `a` picked and kept
-    /// through the ratio test, against `a`. The check reads the backward
-    /// best of no other row, so the matches equal those of both full
-    /// directions; the second pass scores a fraction of `b` (the rows a
-    /// wrong candidate image leaves are few) instead of all of it.
+    /// One submission: every row of `a` against `b`; the ratio test; for
+    /// the mutual check, only the rows of `b` that some row of `a` picked
+    /// and kept through it, against `a`; then one word per row of `a` read
+    /// back. The check reads the backward best of no other row, so the
+    /// matches equal those of both full directions (tests/matching.rs),
+    /// and the way back scores a fraction of `b` (the rows a wrong
+    /// candidate image leaves are few) instead of all of it.
     pub async fn match_pairs_async(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
-        let forward = self.nearest_two_async(sets, pairs).await?;
-        if !options.mutual {
-            return Ok(forward.iter().map(|f| select_matches(f, &[], options)).collect());
+        let batch = self.upload(sets, pairs, options.mutual)?;
+        if batch.tasks.is_empty() {
+            return Ok(vec![Matches::new(); pairs.len()]);
         }
-        let picked: Vec<Vec<u32>> = forward.iter().map(|f| picked_rows(f, options.ratio)).collect();
-        let subsets: Vec<Features> = pairs.iter().zip(&picked).map(|(&(_, b), rows)| rows_of(sets[b], rows)).collect();
-        let mut back_sets: Vec<&Features> = subsets.iter().collect();
-        back_sets.extend(sets);
-        let back_pairs: Vec<(usize, usize)> = pairs.iter().enumerate().map(|(p, &(a, _))| (p, subsets.len() + a)).collect();
-        let backward = self.nearest_two_async(&back_sets, &back_pairs).await?;
+        let matched = self.run_matching(&batch, sets, pairs, options).await?;
+        let mut rows = matched.into_iter();
         Ok(pairs
             .iter()
-            .zip(forward.iter().zip(&picked).zip(&backward))
-            .map(|(&(_, b), ((f, rows), back))| {
-                // The backward bests at their rows of b; rows never picked stay empty.
-                let mut full = vec![empty_nearest(); sets[b].len()];
-                for (&row, n) in rows.iter().zip(back) {
-                    full[row as usize] = *n;
+            .map(|&(a, b)| {
+                if sets[b].is_empty() {
+                    return Matches::new();
                 }
-                select_matches(f, &full, options)
+                rows.by_ref()
+                    .take(sets[a].len())
+                    .enumerate()
+                    .filter(|&(_, m)| m != NO_MATCH)
+                    .map(|(i, m)| (i as u32, m))
+                    .collect()
             })
             .collect())
     }
@@ -243,20 +288,11 @@ impl Matcher {
 
     /// [`Matcher::nearest_two`], awaiting the device.
     pub async fn nearest_two_async(&self, sets: &[&Features], pairs: &[(usize, usize)]) -> Result<Vec<Vec<NearestTwo>>> {
-        if let Some(&(a, b)) = pairs.iter().find(|&&(a, b)| a >= sets.len() || b >= sets.len()) {
-            return Err(Error::Invalid(format!("pair ({a}, {b}) names a set beyond the {} given", sets.len())));
-        }
-        let mut first_row = Vec::with_capacity(sets.len());
-        let mut words: Vec<u32> = Vec::new();
-        for s in sets {
-            first_row.push((words.len() / D4) as u32);
-            words.extend(s.descriptors.chunks_exact(4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])));
-        }
-        let (tasks, outputs) = plan_tasks(sets, pairs, &first_row, self.kernel().rows_per_task());
-        if tasks.is_empty() {
+        let batch = self.upload(sets, pairs, false)?;
+        if batch.tasks.is_empty() {
             return Ok(pairs.iter().map(|&(a, _)| vec![empty_nearest(); sets[a].len()]).collect());
         }
-        let nearest = self.run(&words, &tasks, outputs).await?;
+        let nearest = self.run_nearest(&batch).await?;
         let mut offset = 0usize;
         Ok(pairs
             .iter()
@@ -272,63 +308,137 @@ impl Matcher {
             .collect())
     }
 
-    async fn run(&self, words: &[u32], tasks: &[Task], outputs: usize) -> Result<Vec<NearestTwo>> {
-        let gpu = &self.gpu;
-        let descriptor_bytes = bytemuck::cast_slice::<u32, f32>(words);
-        let descriptors = gpu.storage_init("match descriptors", descriptor_bytes)?;
-        let task_buffer = gpu.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("match tasks"),
-            contents: bytemuck::cast_slice(tasks),
-            usage: wgpu::BufferUsages::STORAGE,
-        });
-        let out_bytes = (outputs * 16) as u64;
-        let out = gpu.storage("match nearest", out_bytes)?;
-        let params = gpu.uniform("match params", &Params { tasks: tasks.len() as u32, _pad: [0; 3] });
-        let (y, z) = split_blocks(tasks.len() as u32);
+    /// The sets' descriptors on the device (packed four bytes to a word),
+    /// with room for the mutual check's picked rows where `slots`, and the
+    /// forward tasks of `pairs`.
+    fn upload(&self, sets: &[&Features], pairs: &[(usize, usize)], slots: bool) -> Result<Batch> {
+        if let Some(&(a, b)) = pairs.iter().find(|&&(a, b)| a >= sets.len() || b >= sets.len()) {
+            return Err(Error::Invalid(format!("pair ({a}, {b}) names a set beyond the {} given", sets.len())));
+        }
+        let mut first_row = Vec::with_capacity(sets.len());
+        let mut words: Vec<u32> = Vec::new();
+        for s in sets {
+            first_row.push((words.len() / D4) as u32);
+            words.extend(s.descriptors.chunks_exact(4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])));
+        }
+        let (tasks, outputs, slot_count) = plan_tasks(sets, pairs, &first_row, self.kernel().rows_per_task());
+        let set_rows = words.len() / D4;
+        let slots = if slots { slot_count } else { 0 };
+        // The slots are written on the device before they are read: only
+        // the sets cross from the host (a zeroed tail uploaded with them
+        // cost llvmpipe 3-4 ms a round of 10 pairs).
+        let descriptors = self.gpu.storage("match descriptors", ((set_rows + slots) * D4 * 4) as u64)?;
+        self.gpu.queue.write_buffer(&descriptors, 0, bytemuck::cast_slice(&words));
+        Ok(Batch { descriptors, set_rows, tasks, outputs, slots })
+    }
+
+    /// The forward kernel over `tasks` of a batch, writing `nearest`.
+    fn forward(&self, batch: &Batch, tasks: usize, task_buffer: &wgpu::Buffer, nearest: &wgpu::Buffer, params: &wgpu::Buffer) -> Dispatch {
+        let (y, z) = split_blocks(tasks as u32);
         let (_, pipeline) = self.active();
-        let dispatch = Dispatch {
-            bind_group: bind_buffers(gpu, pipeline, &[&descriptors, &task_buffer, &out, &params]),
+        Dispatch {
+            bind_group: bind_buffers(&self.gpu, pipeline, &[&batch.descriptors, task_buffer, nearest, params]),
             pipeline: pipeline.clone(),
             workgroups: [1, y, z],
-        };
+        }
+    }
+
+    async fn run_nearest(&self, batch: &Batch) -> Result<Vec<NearestTwo>> {
+        let gpu = &self.gpu;
+        let task_buffer = self.read_only("match tasks", bytemuck::cast_slice(&batch.tasks));
+        let out_bytes = (batch.outputs * 16) as u64;
+        let out = gpu.storage("match nearest", out_bytes)?;
+        let params = gpu.uniform("match params", &Params { tasks: batch.tasks.len() as u32, ..Params::default() });
         let staging = gpu.readback_buffer(out_bytes);
-        submit(gpu, &[dispatch], |encoder| encoder.copy_buffer_to_buffer(&out, 0, &staging, 0, out_bytes.next_multiple_of(16).min(out.size())));
-        let raw = gpu.read_f32_async(&staging, outputs * 4).await?;
+        submit(gpu, &[self.forward(batch, batch.tasks.len(), &task_buffer, &out, &params)], |encoder| {
+            encoder.copy_buffer_to_buffer(&out, 0, &staging, 0, out_bytes.next_multiple_of(16).min(out.size()))
+        });
+        let raw = gpu.read_f32_async(&staging, batch.outputs * 4).await?;
         Ok(raw
             .chunks_exact(4)
             .map(|r| NearestTwo { index: r[0].to_bits(), best: r[1], second: r[2] })
             .collect())
     }
-}
 
-/// The rows of the other set that rows passing the ratio test picked,
-/// ascending, each once.
-fn picked_rows(forward: &[NearestTwo], ratio: f32) -> Vec<u32> {
-    let mut rows: Vec<u32> = forward.iter().filter(|n| passes_ratio(n, ratio)).map(|n| n.index).collect();
-    rows.sort_unstable();
-    rows.dedup();
-    rows
-}
-
-/// The given rows of a set (their descriptors; keypoints are not read by matching).
-fn rows_of(set: &Features, rows: &[u32]) -> Features {
-    let mut descriptors = Vec::with_capacity(rows.len() * DESCRIPTOR_LEN);
-    for &r in rows {
-        descriptors.extend_from_slice(set.descriptor(r as usize));
+    /// Forward, ratio test, way back and the mutual check in one
+    /// submission: per row of A (pairs in order), its match in B or [`NO_MATCH`].
+    async fn run_matching(&self, batch: &Batch, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<u32>> {
+        let gpu = &self.gpu;
+        let task_rows = self.kernel().rows_per_task();
+        let table = pair_table(&batch.tasks, |pair| sets[pairs[pair as usize].0].len());
+        let tasks = self.read_only("match tasks", bytemuck::cast_slice(&batch.tasks));
+        let nearest = gpu.storage("match nearest", (batch.outputs * 16) as u64)?;
+        let out_bytes = (batch.outputs * 4) as u64;
+        let matched = gpu.storage("match matched", out_bytes)?;
+        // The way back's tasks at most: every row of every pair's B picked.
+        let back_capacity: usize = table.iter().map(|p| (p.b_rows as usize).div_ceil(task_rows)).sum();
+        let params = Params {
+            tasks: batch.tasks.len() as u32,
+            back_tasks: back_capacity as u32,
+            ratio_sq: options.ratio * options.ratio,
+            mutual: options.mutual as u32,
+            slot_row_first: batch.set_rows as u32,
+            task_rows: task_rows as u32,
+            pairs: table.len() as u32,
+            _pad: 0,
+        };
+        let forward_params = gpu.uniform("match params", &params);
+        let per_row = |pipeline: &wgpu::ComputePipeline, buffers: &[(u32, &wgpu::Buffer)]| {
+            let (y, z) = split_blocks((batch.tasks.len() * task_rows).div_ceil(ROW_GROUP) as u32);
+            Launch::Direct(Dispatch { bind_group: bind_numbered(gpu, pipeline, buffers), pipeline: pipeline.clone(), workgroups: [1, y, z] })
+        };
+        let mut launches = vec![Launch::Direct(self.forward(batch, batch.tasks.len(), &tasks, &nearest, &forward_params))];
+        // Created zeroed: nothing picked yet. Bound, if unused, where !mutual.
+        let picked = gpu.storage("match picked", (batch.slots * 4) as u64)?;
+        let back_nearest = gpu.storage("match back nearest", (batch.slots * 16) as u64)?;
+        if options.mutual && back_capacity > 0 {
+            let counts = gpu.storage("match picked counts", (pairs.len() * 4) as u64)?;
+            let table = self.read_only("match pair table", bytemuck::cast_slice(&table));
+            let back_tasks = gpu.storage("match back tasks", (back_capacity * std::mem::size_of::<Task>()) as u64)?;
+            let back_grid = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("match back grid"),
+                size: 16,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::INDIRECT,
+                mapped_at_creation: false,
+            });
+            let back_params = gpu.uniform("match back params", &Params { tasks: back_capacity as u32, ..params });
+            launches.push(per_row(&self.pick_rows, &[(1, &tasks), (2, &nearest), (3, &forward_params), (4, &picked), (5, &counts), (6, &batch.descriptors)]));
+            let plan = [(3, &forward_params), (5, &counts), (7, &back_tasks), (10, &back_grid), (11, &table)];
+            launches.push(Launch::Direct(Dispatch { bind_group: bind_numbered(gpu, &self.plan_back, &plan), pipeline: self.plan_back.clone(), workgroups: [1, 1, 1] }));
+            let back = self.forward(batch, back_capacity, &back_tasks, &back_nearest, &back_params);
+            launches.push(Launch::Indirect { pipeline: back.pipeline, bind_group: back.bind_group, grid: back_grid, offset: 0 });
+        }
+        launches.push(per_row(&self.keep_matches, &[(1, &tasks), (2, &nearest), (3, &forward_params), (4, &picked), (8, &back_nearest), (9, &matched)]));
+        let staging = gpu.readback_buffer(out_bytes);
+        submit_launches(gpu, &launches, |encoder| encoder.copy_buffer_to_buffer(&matched, 0, &staging, 0, out_bytes.next_multiple_of(16).min(matched.size())));
+        let raw = gpu.read_f32_async(&staging, batch.outputs).await?;
+        Ok(raw.iter().map(|w| w.to_bits()).collect())
     }
-    Features { width: set.width, height: set.height, keypoints: rows.iter().map(|&r| set.keypoints[r as usize]).collect(), descriptors }
+
+    /// A read-only storage buffer holding `bytes` (task lists; never empty
+    /// on the device: wgpu binds no zero-sized buffer).
+    fn read_only(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
+        let mut contents = bytes.to_vec();
+        contents.resize(contents.len().max(16), 0);
+        self.gpu.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: &contents, usage: wgpu::BufferUsages::STORAGE })
+    }
 }
+
+/// A row of A that matched nothing, as shaders/match.wgsl writes it.
+const NO_MATCH: u32 = u32::MAX;
 
 fn empty_nearest() -> NearestTwo {
     NearestTwo { index: u32::MAX, best: -1.0, second: -1.0 }
 }
 
 /// One task per `rows_per_task` rows of A, for every directed pair with
-/// both sets non-empty; results laid out pair after pair.
-fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32], rows_per_task: usize) -> (Vec<Task>, usize) {
+/// both sets non-empty; results laid out pair after pair, and each such
+/// pair's B rows given slots (for the mutual check) after the last's.
+/// Returns the tasks, the results and the slots.
+fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32], rows_per_task: usize) -> (Vec<Task>, usize, usize) {
     let mut tasks = Vec::new();
-    let mut out_first = 0usize;
-    for &(a, b) in pairs {
+    let (mut out_first, mut b_slot_first) = (0usize, 0usize);
+    for (p, &(a, b)) in pairs.iter().enumerate() {
         let (rows_a, rows_b) = (sets[a].len(), sets[b].len());
         if rows_b == 0 {
             continue;
@@ -340,10 +450,27 @@ fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32], r
                 b_first: first_row[b],
                 b_rows: rows_b as u32,
                 out_first: (out_first + start) as u32,
-                _pad: [0; 3],
+                pair: p as u32,
+                b_slot_first: b_slot_first as u32,
+                a_start: start as u32,
             });
         }
         out_first += rows_a;
+        if rows_a > 0 {
+            b_slot_first += rows_b;
+        }
     }
-    (tasks, out_first)
+    (tasks, out_first, b_slot_first)
+}
+
+/// One entry per pair with tasks, for the device's planning of the way
+/// back (shaders/match_mutual.wgsl, `plan_back`): its A (first
+/// descriptor, rows), its B rows, the pair and its slots.
+fn pair_table(tasks: &[Task], rows_a_of_pair: impl Fn(u32) -> usize) -> Vec<Task> {
+    // A pair's first forward task (a_start 0) stands for the pair.
+    tasks
+        .iter()
+        .filter(|t| t.a_start == 0)
+        .map(|t| Task { a_rows: rows_a_of_pair(t.pair) as u32, out_first: 0, ..*t })
+        .collect()
 }
