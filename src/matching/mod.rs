@@ -3,7 +3,10 @@
 //! of one image, its two nearest descriptors in another; then Lowe's ratio
 //! test and the mutual check (`shaders/match_mutual.wgsl`), whose way back
 //! scores only the rows the forward pass picked. Every pair of a batch in
-//! one submission, one word per keypoint read back.
+//! one submission, one word per keypoint read back; where the batch's
+//! descriptors and the check's slots pass one storage binding (128 MiB on
+//! lavapipe and WebGPU's default: about 500 pairs of 1024-keypoint
+//! images, 50 queries' rounds), a submission per run of pairs that fits.
 //!
 //! Scores are integer dot products of the u8 RootSIFT descriptors (exact in
 //! f32, see the shader), so [`nearest_two_cpu`] is a reference the GPU
@@ -258,6 +261,33 @@ impl Matcher {
     /// and the way back scores a fraction of `b` (the rows a wrong
     /// candidate image leaves are few) instead of all of it.
     pub async fn match_pairs_async(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
+        if let Some(&(a, b)) = pairs.iter().find(|&&(a, b)| a >= sets.len() || b >= sets.len()) {
+            return Err(Error::Invalid(format!("pair ({a}, {b}) names a set beyond the {} given", sets.len())));
+        }
+        let limit = self.gpu.limits.max_storage_buffer_binding_size.min(self.gpu.limits.max_buffer_size);
+        self.match_pairs_within(sets, pairs, options, limit).await
+    }
+
+    /// [`Matcher::match_pairs_async`] with `limit` bytes of descriptors to
+    /// a submission (the adapter's binding limit there; smaller in tests).
+    async fn match_pairs_within(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions, limit: u64) -> Result<Vec<Matches>> {
+        let chunks = fitting_chunks(sets, pairs, options.mutual, limit);
+        if chunks.len() == 1 {
+            return self.match_in_one_submission(sets, pairs, options).await;
+        }
+        // More descriptors than one binding holds: a submission per chunk,
+        // each uploading only the sets its pairs name.
+        let mut out = Vec::with_capacity(pairs.len());
+        for chunk in chunks {
+            let (chunk_sets, chunk_pairs) = renumbered(sets, &pairs[chunk]);
+            out.extend(self.match_in_one_submission(&chunk_sets, &chunk_pairs, options).await?);
+        }
+        Ok(out)
+    }
+
+    /// [`Matcher::match_pairs_async`] for pairs whose descriptors (and the
+    /// mutual check's slots) fit one storage binding.
+    async fn match_in_one_submission(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
         let batch = self.upload(sets, pairs, options.mutual)?;
         if batch.tasks.is_empty() {
             return Ok(vec![Matches::new(); pairs.len()]);
@@ -424,6 +454,50 @@ impl Matcher {
     }
 }
 
+/// Consecutive runs of `pairs` whose sets' descriptors and slots (see
+/// [`plan_tasks`]) fit `limit` bytes, as many pairs to a run as fit (one
+/// run where all do: the usual case; a pair too large alone is a run of
+/// its own, which the upload then refuses with the sizes).
+fn fitting_chunks(sets: &[&Features], pairs: &[(usize, usize)], slots: bool, limit: u64) -> Vec<std::ops::Range<usize>> {
+    let row_bytes = DESCRIPTOR_LEN as u64;
+    let mut chunks = Vec::new();
+    let (mut start, mut bytes) = (0usize, 0u64);
+    let mut uploaded = vec![false; sets.len()];
+    for (i, &(a, b)) in pairs.iter().enumerate() {
+        let cost = |uploaded: &[bool]| {
+            let new_sets: u64 = [a, b].iter().enumerate().filter(|&(k, &s)| !uploaded[s] && !(k == 1 && s == a)).map(|(_, &s)| sets[s].len() as u64).sum();
+            let slot_rows = if slots && !sets[a].is_empty() { sets[b].len() as u64 } else { 0 };
+            (new_sets + slot_rows) * row_bytes
+        };
+        if i > start && bytes + cost(&uploaded) > limit {
+            chunks.push(start..i);
+            start = i;
+            bytes = 0;
+            uploaded.iter_mut().for_each(|u| *u = false);
+        }
+        bytes += cost(&uploaded);
+        uploaded[a] = true;
+        uploaded[b] = true;
+    }
+    chunks.push(start..pairs.len());
+    chunks
+}
+
+/// The sets `pairs` name, in first-named order, and the pairs renumbered into them.
+fn renumbered<'a>(sets: &[&'a Features], pairs: &[(usize, usize)]) -> (Vec<&'a Features>, Vec<(usize, usize)>) {
+    let mut index = vec![usize::MAX; sets.len()];
+    let mut named = Vec::new();
+    let mut renumber = |s: usize| {
+        if index[s] == usize::MAX {
+            index[s] = named.len();
+            named.push(sets[s]);
+        }
+        index[s]
+    };
+    let pairs = pairs.iter().map(|&(a, b)| (renumber(a), renumber(b))).collect();
+    (named, pairs)
+}
+
 /// A row of A that matched nothing, as shaders/match.wgsl writes it.
 const NO_MATCH: u32 = u32::MAX;
 
@@ -473,4 +547,63 @@ fn pair_table(tasks: &[Task], rows_a_of_pair: impl Fn(u32) -> usize) -> Vec<Task
         .filter(|t| t.a_start == 0)
         .map(|t| Task { a_rows: rows_a_of_pair(t.pair) as u32, out_first: 0, ..*t })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Random RootSIFT-like rows: sparse non-negative histograms.
+    fn set(rows: usize, seed: u64) -> Features {
+        let mut rng = crate::rng::SplitMix64(seed);
+        let mut descriptors = Vec::with_capacity(rows * DESCRIPTOR_LEN);
+        for _ in 0..rows {
+            let raw: Vec<f32> = (0..DESCRIPTOR_LEN).map(|_| if rng.next_u64().is_multiple_of(3) { (rng.next_u64() % 1000) as f32 } else { 0.0 }).collect();
+            descriptors.extend(crate::features::root_sift_u8(&raw));
+        }
+        Features { width: 8, height: 8, keypoints: vec![[0.0, 0.0]; rows], descriptors }
+    }
+
+    #[test]
+    fn chunks_fit_the_limit_and_renumber_their_sets() {
+        let sets = [set(10, 1), set(20, 2), set(0, 3), set(5, 4)];
+        let refs: Vec<&Features> = sets.iter().collect();
+        let pairs = [(1, 0), (3, 0), (0, 1), (2, 0), (1, 3)];
+        let row = DESCRIPTOR_LEN as u64;
+        // All at once: 35 rows of sets, slots 10 + 10 + 20 + 5 (the empty set's pair has none).
+        assert_eq!(fitting_chunks(&refs, &pairs, true, 80 * row), vec![0..5]);
+        assert_eq!(fitting_chunks(&refs, &pairs, true, 79 * row), vec![0..4, 4..5]);
+        // (1, 0): 30 rows and 10 slots; (3, 0): 15 and 10, then (0, 1) would
+        // add 20 and 20; alone it is 50, over; (2, 0) (10, no slots: an empty
+        // A) and (1, 3) (25 and 5) fit together.
+        assert_eq!(fitting_chunks(&refs, &pairs, true, 40 * row), vec![0..1, 1..2, 2..3, 3..5]);
+        assert_eq!(fitting_chunks(&refs, &pairs, false, 10 * row), vec![0..1, 1..2, 2..3, 3..4, 4..5]);
+        let (named, renumbered_pairs) = renumbered(&refs, &pairs[3..5]);
+        assert_eq!(renumbered_pairs, vec![(0, 1), (2, 3)]);
+        assert_eq!(named.iter().map(|s| s.len()).collect::<Vec<_>>(), vec![0, 10, 20, 5]);
+    }
+
+    /// Chunked submissions give the matches of one.
+    #[test]
+    fn chunked_matching_equals_one_submission() {
+        let gpu = Arc::new(Gpu::new(None).expect("a Vulkan adapter"));
+        let matcher = Matcher::new(gpu);
+        // Sets sharing rows, so that the pairs match.
+        let base = set(60, 5);
+        let sets: Vec<Features> = (0..6)
+            .map(|k| {
+                let mut s = set(60, 10 + k);
+                s.descriptors[..40 * DESCRIPTOR_LEN].copy_from_slice(&base.descriptors[..40 * DESCRIPTOR_LEN]);
+                s
+            })
+            .collect();
+        let refs: Vec<&Features> = sets.iter().collect();
+        let pairs: Vec<(usize, usize)> = (1..6).flat_map(|m| [(m, 0), (0, m)]).collect();
+        let options = MatchOptions::default();
+        let whole = crate::gpu::block_on(matcher.match_pairs_within(&refs, &pairs, &options, u64::MAX)).unwrap();
+        assert!(whole.iter().all(|m| m.len() >= 40), "{:?}", whole.iter().map(Vec::len).collect::<Vec<_>>());
+        let limit = 200 * DESCRIPTOR_LEN as u64;
+        assert!(fitting_chunks(&refs, &pairs, true, limit).len() > 2);
+        assert_eq!(crate::gpu::block_on(matcher.match_pairs_within(&refs, &pairs, &options, limit)).unwrap(), whole);
+    }
 }
