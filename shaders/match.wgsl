@@ -95,7 +95,7 @@ fn nearest_two(
     }
     let task = tasks[task_id];
     if (task.a_rows == 0u) {
-        return; // a way-back task left empty (match_mutual.wgsl)
+        return; // a way-back task past those planned (match_mutual.wgsl)
     }
     let has_row = lane < task.a_rows;
     let row = a_row(task, lane);

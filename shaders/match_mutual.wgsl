@@ -102,13 +102,10 @@ fn is_row(at: vec2<u32>) -> bool {
 // per pair, ROW_GROUP pairs at a time, each writing its tasks after the
 // earlier pairs' (a scan of the task counts in workgroup memory).
 var<workgroup> tasks_before: array<u32, ROW_GROUP>;
-var<workgroup> tasks_so_far: u32;
 
 @compute @workgroup_size(ROW_GROUP)
 fn plan_back(@builtin(local_invocation_index) lane: u32) {
-    if (lane == 0u) {
-        tasks_so_far = 0u;
-    }
+    var base = 0u; // tasks of the earlier chunks (the same in every lane)
     for (var first = 0u; first < params.pairs; first += ROW_GROUP) {
         let i = first + lane;
         var p = Task(0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u);
@@ -130,25 +127,21 @@ fn plan_back(@builtin(local_invocation_index) lane: u32) {
             tasks_before[lane] += add;
             workgroupBarrier();
         }
-        let base = workgroupUniformLoad(&tasks_so_far);
         var n = base + tasks_before[lane] - mine;
         for (var start = 0u; start < count; start += params.task_rows) {
             let first_slot = p.b_slot_first + start;
             back_tasks[n] = Task(params.slot_row_first + first_slot, min(params.task_rows, count - start), p.a_first, p.a_rows, first_slot, p.pair, p.b_slot_first, start);
             n++;
         }
-        if (lane == ROW_GROUP - 1u) {
-            tasks_so_far = base + tasks_before[lane];
-        }
-        workgroupBarrier();
+        base += tasks_before[ROW_GROUP - 1u];
+        workgroupBarrier(); // every lane has read the scan before the next chunk writes it
     }
     if (lane == 0u) {
         // As split_blocks (src/gpu/mod.rs) spreads a grid over y and z.
-        let n = tasks_so_far;
-        let y = clamp(n, 1u, MAX_WORKGROUPS_PER_DIM);
+        let y = clamp(base, 1u, MAX_WORKGROUPS_PER_DIM);
         back_grid[0] = 1u;
-        back_grid[1] = select(0u, y, n > 0u);
-        back_grid[2] = (n + y - 1u) / y;
+        back_grid[1] = select(0u, y, base > 0u);
+        back_grid[2] = (base + y - 1u) / y;
     }
 }
 

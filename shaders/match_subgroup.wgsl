@@ -28,7 +28,7 @@ fn nearest_two_subgroup(
     }
     let task = tasks[task_id];
     if (task.a_rows == 0u) {
-        return; // a way-back task left empty (match_mutual.wgsl)
+        return; // a way-back task past those planned (match_mutual.wgsl)
     }
     let row_lo = a_row(task, lane);
     let row_hi = a_row(task, lane + SUBGROUP_WIDTH);
