@@ -41,13 +41,13 @@ struct Nearest {
 struct Params {
     tasks: u32,
     // Read by the mutual check only (match_mutual.wgsl):
-    back_tasks: u32,
     ratio_sq: f32,       // Lowe's ratio, squared on the host (the same f32 as its test)
     mutual: u32,         // 1: keep only matches that are each other's best
     slot_row_first: u32, // descriptor index of slot 0 (past the sets)
     task_rows: u32,      // A rows a forward task holds at most
     pairs: u32,          // entries of the pair table
     _pad0: u32,
+    _pad1: u32,
 }
 
 @group(0) @binding(0) var<storage, read> descriptors: array<u32>;

@@ -19,7 +19,6 @@ use crate::features::{Features, DESCRIPTOR_LEN};
 use crate::gpu::conv::SUBGROUP_WIDTH;
 use crate::gpu::{bind_buffers, bind_numbered, split_blocks, submit, submit_launches, Dispatch, Gpu, Launch};
 use std::sync::Arc;
-use wgpu::util::DeviceExt;
 
 /// u32 words per descriptor; the kernel holds a row in 8 vec4<u32> registers.
 const D4: usize = DESCRIPTOR_LEN / 4;
@@ -113,13 +112,12 @@ struct Task {
 #[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
 struct Params {
     tasks: u32,
-    back_tasks: u32,
     ratio_sq: f32,
     mutual: u32,
     slot_row_first: u32,
     task_rows: u32,
     pairs: u32,
-    _pad: u32,
+    _pad: [u32; 2],
 }
 
 /// Matching rules.
@@ -261,9 +259,7 @@ impl Matcher {
     /// and the way back scores a fraction of `b` (the rows a wrong
     /// candidate image leaves are few) instead of all of it.
     pub async fn match_pairs_async(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
-        if let Some(&(a, b)) = pairs.iter().find(|&&(a, b)| a >= sets.len() || b >= sets.len()) {
-            return Err(Error::Invalid(format!("pair ({a}, {b}) names a set beyond the {} given", sets.len())));
-        }
+        check_pairs(sets, pairs)?;
         let limit = self.gpu.limits.max_storage_buffer_binding_size.min(self.gpu.limits.max_buffer_size);
         self.match_pairs_within(sets, pairs, options, limit).await
     }
@@ -318,6 +314,7 @@ impl Matcher {
 
     /// [`Matcher::nearest_two`], awaiting the device.
     pub async fn nearest_two_async(&self, sets: &[&Features], pairs: &[(usize, usize)]) -> Result<Vec<Vec<NearestTwo>>> {
+        check_pairs(sets, pairs)?;
         let batch = self.upload(sets, pairs, false)?;
         if batch.tasks.is_empty() {
             return Ok(pairs.iter().map(|&(a, _)| vec![empty_nearest(); sets[a].len()]).collect());
@@ -340,11 +337,8 @@ impl Matcher {
 
     /// The sets' descriptors on the device (packed four bytes to a word),
     /// with room for the mutual check's picked rows where `slots`, and the
-    /// forward tasks of `pairs`.
+    /// forward tasks of `pairs` (checked by the caller: [`check_pairs`]).
     fn upload(&self, sets: &[&Features], pairs: &[(usize, usize)], slots: bool) -> Result<Batch> {
-        if let Some(&(a, b)) = pairs.iter().find(|&&(a, b)| a >= sets.len() || b >= sets.len()) {
-            return Err(Error::Invalid(format!("pair ({a}, {b}) names a set beyond the {} given", sets.len())));
-        }
         let mut first_row = Vec::with_capacity(sets.len());
         let mut words: Vec<u32> = Vec::new();
         for s in sets {
@@ -375,7 +369,7 @@ impl Matcher {
 
     async fn run_nearest(&self, batch: &Batch) -> Result<Vec<NearestTwo>> {
         let gpu = &self.gpu;
-        let task_buffer = self.read_only("match tasks", bytemuck::cast_slice(&batch.tasks));
+        let task_buffer = task_buffer(gpu, "match tasks", &batch.tasks)?;
         let out_bytes = (batch.outputs * 16) as u64;
         let out = gpu.storage("match nearest", out_bytes)?;
         let params = gpu.uniform("match params", &Params { tasks: batch.tasks.len() as u32, ..Params::default() });
@@ -396,7 +390,7 @@ impl Matcher {
         let gpu = &self.gpu;
         let task_rows = self.kernel().rows_per_task();
         let table = pair_table(&batch.tasks, |pair| sets[pairs[pair as usize].0].len());
-        let tasks = self.read_only("match tasks", bytemuck::cast_slice(&batch.tasks));
+        let tasks = task_buffer(gpu, "match tasks", &batch.tasks)?;
         let nearest = gpu.storage("match nearest", (batch.outputs * 16) as u64)?;
         let out_bytes = (batch.outputs * 4) as u64;
         let matched = gpu.storage("match matched", out_bytes)?;
@@ -404,13 +398,12 @@ impl Matcher {
         let back_capacity: usize = table.iter().map(|p| (p.b_rows as usize).div_ceil(task_rows)).sum();
         let params = Params {
             tasks: batch.tasks.len() as u32,
-            back_tasks: back_capacity as u32,
             ratio_sq: options.ratio * options.ratio,
             mutual: options.mutual as u32,
             slot_row_first: batch.set_rows as u32,
             task_rows: task_rows as u32,
             pairs: table.len() as u32,
-            _pad: 0,
+            _pad: [0; 2],
         };
         let forward_params = gpu.uniform("match params", &params);
         let per_row = |pipeline: &wgpu::ComputePipeline, buffers: &[(u32, &wgpu::Buffer)]| {
@@ -423,7 +416,7 @@ impl Matcher {
         let back_nearest = gpu.storage("match back nearest", (batch.slots * 16) as u64)?;
         if options.mutual && back_capacity > 0 {
             let counts = gpu.storage("match picked counts", (pairs.len() * 4) as u64)?;
-            let table = self.read_only("match pair table", bytemuck::cast_slice(&table));
+            let table = task_buffer(gpu, "match pair table", &table)?;
             let back_tasks = gpu.storage("match back tasks", (back_capacity * std::mem::size_of::<Task>()) as u64)?;
             let back_grid = gpu.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("match back grid"),
@@ -445,12 +438,19 @@ impl Matcher {
         Ok(raw.iter().map(|w| w.to_bits()).collect())
     }
 
-    /// A read-only storage buffer holding `bytes` (task lists; never empty
-    /// on the device: wgpu binds no zero-sized buffer).
-    fn read_only(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
-        let mut contents = bytes.to_vec();
-        contents.resize(contents.len().max(16), 0);
-        self.gpu.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: &contents, usage: wgpu::BufferUsages::STORAGE })
+}
+
+/// A task list on the device (`Gpu::storage_init`: padded, never empty,
+/// its size checked against the binding limit).
+fn task_buffer(gpu: &Gpu, label: &str, tasks: &[Task]) -> Result<wgpu::Buffer> {
+    gpu.storage_init(label, bytemuck::cast_slice(tasks))
+}
+
+/// Every pair names two of the `sets`.
+fn check_pairs(sets: &[&Features], pairs: &[(usize, usize)]) -> Result<()> {
+    match pairs.iter().find(|&&(a, b)| a >= sets.len() || b >= sets.len()) {
+        Some(&(a, b)) => Err(Error::Invalid(format!("pair ({a}, {b}) names a set beyond the {} given", sets.len()))),
+        None => Ok(()),
     }
 }
 
@@ -464,10 +464,17 @@ fn fitting_chunks(sets: &[&Features], pairs: &[(usize, usize)], slots: bool, lim
     let (mut start, mut bytes) = (0usize, 0u64);
     let mut uploaded = vec![false; sets.len()];
     for (i, &(a, b)) in pairs.iter().enumerate() {
+        // Rows this pair adds: its sets not uploaded yet (a set paired
+        // with itself once), and its slots.
         let cost = |uploaded: &[bool]| {
-            let new_sets: u64 = [a, b].iter().enumerate().filter(|&(k, &s)| !uploaded[s] && !(k == 1 && s == a)).map(|(_, &s)| sets[s].len() as u64).sum();
-            let slot_rows = if slots && !sets[a].is_empty() { sets[b].len() as u64 } else { 0 };
-            (new_sets + slot_rows) * row_bytes
+            let mut rows = if uploaded[a] { 0 } else { sets[a].len() };
+            if b != a && !uploaded[b] {
+                rows += sets[b].len();
+            }
+            if slots && !sets[a].is_empty() {
+                rows += sets[b].len();
+            }
+            rows as u64 * row_bytes
         };
         if i > start && bytes + cost(&uploaded) > limit {
             chunks.push(start..i);
