@@ -272,10 +272,35 @@ fn sift_and_ransac(c: &mut Criterion) {
             b.push(if a.len() % 5 == 0 { [640.0 * u(), 480.0 * u()] } else { [q.0, q.1] });
         }
     }
+    // The minimal solvers alone, on 64 five-point samples of those
+    // correspondences (the exact ones; normalised coordinates): what every
+    // RANSAC draw pays before it scores a match.
+    let normalised = |p: &[f64; 2]| [(p[0] - k.cx) / k.fx, (p[1] - k.cy) / k.fy];
+    let samples: Vec<([[f64; 2]; 5], [[f64; 2]; 5])> = (0..64)
+        .map(|s| {
+            let pick: [usize; 5] = std::array::from_fn(|j| (s * 37 + j * 61) % 300 / 5 * 5 + 1 + j % 4);
+            (pick.map(|i| normalised(&a[i])), pick.map(|i| normalised(&b[i])))
+        })
+        .collect();
+    group.bench_function("5-point minimal solver, 64 samples, pure Rust", |bench| {
+        bench.iter(|| samples.iter().map(|(p, q)| pairloc::geometry::epipolar::five_point::essential_matrices(p, q).len()).sum::<usize>())
+    });
+    let kornia_samples: Vec<_> = samples.iter().map(|(p, q)| (p.map(|v| kornia_algebra::Vec2F64::new(v[0], v[1])), q.map(|v| kornia_algebra::Vec2F64::new(v[0], v[1])))).collect();
+    group.bench_function("5-point minimal solver, 64 samples, kornia-3d", |bench| {
+        bench.iter(|| kornia_samples.iter().map(|(p, q)| kornia_3d::pose::essential_5pt(p, q).len()).sum::<usize>())
+    });
     // kornia-3d's solver (native) beside the pure-Rust one (the browser's).
     for (which, label) in [(Solver::Kornia, "kornia-3d"), (Solver::PureRust, "pure Rust")] {
         let solver = TwoView::new(TwoViewOptions { solver: which, ..Default::default() });
         group.bench_function(format!("5-point RANSAC + LM, 300 matches (20 % wrong), {label}"), |bench| bench.iter(|| solver.estimate(&a, &b, &k, &k).unwrap()));
+    }
+    // What a hybrid frame's pairs look like (a trace of 1 260 of them):
+    // tens of matches, most of them wrong (here 24 of 60 right), so the adaptive stop draws
+    // hundreds of samples.
+    let (few_a, few_b): (Vec<[f64; 2]>, Vec<[f64; 2]>) = a.iter().zip(&b).take(60).enumerate().map(|(i, (p, q))| (*p, if i % 2 == 0 { [640.0 * u(), 480.0 * u()] } else { *q })).unzip();
+    for (which, label) in [(Solver::Kornia, "kornia-3d"), (Solver::PureRust, "pure Rust")] {
+        let solver = TwoView::new(TwoViewOptions { solver: which, ..Default::default() });
+        group.bench_function(format!("5-point RANSAC + LM, 60 matches (60 % wrong), {label}"), |bench| bench.iter(|| solver.estimate(&few_a, &few_b, &k, &k).unwrap()));
     }
     group.finish();
 }

@@ -4,17 +4,25 @@
 //! 2006).
 //!
 //! ```text
-//! 5 x 9 epipolar constraints ─→ null space: E = x X + y Y + z Z + W
+//! 5 x 9 epipolar constraints ─→ null space (Householder QR of the 9 x 5
+//!      transpose): E = x X + y Y + z Z + W
 //!   ─→ det E = 0 and 2 E E^T E - tr(E E^T) E = 0: 10 cubics in x, y, z
 //!   ─→ Gauss-Jordan on the 10 x 20 coefficients: each cubic monomial in
 //!      terms of the 10 of degree <= 2 (the quotient ring's basis)
 //!   ─→ the 10 x 10 matrix of multiplication by x: its real eigenvalues
-//!      are the solutions' x, its eigenvectors their (x^2, ..., x, y, z, 1)
+//!      are the solutions' x
+//!   ─→ each x's y and z from the six reduced cubics, linear in
+//!      (y, z, y^2, yz, z^2) once x is known
 //! ```
+//!
+//! Every RANSAC draw runs this, so it stays on the stack with fixed-size
+//! arrays: no SVD (a QR gives the null space, a 6 x 5 elimination each
+//! solution's eigenvector), no heap matrix, products of polynomials by
+//! index tables built at compile time.
 //!
 //! Convention: `q2^T E q1 = 0` for `q = (x, y, 1)` of view 1 and view 2.
 
-use nalgebra::{DMatrix, Matrix3, SMatrix};
+use nalgebra::{Matrix3, SMatrix};
 
 /// Monomials of degree <= 3 in (x, y, z), in the elimination's column
 /// order: the ten cubics first (eliminated), then the basis
@@ -24,37 +32,89 @@ const MONOMIALS: [[u8; 3]; 20] = [
     [2, 0, 0], [1, 1, 0], [1, 0, 1], [0, 2, 0], [0, 1, 1], [0, 0, 2], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 0],
 ];
 const CUBICS: usize = 10;
-
-/// A polynomial of degree <= 3: coefficients in `MONOMIALS` order.
-type Poly = [f64; 20];
-
-/// Column of the monomial `x^a y^b z^c`.
-fn column(e: [u8; 3]) -> usize {
-    MONOMIALS.iter().position(|m| *m == e).expect("degree <= 3")
-}
+/// Where the quadratics' (the basis') columns start.
+const QUADRATICS: usize = 10;
+/// The monomials of a linear polynomial: x, y, z, 1.
+const LINEAR: [[u8; 3]; 4] = [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 0]];
 
 /// `a x + b y + c z + d`.
-fn linear(coeffs: [f64; 4]) -> Poly {
-    let mut p = [0.0; 20];
-    for (k, c) in coeffs.into_iter().enumerate() {
-        p[16 + k] = c;
+type Linear = [f64; 4];
+/// A polynomial of degree <= 2 on the basis (`MONOMIALS[10..]`).
+type Quadratic = [f64; 10];
+/// A polynomial of degree <= 3: coefficients in `MONOMIALS` order.
+type Cubic = [f64; 20];
+
+/// Column of the monomial `x^a y^b z^c` (degree <= 3).
+const fn column(e: [u8; 3]) -> usize {
+    let mut i = 0;
+    while i < MONOMIALS.len() {
+        let m = MONOMIALS[i];
+        if m[0] == e[0] && m[1] == e[1] && m[2] == e[2] {
+            return i;
+        }
+        i += 1;
     }
-    p
+    panic!("degree > 3")
 }
 
-/// The product of two polynomials whose degrees sum to at most 3.
-fn mul(p: &Poly, q: &Poly) -> Poly {
-    let mut out = [0.0; 20];
-    for (i, &a) in p.iter().enumerate().filter(|(_, a)| **a != 0.0) {
-        for (j, &b) in q.iter().enumerate().filter(|(_, b)| **b != 0.0) {
-            let (mi, mj) = (MONOMIALS[i], MONOMIALS[j]);
-            out[column([mi[0] + mj[0], mi[1] + mj[1], mi[2] + mj[2]])] += a * b;
+const fn times(a: [u8; 3], b: [u8; 3]) -> [u8; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+/// `LINEAR_BY_LINEAR[i][j]`: the basis index (0-9) of linear monomial i
+/// times linear monomial j.
+const LINEAR_BY_LINEAR: [[usize; 4]; 4] = {
+    let mut t = [[0; 4]; 4];
+    let mut i = 0;
+    while i < 4 {
+        let mut j = 0;
+        while j < 4 {
+            t[i][j] = column(times(LINEAR[i], LINEAR[j])) - QUADRATICS;
+            j += 1;
+        }
+        i += 1;
+    }
+    t
+};
+
+/// `QUADRATIC_BY_LINEAR[i][j]`: the column (0-19) of basis monomial i
+/// times linear monomial j.
+const QUADRATIC_BY_LINEAR: [[usize; 4]; 10] = {
+    let mut t = [[0; 4]; 10];
+    let mut i = 0;
+    while i < 10 {
+        let mut j = 0;
+        while j < 4 {
+            t[i][j] = column(times(MONOMIALS[QUADRATICS + i], LINEAR[j]));
+            j += 1;
+        }
+        i += 1;
+    }
+    t
+};
+
+fn linear_by_linear(a: &Linear, b: &Linear) -> Quadratic {
+    let mut out = [0.0; 10];
+    for (i, &ai) in a.iter().enumerate() {
+        for (j, &bj) in b.iter().enumerate() {
+            out[LINEAR_BY_LINEAR[i][j]] += ai * bj;
         }
     }
     out
 }
 
-fn add(p: &Poly, q: &Poly, scale: f64) -> Poly {
+fn quadratic_by_linear(q: &Quadratic, l: &Linear) -> Cubic {
+    let mut out = [0.0; 20];
+    for (i, &qi) in q.iter().enumerate() {
+        for (j, &lj) in l.iter().enumerate() {
+            out[QUADRATIC_BY_LINEAR[i][j]] += qi * lj;
+        }
+    }
+    out
+}
+
+/// `p + scale q`, any fixed length.
+fn add<const N: usize>(p: &[f64; N], q: &[f64; N], scale: f64) -> [f64; N] {
     std::array::from_fn(|k| p[k] + scale * q[k])
 }
 
@@ -62,7 +122,7 @@ fn add(p: &Poly, q: &Poly, scale: f64) -> Poly {
 /// coordinates, `q = (x, y)` with `z = 1`); unit Frobenius norm. Empty
 /// for a degenerate sample.
 pub fn essential_matrices(q1: &[[f64; 2]; 5], q2: &[[f64; 2]; 5]) -> Vec<Matrix3<f64>> {
-    // nalgebra's SVD and Schur iterate without bound on NaN.
+    // nalgebra's Schur iterates without bound on NaN.
     if !q1.iter().chain(q2).flatten().all(|v| v.is_finite()) {
         return Vec::new();
     }
@@ -71,8 +131,12 @@ pub fn essential_matrices(q1: &[[f64; 2]; 5], q2: &[[f64; 2]; 5]) -> Vec<Matrix3
     let Some(reduced) = eliminate_cubics(equations) else { return Vec::new() };
     let action = action_matrix_of_x(&reduced);
     let mut out = Vec::new();
-    for [x, y, z] in real_solutions(&action) {
-        let e = basis[0] * x + basis[1] * y + basis[2] * z + basis[3];
+    for x in real_eigenvalues(&action) {
+        let Some([y, z]) = y_and_z(&reduced, x) else { continue };
+        let e = Matrix3::from_fn(|i, j| {
+            let k = 3 * i + j;
+            x * basis[0][k] + y * basis[1][k] + z * basis[2][k] + basis[3][k]
+        });
         let norm = e.norm();
         if norm > 1e-12 && e.iter().all(|v| v.is_finite()) {
             out.push(e / norm);
@@ -81,51 +145,76 @@ pub fn essential_matrices(q1: &[[f64; 2]; 5], q2: &[[f64; 2]; 5]) -> Vec<Matrix3
     out
 }
 
-/// X, Y, Z, W spanning the 4-dimensional null space of the five
-/// constraints `q2^T E q1 = 0` (E row-major in each row).
-fn null_space(q1: &[[f64; 2]; 5], q2: &[[f64; 2]; 5]) -> Option<[Matrix3<f64>; 4]> {
-    // Padded to 9 x 9 so that the SVD returns a full V.
-    let mut a = SMatrix::<f64, 9, 9>::zeros();
-    for k in 0..5 {
+/// X, Y, Z, W (row-major, orthonormal) spanning the 4-dimensional null
+/// space of the five constraints `q2^T E q1 = 0`: the last four columns
+/// of Q in the Householder QR of the constraints' 9 x 5 transpose.
+fn null_space(q1: &[[f64; 2]; 5], q2: &[[f64; 2]; 5]) -> Option<[[f64; 9]; 4]> {
+    let mut columns: [[f64; 9]; 5] = std::array::from_fn(|k| {
         let (p, q) = ([q1[k][0], q1[k][1], 1.0], [q2[k][0], q2[k][1], 1.0]);
-        for i in 0..3 {
-            for j in 0..3 {
-                a[(k, 3 * i + j)] = q[i] * p[j];
-            }
+        std::array::from_fn(|m| q[m / 3] * p[m % 3])
+    });
+    let mut reflectors = [[0.0; 9]; 5];
+    let mut diagonal = [0.0f64; 5];
+    for k in 0..5 {
+        let norm = columns[k][k..].iter().map(|v| v * v).sum::<f64>().sqrt();
+        let alpha = if columns[k][k] > 0.0 { -norm } else { norm };
+        let mut v = [0.0; 9];
+        v[k..].copy_from_slice(&columns[k][k..]);
+        v[k] -= alpha;
+        let v_norm_sq: f64 = v.iter().map(|a| a * a).sum();
+        if v_norm_sq > 0.0 {
+            let scale = (2.0 / v_norm_sq).sqrt();
+            v.iter_mut().for_each(|a| *a *= scale);
         }
+        diagonal[k] = alpha;
+        for column in columns.iter_mut().skip(k + 1) {
+            reflect(&v, column);
+        }
+        reflectors[k] = v;
     }
-    let svd = a.svd(false, true);
-    let v_t = svd.v_t?;
-    let mut order: Vec<usize> = (0..9).collect();
-    order.sort_by(|&i, &j| svd.singular_values[j].total_cmp(&svd.singular_values[i]));
-    // The five constraints must be independent: the fifth largest singular
-    // value far from zero next to the first.
-    if svd.singular_values[order[4]] <= 1e-10 * svd.singular_values[order[0]] {
+    // The five constraints must be independent: R's smallest diagonal
+    // entry far from zero next to its largest (as the SVD's fifth
+    // singular value next to its first).
+    let largest = diagonal.iter().fold(0.0f64, |m, d| m.max(d.abs()));
+    if !(diagonal.iter().all(|d| d.abs() > 1e-10 * largest) && largest > 0.0) {
         return None;
     }
-    let matrix = |row: usize| Matrix3::from_fn(|i, j| v_t[(row, 3 * i + j)]);
-    Some([matrix(order[5]), matrix(order[6]), matrix(order[7]), matrix(order[8])])
+    // Q e_j = H_0 H_1 ... H_4 e_j.
+    Some(std::array::from_fn(|j| {
+        let mut e = [0.0; 9];
+        e[5 + j] = 1.0;
+        for v in reflectors.iter().rev() {
+            reflect(v, &mut e);
+        }
+        e
+    }))
+}
+
+/// `x <- (I - v v^T) x`, `v` scaled so that this is a reflection.
+fn reflect(v: &[f64; 9], x: &mut [f64; 9]) {
+    let dot: f64 = v.iter().zip(x.iter()).map(|(a, b)| a * b).sum();
+    x.iter_mut().zip(v).for_each(|(a, b)| *a -= dot * b);
 }
 
 /// The ten cubic constraints on (x, y, z): the nine entries of
-/// `2 E E^T E - tr(E E^T) E` and `det E`, as rows of coefficients.
-fn constraint_equations(basis: &[Matrix3<f64>; 4]) -> [Poly; 10] {
-    let e: [[Poly; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| linear([basis[0][(i, j)], basis[1][(i, j)], basis[2][(i, j)], basis[3][(i, j)]])));
-    let eet: [[Poly; 3]; 3] = std::array::from_fn(|i| {
-        std::array::from_fn(|j| (0..3).fold([0.0; 20], |acc, k| add(&acc, &mul(&e[i][k], &e[j][k]), 1.0)))
+/// `E E^T E - tr(E E^T) E / 2` and `det E`, as rows of coefficients.
+fn constraint_equations(basis: &[[f64; 9]; 4]) -> [Cubic; 10] {
+    let e: [[Linear; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| std::array::from_fn(|b| basis[b][3 * i + j])));
+    let eet: [[Quadratic; 3]; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| (0..3).fold([0.0; 10], |acc, k| add(&acc, &linear_by_linear(&e[i][k], &e[j][k]), 1.0)))
     });
     let trace = add(&add(&eet[0][0], &eet[1][1], 1.0), &eet[2][2], 1.0);
     let mut rows = [[0.0; 20]; 10];
     for i in 0..3 {
         for j in 0..3 {
-            let eet_e = (0..3).fold([0.0; 20], |acc, k| add(&acc, &mul(&eet[i][k], &e[k][j]), 1.0));
-            rows[3 * i + j] = add(&eet_e, &mul(&trace, &e[i][j]), -0.5);
+            let eet_e = (0..3).fold([0.0; 20], |acc, k| add(&acc, &quadratic_by_linear(&eet[i][k], &e[k][j]), 1.0));
+            rows[3 * i + j] = add(&eet_e, &quadratic_by_linear(&trace, &e[i][j]), -0.5);
         }
     }
-    let minor = |a: usize, b: usize, c: usize, d: usize| add(&mul(&e[a][c], &e[b][d]), &mul(&e[a][d], &e[b][c]), -1.0);
+    let minor = |a: usize, b: usize, c: usize, d: usize| add(&linear_by_linear(&e[a][c], &e[b][d]), &linear_by_linear(&e[a][d], &e[b][c]), -1.0);
     let det = add(
-        &add(&mul(&e[0][0], &minor(1, 2, 1, 2)), &mul(&e[0][1], &minor(1, 2, 0, 2)), -1.0),
-        &mul(&e[0][2], &minor(1, 2, 0, 1)),
+        &add(&quadratic_by_linear(&minor(1, 2, 1, 2), &e[0][0]), &quadratic_by_linear(&minor(1, 2, 0, 2), &e[0][1]), -1.0),
+        &quadratic_by_linear(&minor(1, 2, 0, 1), &e[0][2]),
         1.0,
     );
     rows[9] = det;
@@ -135,29 +224,25 @@ fn constraint_equations(basis: &[Matrix3<f64>; 4]) -> [Poly; 10] {
 /// Gauss-Jordan with partial pivoting on the ten cubic columns: row `m`
 /// then reads `cubic_m + sum_j G[m][j] basis_j = 0`; returns G. `None`
 /// where the cubic block is singular (a degenerate configuration).
-fn eliminate_cubics(rows: [Poly; 10]) -> Option<[[f64; 10]; 10]> {
-    let mut a = DMatrix::from_fn(10, 20, |i, j| rows[i][j]);
-    let scale = a.amax().max(f64::MIN_POSITIVE);
+fn eliminate_cubics(mut a: [Cubic; 10]) -> Option<[[f64; 10]; 10]> {
+    let scale = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs())).max(f64::MIN_POSITIVE);
     for col in 0..CUBICS {
-        let pivot = (col..10).max_by(|&i, &j| a[(i, col)].abs().total_cmp(&a[(j, col)].abs()))?;
-        if a[(pivot, col)].abs() <= 1e-14 * scale {
+        let pivot = (col..10).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[pivot][col].abs() <= 1e-14 * scale {
             return None;
         }
-        a.swap_rows(col, pivot);
-        let p = a[(col, col)];
-        for j in 0..20 {
-            a[(col, j)] /= p;
-        }
-        for i in (0..10).filter(|&i| i != col) {
-            let f = a[(i, col)];
+        a.swap(col, pivot);
+        let p = a[col][col];
+        a[col].iter_mut().for_each(|v| *v /= p);
+        let pivot_row = a[col];
+        for (_, row) in a.iter_mut().enumerate().filter(|(i, _)| *i != col) {
+            let f = row[col];
             if f != 0.0 {
-                for j in 0..20 {
-                    a[(i, j)] -= f * a[(col, j)];
-                }
+                *row = add(row, &pivot_row, -f);
             }
         }
     }
-    Some(std::array::from_fn(|m| std::array::from_fn(|j| a[(m, CUBICS + j)])))
+    Some(std::array::from_fn(|m| std::array::from_fn(|j| a[m][CUBICS + j])))
 }
 
 /// Multiplication by x on the basis `b = (x^2, xy, xz, y^2, yz, z^2, x, y,
@@ -177,28 +262,57 @@ fn action_matrix_of_x(g: &[[f64; 10]; 10]) -> SMatrix<f64, 10, 10> {
     m
 }
 
-/// Real eigenpairs of the action matrix, read as (x, y, z) from the
-/// eigenvector's last four entries `(x, y, z, 1)`.
-fn real_solutions(m: &SMatrix<f64, 10, 10>) -> Vec<[f64; 3]> {
-    let eigenvalues = m.complex_eigenvalues();
+/// The action matrix's real eigenvalues: the solutions' x.
+fn real_eigenvalues(m: &SMatrix<f64, 10, 10>) -> Vec<f64> {
     let scale = m.amax().max(1.0);
-    let mut out = Vec::new();
-    for lambda in eigenvalues.iter() {
-        if !lambda.re.is_finite() || lambda.im.abs() > 1e-8 * scale {
-            continue;
+    m.complex_eigenvalues().iter().filter(|l| l.re.is_finite() && l.im.abs() <= 1e-8 * scale).map(|l| l.re).collect()
+}
+
+/// y and z of the solution whose x is known: the six reduced cubics
+/// `cubic_r(x, y, z) + sum_j G[r][j] b_j = 0` (r < 6 are x^3, x^2 y, x^2 z,
+/// x y^2, xyz, x z^2) are linear in u = (y, z, y^2, yz, z^2) at fixed x;
+/// this is the eigenvector of the action matrix with its last entry 1.
+/// Five of the six by elimination with partial pivoting, the sixth (the
+/// least independent) left out. `None` where they do not fix u (a
+/// repeated root).
+fn y_and_z(g: &[[f64; 10]; 10], x: f64) -> Option<[f64; 2]> {
+    // Where each basis monomial's coefficient goes at fixed x: into u's
+    // column (times a power of x), or into the constant.
+    const Y: usize = 0;
+    const Z: usize = 1;
+    const YY: usize = 2;
+    const YZ: usize = 3;
+    const ZZ: usize = 4;
+    const CONSTANT: usize = 5;
+    let x2 = x * x;
+    let basis: [(usize, f64); 10] = [(CONSTANT, x2), (Y, x), (Z, x), (YY, 1.0), (YZ, 1.0), (ZZ, 1.0), (CONSTANT, x), (Y, 1.0), (Z, 1.0), (CONSTANT, 1.0)];
+    let cubic: [(usize, f64); 6] = [(CONSTANT, x2 * x), (Y, x2), (Z, x2), (YY, x), (YZ, x), (ZZ, x)];
+    let mut a = [[0.0f64; 6]; 6];
+    for (r, row) in a.iter_mut().enumerate() {
+        row[cubic[r].0] += cubic[r].1;
+        for (j, &(col, factor)) in basis.iter().enumerate() {
+            row[col] += g[r][j] * factor;
         }
-        // The eigenvector: the null vector of M - lambda I.
-        let shifted = m - SMatrix::<f64, 10, 10>::identity() * lambda.re;
-        let svd = shifted.svd(false, true);
-        let Some(v_t) = svd.v_t else { continue };
-        let smallest = (0..10).min_by(|&i, &j| svd.singular_values[i].total_cmp(&svd.singular_values[j])).unwrap_or(9);
-        let v = v_t.row(smallest);
-        if v[9].abs() < 1e-12 {
-            continue;
-        }
-        out.push([v[6] / v[9], v[7] / v[9], v[8] / v[9]]);
     }
-    out
+    let scale = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs())).max(f64::MIN_POSITIVE);
+    for col in 0..5 {
+        let pivot = (col..6).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[pivot][col].abs() <= 1e-12 * scale {
+            return None;
+        }
+        a.swap(col, pivot);
+        let pivot_row = a[col];
+        for row in a.iter_mut().skip(col + 1) {
+            let f = row[col] / pivot_row[col];
+            *row = add(row, &pivot_row, -f);
+        }
+    }
+    let mut u = [0.0; 5];
+    for r in (0..5).rev() {
+        let known: f64 = (r + 1..5).map(|c| a[r][c] * u[c]).sum();
+        u[r] = (-a[r][CONSTANT] - known) / a[r][r];
+    }
+    Some([u[Y], u[Z]])
 }
 
 #[cfg(test)]

@@ -10,7 +10,7 @@
 //!                   │  Sampson error in pixels, adaptive to p = 0.9999
 //!                   └─ RANSAC, 4-point homography (homography.rs), transfer
 //!                      error, adaptive to p = 0.99, stops after 200 draws
-//!                      without gain, refit on its inliers
+//!                      without gain, refit on its inliers (which stay)
 //!   ─→ H wins iff its inliers > 0.8 x E's (a plane, or no baseline)
 //!   ─→ the model's motions (E: 4, H: up to 8), cheirality vote over the
 //!      inliers by midpoint depths; runner-up > 0.7 x winner: ambiguous
@@ -267,7 +267,7 @@ fn ransac_homography(x1: &[[f64; 2]], x2: &[[f64; 2]], o: &SolverOptions, rng: &
         if homography::sample_is_degenerate(&s1, &s2) {
             continue;
         }
-        let Some(h) = homography::dlt(&s1, &s2) else { continue };
+        let Some(h) = homography::minimal(&s1, &s2) else { continue };
         let (count, sum) = score(errors(h), threshold_sq, &mut flags);
         if beats(count, sum, best.as_ref()) {
             best = Some(Consensus { model: h, inliers: flags.clone(), count, error_sq: sum });
@@ -276,13 +276,19 @@ fn ransac_homography(x1: &[[f64; 2]], x2: &[[f64; 2]], o: &SolverOptions, rng: &
         }
     }
     let best = best?;
-    // Refit on the inliers; kept where it does not lose any.
+    // Refit by least squares on the inliers; kept where it fits them with
+    // less error. The inliers stay RANSAC's (as kornia's): H only competes
+    // in model selection against E's RANSAC inliers, and re-scoring the
+    // refit over every match would hand it inliers E's count never had the
+    // chance of (in a room, points near a wall's plane), so H would win
+    // pairs with a usable baseline (tests/geometric_localize.rs).
     let (p1, p2) = flagged(x1, x2, &best.inliers);
-    let refit = homography::dlt(&p1, &p2).and_then(|h| {
-        let (count, sum) = score(errors(h), threshold_sq, &mut flags);
-        beats(count, sum, Some(&best)).then(|| Consensus { model: h, inliers: flags.clone(), count, error_sq: sum })
-    });
-    let best = refit.unwrap_or(best);
+    let inlier_error = |h: &Matrix3<f64>| x1.iter().zip(x2).zip(&best.inliers).filter(|(_, &f)| f).map(|((a, b), _)| homography::transfer_error_sq(h, a, b)).sum::<f64>();
+    let refit = homography::dlt(&p1, &p2).filter(|h| inlier_error(h) < best.error_sq);
+    let best = match refit {
+        Some(model) => Consensus { error_sq: inlier_error(&model), model, ..best },
+        None => best,
+    };
     (best.count >= 4).then_some(best)
 }
 
