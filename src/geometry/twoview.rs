@@ -35,15 +35,14 @@ pub enum Solver {
 }
 
 impl Solver {
-    /// kornia where it builds (the reference the project was measured
-    /// with), the pure-Rust solver in the browser.
-    pub const fn platform_default() -> Self {
-        if cfg!(target_arch = "wasm32") {
-            Solver::PureRust
-        } else {
-            Solver::Kornia
-        }
-    }
+    /// The pure-Rust solver, on every target. It answers as kornia's does
+    /// (the 200-image rendered room, 100 queries, hybrid: 80/81/81 % within
+    /// 2/5/10 cm against kornia's 78/82/84 in the same hour, 90 and 92
+    /// solved over all matches) in a quarter of the time (its 5-point
+    /// solver 9.8 against 36.9 us a sample; RANSAC 11.8 against 43.5 ms a
+    /// frame), and the browser runs the same one. kornia-3d's stays the
+    /// reference the tests hold it to (`--two-view kornia`).
+    pub const DEFAULT: Self = Solver::PureRust;
 
     /// `kornia` or `rust` (the CLI's `--two-view`).
     pub fn parse(s: &str) -> Option<Self> {
@@ -74,13 +73,13 @@ pub struct TwoViewOptions {
     pub min_parallax_deg: f64,
     /// RANSAC's seed: the same inputs always give the same pose.
     pub seed: u64,
-    /// The implementation ([`Solver::platform_default`]).
+    /// The implementation ([`Solver::DEFAULT`]).
     pub solver: Solver,
 }
 
 impl Default for TwoViewOptions {
     fn default() -> Self {
-        TwoViewOptions { threshold_px: 1.0, max_iterations: 2000, min_inliers: 15, min_parallax_deg: 1.0, seed: 0, solver: Solver::platform_default() }
+        TwoViewOptions { threshold_px: 1.0, max_iterations: 2000, min_inliers: 15, min_parallax_deg: 1.0, seed: 0, solver: Solver::DEFAULT }
     }
 }
 

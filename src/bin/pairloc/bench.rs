@@ -58,6 +58,10 @@ pub struct BenchArgs {
     /// (as `pairloc localize --sift`).
     #[arg(long, default_value = "auto", value_parser = crate::parse_sift_backend)]
     pub sift: pairloc::features::Backend,
+    /// The two-view solver with --relpose geometric|hybrid: rust or kornia
+    /// (as `pairloc localize --two-view`).
+    #[arg(long = "two-view", default_value = "rust", value_parser = crate::parse_two_view)]
+    pub two_view: pairloc::geometry::twoview::Solver,
     #[command(flatten)]
     pub device: DeviceArgs,
 }
@@ -212,11 +216,12 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     feature_file::write(&features_path, None, &records)?;
     let mut options = LocalizerOptions { relpose: Some(mode), ..LocalizerOptions::default() };
     options.geometry.features = sift;
+    options.geometry.twoview.solver = args.two_view;
     let candidates = options.geometry.candidates;
     let mut localizer = Localizer::new(gpu.clone(), &model.backbone, head, &map, options)?.with_features(FeatureFile::open(&features_path)?)?;
     println!("adapter:          {}", gpu.info.name);
     println!("model:            {spec}");
-    println!("map:              {} rendered images with SIFT ({}), {} relative poses, {candidates} candidates", map.entries.len(), sift.backend.resolve().name(), mode.name());
+    println!("map:              {} rendered images with SIFT ({}), {} relative poses ({:?} two-view solver), {candidates} candidates", map.entries.len(), sift.backend.resolve().name(), mode.name(), args.two_view);
     println!("frames:           {} timed after {} warm-up, {}x{} renders of another walk", args.iters.max(1), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
     let mut per_frame = Vec::new();
     let mut solved = 0;

@@ -54,6 +54,10 @@ pub struct DemoArgs {
     /// adapter, software ones included: the faster on lavapipe too).
     #[arg(long, default_value = "auto", value_parser = crate::parse_sift_backend)]
     pub sift: pairloc::features::Backend,
+    /// The two-view solver of the geometric modes: rust or kornia (as
+    /// `pairloc localize --two-view`).
+    #[arg(long = "two-view", default_value = "rust", value_parser = crate::parse_two_view)]
+    pub two_view: pairloc::geometry::twoview::Solver,
     /// Short side after resizing (default: the model's, else 256).
     #[arg(long)]
     pub resize: Option<usize>,
@@ -138,6 +142,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let mut options = LocalizerOptions::default();
     options.geometry.candidates = crate::checked_candidates(args.candidates)?;
     options.geometry.features = sift;
+    options.geometry.twoview.solver = args.two_view;
     let mut localizer = Localizer::new(gpu, &model.backbone, Some(head), &map, options)?.with_features(features)?;
     let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
     let mut reports = Vec::new();

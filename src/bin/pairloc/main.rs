@@ -127,9 +127,10 @@ pub struct RelPoseArgs {
     /// included). The map's features may come from either.
     #[arg(long, default_value = "auto", value_parser = parse_sift_backend)]
     pub sift: pairloc::features::Backend,
-    /// The two-view solver: kornia (kornia-3d) or rust (pairloc's own, the
-    /// one the browser runs; the same pipeline, tests/twoview.rs).
-    #[arg(long = "two-view", default_value = "kornia", value_parser = parse_two_view)]
+    /// The two-view solver: rust (pairloc's own, the one the browser runs,
+    /// 3-4x faster) or kornia (kornia-3d's, the reference; the same
+    /// pipeline, tests/twoview.rs).
+    #[arg(long = "two-view", default_value = "rust", value_parser = parse_two_view)]
     pub two_view: pairloc::geometry::twoview::Solver,
 }
 

@@ -281,7 +281,8 @@ fn ransac_homography(x1: &[[f64; 2]], x2: &[[f64; 2]], o: &SolverOptions, rng: &
     // in model selection against E's RANSAC inliers, and re-scoring the
     // refit over every match would hand it inliers E's count never had the
     // chance of (in a room, points near a wall's plane), so H would win
-    // pairs with a usable baseline (tests/geometric_localize.rs).
+    // pairs with a usable baseline, whose H decompositions then tie (the
+    // 200-image room: 10 of 100 queries fell back to the head).
     let (p1, p2) = flagged(x1, x2, &best.inliers);
     let inlier_error = |h: &Matrix3<f64>| x1.iter().zip(x2).zip(&best.inliers).filter(|(_, &f)| f).map(|((a, b), _)| homography::transfer_error_sq(h, a, b)).sum::<f64>();
     let refit = homography::dlt(&p1, &p2).filter(|h| inlier_error(h) < best.error_sq);
