@@ -264,6 +264,11 @@ fn action_matrix_of_x(g: &[[f64; 10]; 10]) -> SMatrix<f64, 10, 10> {
 
 /// The action matrix's real eigenvalues: the solutions' x.
 fn real_eigenvalues(m: &SMatrix<f64, 10, 10>) -> Vec<f64> {
+    // nalgebra's Schur iterates without bound on a non-finite entry, which
+    // a near-degenerate elimination could overflow to.
+    if !m.iter().all(|v| v.is_finite()) {
+        return Vec::new();
+    }
     let scale = m.amax().max(1.0);
     m.complex_eigenvalues().iter().filter(|l| l.re.is_finite() && l.im.abs() <= 1e-8 * scale).map(|l| l.re).collect()
 }
