@@ -22,7 +22,7 @@
 //!
 //! Convention: `q2^T E q1 = 0` for `q = (x, y, 1)` of view 1 and view 2.
 
-use nalgebra::{Matrix3, SMatrix};
+use nalgebra::{Matrix3, SMatrix, Schur};
 
 /// Monomials of degree <= 3 in (x, y, z), in the elimination's column
 /// order: the ten cubics first (eliminated), then the basis
@@ -122,7 +122,7 @@ fn add<const N: usize>(p: &[f64; N], q: &[f64; N], scale: f64) -> [f64; N] {
 /// coordinates, `q = (x, y)` with `z = 1`); unit Frobenius norm. Empty
 /// for a degenerate sample.
 pub fn essential_matrices(q1: &[[f64; 2]; 5], q2: &[[f64; 2]; 5]) -> Vec<Matrix3<f64>> {
-    // nalgebra's Schur iterates without bound on NaN.
+    // No NaN reaches the Schur decomposition (see real_eigenvalues).
     if !q1.iter().chain(q2).flatten().all(|v| v.is_finite()) {
         return Vec::new();
     }
@@ -262,15 +262,22 @@ fn action_matrix_of_x(g: &[[f64; 10]; 10]) -> SMatrix<f64, 10, 10> {
     m
 }
 
-/// The action matrix's real eigenvalues: the solutions' x.
+/// QR sweeps of the Schur decomposition at most: about 30 an eigenvalue,
+/// EISPACK's `hqr` limit. Two or three an eigenvalue are usual.
+const SCHUR_MAX_SWEEPS: usize = 300;
+
+/// The action matrix's real eigenvalues: the solutions' x; none where the
+/// Schur decomposition does not converge within [`SCHUR_MAX_SWEEPS`]
+/// (the sample is then skipped as a degenerate one). Unbounded, nalgebra's
+/// Schur ran forever on one action matrix of the demo's hybrid pass, and
+/// on any with a non-finite entry.
 fn real_eigenvalues(m: &SMatrix<f64, 10, 10>) -> Vec<f64> {
-    // nalgebra's Schur iterates without bound on a non-finite entry, which
-    // a near-degenerate elimination could overflow to.
     if !m.iter().all(|v| v.is_finite()) {
         return Vec::new();
     }
     let scale = m.amax().max(1.0);
-    m.complex_eigenvalues().iter().filter(|l| l.re.is_finite() && l.im.abs() <= 1e-8 * scale).map(|l| l.re).collect()
+    let Some(schur) = Schur::try_new(*m, f64::EPSILON, SCHUR_MAX_SWEEPS) else { return Vec::new() };
+    schur.complex_eigenvalues().iter().filter(|l| l.re.is_finite() && l.im.abs() <= 1e-8 * scale).map(|l| l.re).collect()
 }
 
 /// y and z of the solution whose x is known: the six reduced cubics
