@@ -39,7 +39,7 @@ impl Solver {
     /// (the 200-image rendered room, 100 queries, hybrid: 80/81/81 % within
     /// 2/5/10 cm against kornia's 78/82/84 in the same hour, 90 and 92
     /// solved over all matches) in a quarter of the time (its 5-point
-    /// solver 9.8 against 36.9 us a sample; RANSAC 11.8 against 43.5 ms a
+    /// solver 10.6 against 36.5 us a sample; RANSAC 11.8 against 43.5 ms a
     /// frame), and the browser runs the same one. kornia-3d's stays the
     /// reference the tests hold it to (`--two-view kornia`).
     pub const DEFAULT: Self = Solver::PureRust;
