@@ -45,17 +45,27 @@ const ROTATION_MAX_DEG = 2e-4;
 // SIFT in a browser), matching and two-view solver on both sides; what
 // differs is the adapters' floating point (SwiftShader's against
 // llvmpipe's exp, atan2, fused multiply-adds), which moves a few keypoints
-// and matches, so inlier counts differ by a few per cent. A pose solved
-// over all matches (hundreds of inliers) barely moves: measured at most
-// 1.5 mm and 0.07 deg over the test walk, so the bounds are 5 mm and
-// 0.2 deg. (After the SIFT kernels and RANSAC's draws changed, natively
-// to the byte the same poses here, the page's frame 20, 4 views, 499
-// inliers against 503, came 4.3 mm and 0.09 deg from native.) A pose fused from a few weakly verified pairs moves by
+// and matches, so inlier counts differ by a few per cent. Every RANSAC
+// draw then indexes a different list, so the page's pairs are those of
+// another seed: its solved poses differ from native as native's own do
+// from one seed to the next. Measured natively over RANSAC seeds 0-3 on
+// this walk (2026-12-18): centres up to 19 mm and rotations up to 0.36
+// deg apart on a frame, median 2.2 mm (the solver before that day's
+// changes: 13 mm, 0.29 deg, median 2.0 mm); the page against native the
+// same day: up to 22 mm and 0.40 deg (frame 50: 3 map images settled it
+// in the page, 8 natively), median 1.0 mm and 0.026 deg. (Before, with
+// the bounds at 5 mm and 0.2 deg per frame, page and native drew nearly
+// the same samples on these frames: 1.5 mm and 0.07 deg at most.) So each
+// solved frame is held to 3 cm and 0.5 deg, the spread of the seeds, and
+// their medians to 5 mm and 0.1 deg: a page that moved every pose would
+// fail there. A pose fused from a few weakly verified pairs moves by
 // decimetres when one pair gains two inliers (both sides are metres from
 // the truth there), so it is held to the same source only; one that fell
 // back to the head on every pair is held to the learned bounds above.
-const SOLVED_POSITION_MAX_M = 5e-3;
-const SOLVED_ROTATION_MAX_DEG = 0.2;
+const SOLVED_POSITION_MAX_M = 3e-2;
+const SOLVED_ROTATION_MAX_DEG = 0.5;
+const SOLVED_MEDIAN_POSITION_MAX_M = 5e-3;
+const SOLVED_MEDIAN_ROTATION_MAX_DEG = 0.1;
 // Map images verified by geometry, over the walk: page against native.
 const GEOMETRIC_PAIRS_MAX_REL = 0.1;
 
@@ -183,6 +193,7 @@ try {
   // native; poses within the bounds above where they are held to any.
   await page.evaluate(() => window.pairloc.openUrls({ model: "model.safetensors", map: "room.map", features: "room.features", relpose: "hybrid", images: "room/" }));
   let [solvedPos, solvedRot, solved] = [0, 0, 0];
+  const [solvedPositions, solvedRotations] = [[], []];
   const geometric = { page: 0, native: 0 };
   const hybridResults = [];
   for (const want of nativeHybrid) {
@@ -202,18 +213,24 @@ try {
       // The page as a user sees a solved frame: pose source, inliers per map image.
       if (solved === 1) await page.screenshot({ path: path.join(outDir, "page-hybrid.png"), fullPage: true });
       [solvedPos, solvedRot] = [Math.max(solvedPos, pos), Math.max(solvedRot, rot)];
+      solvedPositions.push(pos);
+      solvedRotations.push(rot);
       check(pos <= SOLVED_POSITION_MAX_M, `${want.image}: solved centre ${pos.toExponential(2)} m from native`);
       check(rot <= SOLVED_ROTATION_MAX_DEG, `${want.image}: solved rotation ${rot.toExponential(2)} deg from native`);
     } else if (want.neighbours.every((n) => n.source === "learned")) {
       check(pos <= POSITION_MAX_M && rot <= ROTATION_MAX_DEG, `${want.image}: head-only pose ${pos.toExponential(2)} m, ${rot.toExponential(2)} deg from native`);
     }
   }
+  const median = (v) => [...v].sort((a, b) => a - b)[v.length >> 1];
+  const [medianPos, medianRot] = solved > 0 ? [median(solvedPositions), median(solvedRotations)] : [0, 0];
+  check(medianPos <= SOLVED_MEDIAN_POSITION_MAX_M, `hybrid: solved centres a median ${medianPos.toExponential(2)} m from native`);
+  check(medianRot <= SOLVED_MEDIAN_ROTATION_MAX_DEG, `hybrid: solved rotations a median ${medianRot.toExponential(2)} deg from native`);
   check(solved > nativeHybrid.length / 2, `hybrid: ${solved} of ${nativeHybrid.length} frames solved over all matches natively: the room no longer tests the geometric path`);
   check(Math.abs(geometric.page - geometric.native) <= GEOMETRIC_PAIRS_MAX_REL * geometric.native, `hybrid: ${geometric.page} geometric pairs in the page, ${geometric.native} natively`);
   const sources = hybridResults.map((r) => r.pose_source).join(", ");
   const perFrame = hybridResults.map((r) => r.times_ms.total).sort((a, b) => a - b)[hybridResults.length >> 1];
   console.log(`hybrid poses, browser vs native, ${nativeHybrid.length} rendered frames (poses from ${sources}; ${geometric.page} geometric pairs in the page, ${geometric.native} natively): ` +
-    `solved over all matches (${solved}): centre ${solvedPos.toExponential(2)} m, rotation ${solvedRot.toExponential(2)} deg; median ${perFrame.toFixed(0)} ms per frame in the page`);
+    `solved over all matches (${solved}): centre ${solvedPos.toExponential(2)} m, rotation ${solvedRot.toExponential(2)} deg at most, medians ${medianPos.toExponential(2)} m, ${medianRot.toExponential(2)} deg; median ${perFrame.toFixed(0)} ms per frame in the page`);
   fs.writeFileSync(path.join(outDir, "browser-hybrid.jsonl"), hybridResults.map((r) => JSON.stringify(r)).join("\n") + "\n");
 
   // 4. The backbone's speed on the page's adapter.
