@@ -32,10 +32,20 @@ const MONOMIALS: [[u8; 3]; 20] = [
     [2, 0, 0], [1, 1, 0], [1, 0, 1], [0, 2, 0], [0, 1, 1], [0, 0, 2], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 0],
 ];
 const CUBICS: usize = 10;
-/// Where the quadratics' (the basis') columns start.
-const QUADRATICS: usize = 10;
+/// Where the quadratics' (the basis') columns start: after the cubics.
+const QUADRATICS: usize = CUBICS;
 /// The monomials of a linear polynomial: x, y, z, 1.
 const LINEAR: [[u8; 3]; 4] = [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 0]];
+/// The basis' monomials, `MONOMIALS[QUADRATICS..]`.
+const BASIS: [[u8; 3]; 10] = {
+    let mut b = [[0; 3]; 10];
+    let mut i = 0;
+    while i < 10 {
+        b[i] = MONOMIALS[QUADRATICS + i];
+        i += 1;
+    }
+    b
+};
 
 /// `a x + b y + c z + d`.
 type Linear = [f64; 4];
@@ -57,60 +67,46 @@ const fn column(e: [u8; 3]) -> usize {
     panic!("degree > 3")
 }
 
-const fn times(a: [u8; 3], b: [u8; 3]) -> [u8; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+/// `table[i][j]`: the column, less `first`, of monomial `left[i]` times
+/// linear monomial j.
+const fn by_linear_columns<const N: usize>(left: [[u8; 3]; N], first: usize) -> [[usize; 4]; N] {
+    let mut t = [[0; 4]; N];
+    let mut i = 0;
+    while i < N {
+        let mut j = 0;
+        while j < 4 {
+            let (a, b) = (left[i], LINEAR[j]);
+            t[i][j] = column([a[0] + b[0], a[1] + b[1], a[2] + b[2]]) - first;
+            j += 1;
+        }
+        i += 1;
+    }
+    t
 }
 
-/// `LINEAR_BY_LINEAR[i][j]`: the basis index (0-9) of linear monomial i
-/// times linear monomial j.
-const LINEAR_BY_LINEAR: [[usize; 4]; 4] = {
-    let mut t = [[0; 4]; 4];
-    let mut i = 0;
-    while i < 4 {
-        let mut j = 0;
-        while j < 4 {
-            t[i][j] = column(times(LINEAR[i], LINEAR[j])) - QUADRATICS;
-            j += 1;
-        }
-        i += 1;
-    }
-    t
-};
+/// A linear polynomial times a linear one: basis indices (0-9).
+const LINEAR_BY_LINEAR: [[usize; 4]; 4] = by_linear_columns(LINEAR, QUADRATICS);
+/// A quadratic times a linear polynomial: columns (0-19).
+const QUADRATIC_BY_LINEAR: [[usize; 4]; 10] = by_linear_columns(BASIS, 0);
 
-/// `QUADRATIC_BY_LINEAR[i][j]`: the column (0-19) of basis monomial i
-/// times linear monomial j.
-const QUADRATIC_BY_LINEAR: [[usize; 4]; 10] = {
-    let mut t = [[0; 4]; 10];
-    let mut i = 0;
-    while i < 10 {
-        let mut j = 0;
-        while j < 4 {
-            t[i][j] = column(times(MONOMIALS[QUADRATICS + i], LINEAR[j]));
-            j += 1;
-        }
-        i += 1;
-    }
-    t
-};
-
-fn linear_by_linear(a: &Linear, b: &Linear) -> Quadratic {
-    let mut out = [0.0; 10];
-    for (i, &ai) in a.iter().enumerate() {
-        for (j, &bj) in b.iter().enumerate() {
-            out[LINEAR_BY_LINEAR[i][j]] += ai * bj;
+/// `p` times the linear `l`, each product's coefficient added at the
+/// column `columns` gives it.
+fn times_linear<const N: usize, const OUT: usize>(p: &[f64; N], l: &Linear, columns: &[[usize; 4]; N]) -> [f64; OUT] {
+    let mut out = [0.0; OUT];
+    for (i, &pi) in p.iter().enumerate() {
+        for (j, &lj) in l.iter().enumerate() {
+            out[columns[i][j]] += pi * lj;
         }
     }
     out
+}
+
+fn linear_by_linear(a: &Linear, b: &Linear) -> Quadratic {
+    times_linear(a, b, &LINEAR_BY_LINEAR)
 }
 
 fn quadratic_by_linear(q: &Quadratic, l: &Linear) -> Cubic {
-    let mut out = [0.0; 20];
-    for (i, &qi) in q.iter().enumerate() {
-        for (j, &lj) in l.iter().enumerate() {
-            out[QUADRATIC_BY_LINEAR[i][j]] += qi * lj;
-        }
-    }
-    out
+    times_linear(q, l, &QUADRATIC_BY_LINEAR)
 }
 
 /// `p + scale q`, any fixed length.

@@ -136,8 +136,10 @@ pub fn sample_is_degenerate(x1: &[[f64; 2]; 4], x2: &[[f64; 2]; 4]) -> bool {
         };
         let side = extent(0).max(extent(1)).max(1.0);
         let floor = 0.01 * side * side;
-        // `!(a >= b)` so that a NaN counts as degenerate.
-        [(0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)].iter().any(|&(i, j, k)| !(area2(&x[i], &x[j], &x[k]) >= floor))
+        [(0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)].iter().any(|&(i, j, k)| {
+            let area = area2(&x[i], &x[j], &x[k]);
+            area.is_nan() || area < floor
+        })
     })
 }
 

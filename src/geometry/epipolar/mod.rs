@@ -284,10 +284,10 @@ fn ransac_homography(x1: &[[f64; 2]], x2: &[[f64; 2]], o: &SolverOptions, rng: &
     // pairs with a usable baseline, whose H decompositions then tie (the
     // 200-image room: 10 of 100 queries fell back to the head).
     let (p1, p2) = flagged(x1, x2, &best.inliers);
-    let inlier_error = |h: &Matrix3<f64>| x1.iter().zip(x2).zip(&best.inliers).filter(|(_, &f)| f).map(|((a, b), _)| homography::transfer_error_sq(h, a, b)).sum::<f64>();
-    let refit = homography::dlt(&p1, &p2).filter(|h| inlier_error(h) < best.error_sq);
+    let inlier_error = |h: &Matrix3<f64>| p1.iter().zip(&p2).map(|(a, b)| homography::transfer_error_sq(h, a, b)).sum::<f64>();
+    let refit = homography::dlt(&p1, &p2).map(|h| (inlier_error(&h), h)).filter(|(error_sq, _)| *error_sq < best.error_sq);
     let best = match refit {
-        Some(model) => Consensus { error_sq: inlier_error(&model), model, ..best },
+        Some((error_sq, model)) => Consensus { error_sq, model, ..best },
         None => best,
     };
     (best.count >= 4).then_some(best)
