@@ -19,7 +19,7 @@
 //
 // pick_rows and keep_matches give one invocation to each row of A,
 // ROW_GROUP to a workgroup: llvmpipe pays per workgroup, and the forward
-// tasks of the subgroup kernel hold 16 rows.
+// tasks of the subgroup kernel hold LANE_ROWS * SUBGROUP_WIDTH rows.
 
 // Per-B-row slots of all pairs (a pair's from its b_slot_first): 0 while a
 // row is not picked, then 1 + its slot.

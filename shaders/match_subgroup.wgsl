@@ -5,16 +5,41 @@
 // kernel reads each B word from workgroup memory at a loop-carried index,
 // which llvmpipe turns into one scalar load per lane although every lane
 // reads the same word: 8 loads per word used. Here a subgroup owns
-// 2 * SUBGROUP_WIDTH rows of A, two per lane in registers (`lo`: row
-// lane, `hi`: row lane + SUBGROUP_WIDTH), and walks B SUBGROUP_WIDTH rows
-// at a time: lane l gathers B row (start + l), a different row per lane so
-// no load is wasted, and subgroupBroadcast (a register shuffle) hands each
-// row to every lane, where it scores against both of the lane's rows.
-// Two rows per lane halve the broadcasts per product (measured on
-// llvmpipe, 30 pairs of 1024 x 1024: 1.66x faster than one row; three or
-// more rows spill and run 1.6x slower than one). The same scores as the
-// tiled kernel and the CPU, rows offered in increasing order (ties to the
-// lower index). Rows past B's end are loaded clamped and never offered.
+// LANE_ROWS * SUBGROUP_WIDTH rows of A, LANE_ROWS per lane (row
+// lane + r * SUBGROUP_WIDTH), and walks B SUBGROUP_WIDTH rows at a time:
+// lane l gathers B row (start + l), a different row per lane so no load is
+// wasted, and subgroupBroadcast (a register shuffle) hands each row to
+// every lane, where it scores against all of the lane's rows.
+//
+// In f32, not as packed bytes: llvmpipe has no 4 x 8-bit dot product, so
+// dot4U8Packed is four extracts and four 32-bit integer multiplies a word
+// for each (A, B) pair, where here a B word is unpacked once, before its
+// broadcast, and each product is one fused multiply-add. The scores stay
+// exact and equal the CPU's bit for bit: the bytes are integers, every
+// product and partial sum an integer below 128 * 255^2 < 2^24, which f32
+// holds exactly whatever the order of the additions.
+//
+// A load of a different word per lane costs llvmpipe a scalar loop over
+// the lanes, so the more A rows a B row is scored against once gathered,
+// the better; the accumulators of PASS_ROWS B rows x LANE_ROWS A rows stay
+// in registers, and the block's SUBGROUP_WIDTH B rows take
+// SUBGROUP_WIDTH / PASS_ROWS passes, each gathering its words again.
+// Measured on llvmpipe (LLVM 15, 256 bits, AVX2; 5 pairs of 1024 x 1024,
+// one run, the variants alternating): the packed kernel with 2 rows a
+// lane 118 ms; f32 with 2 rows 87 ms, 4 rows 61-68 ms, 8 rows 61-64 ms
+// (and a slower shader compile). The same scores as the tiled kernel and
+// the CPU, rows offered in increasing order (ties to the lower index).
+// Rows past B's end are loaded clamped and never offered.
+
+// A packed word of four descriptor bytes as four exact f32s.
+fn word_f32(w: u32) -> vec4<f32> {
+    return vec4<f32>(unpack4xU8(descriptors[w]));
+}
+
+// acc + dot(a, b), as four fused multiply-adds (exact here: see above).
+fn fma4(a: vec4<f32>, b: vec4<f32>, acc: f32) -> f32 {
+    return fma(a.w, b.w, fma(a.z, b.z, fma(a.y, b.y, fma(a.x, b.x, acc))));
+}
 
 @compute @workgroup_size(SUBGROUP_WIDTH)
 fn nearest_two_subgroup(
@@ -30,58 +55,62 @@ fn nearest_two_subgroup(
     if (task.a_rows == 0u) {
         return; // a way-back task past those planned (match_mutual.wgsl)
     }
-    let row_lo = a_row(task, lane);
-    let row_hi = a_row(task, lane + SUBGROUP_WIDTH);
-    //#unroll j 8
-    let lo{j} = row_word4(row_lo, {j}u);
-    let hi{j} = row_word4(row_hi, {j}u);
+    // The lane's A rows, unpacked once, as named values (llvmpipe turns
+    // an indexed array into per-lane memory gathers).
+    //#unroll r LANE_ROWS
+    let row{r} = a_row(task, lane + {r}u * SUBGROUP_WIDTH) * D4;
+    //#unroll j D4
+    let a{r}_{j} = word_f32(row{r} + {j}u);
     //#end
-    // Scores as i32 so that -1 marks "none yet" below any real score.
     // The running two best of each row, as plain variables: llvmpipe
-    // keeps a struct passed through a function in memory (measured 2x slower).
-    var best_lo = -1;
-    var second_lo = -1;
-    var index_lo = NO_INDEX;
-    var best_hi = -1;
-    var second_hi = -1;
-    var index_hi = NO_INDEX;
+    // keeps a struct passed through a function in memory (measured 2x
+    // slower). Scores as i32 so that -1 marks "none yet" below any real score.
+    var best{r} = -1;
+    var second{r} = -1;
+    var index{r} = NO_INDEX;
+    //#end
     for (var start = 0u; start < task.b_rows; start += SUBGROUP_WIDTH) {
-        let own = task.b_first + min(start + lane, task.b_rows - 1u);
-        //#unroll j 8
-        let b{j} = row_word4(own, {j}u);
-        //#end
+        let own = (task.b_first + min(start + lane, task.b_rows - 1u)) * D4;
         let rows = min(SUBGROUP_WIDTH, task.b_rows - start);
-        //#unroll k SUBGROUP_WIDTH
-        let x{k}0 = subgroupBroadcast(b0, {k}u);
-        let x{k}1 = subgroupBroadcast(b1, {k}u);
-        let x{k}2 = subgroupBroadcast(b2, {k}u);
-        let x{k}3 = subgroupBroadcast(b3, {k}u);
-        let x{k}4 = subgroupBroadcast(b4, {k}u);
-        let x{k}5 = subgroupBroadcast(b5, {k}u);
-        let x{k}6 = subgroupBroadcast(b6, {k}u);
-        let x{k}7 = subgroupBroadcast(b7, {k}u);
-        let s{k}lo = i32(dot16(lo0, x{k}0) + dot16(lo1, x{k}1) + dot16(lo2, x{k}2) + dot16(lo3, x{k}3) + dot16(lo4, x{k}4) + dot16(lo5, x{k}5) + dot16(lo6, x{k}6) + dot16(lo7, x{k}7));
-        let s{k}hi = i32(dot16(hi0, x{k}0) + dot16(hi1, x{k}1) + dot16(hi2, x{k}2) + dot16(hi3, x{k}3) + dot16(hi4, x{k}4) + dot16(hi5, x{k}5) + dot16(hi6, x{k}6) + dot16(hi7, x{k}7));
-        if ({k}u < rows && s{k}lo > best_lo) {
-            second_lo = best_lo;
-            best_lo = s{k}lo;
-            index_lo = start + {k}u;
-        } else if ({k}u < rows && s{k}lo > second_lo) {
-            second_lo = s{k}lo;
-        }
-        if ({k}u < rows && s{k}hi > best_hi) {
-            second_hi = best_hi;
-            best_hi = s{k}hi;
-            index_hi = start + {k}u;
-        } else if ({k}u < rows && s{k}hi > second_hi) {
-            second_hi = s{k}hi;
+        //#unroll h PASSES
+        {
+            //#unroll k PASS_ROWS
+            //#unroll r LANE_ROWS
+            var s{k}_{r} = 0.0;
+            //#end
+            //#end
+            //#unroll j D4
+            {
+                let b = word_f32(own + {j}u);
+                //#unroll k PASS_ROWS
+                let x{k} = subgroupBroadcast(b, {h}u * PASS_ROWS + {k}u);
+                //#unroll r LANE_ROWS
+                s{k}_{r} = fma4(a{r}_{j}, x{k}, s{k}_{r});
+                //#end
+                //#end
+            }
+            //#end
+            //#unroll k PASS_ROWS
+            //#unroll r LANE_ROWS
+            {
+                let column = {h}u * PASS_ROWS + {k}u;
+                let s = i32(s{k}_{r});
+                if (column < rows && s > best{r}) {
+                    second{r} = best{r};
+                    best{r} = s;
+                    index{r} = start + column;
+                } else if (column < rows && s > second{r}) {
+                    second{r} = s;
+                }
+            }
+            //#end
+            //#end
         }
         //#end
     }
-    if (lane < task.a_rows) {
-        nearest[task.out_first + lane] = Nearest(index_lo, f32(best_lo), f32(second_lo), 0u);
+    //#unroll r LANE_ROWS
+    if (lane + {r}u * SUBGROUP_WIDTH < task.a_rows) {
+        nearest[task.out_first + lane + {r}u * SUBGROUP_WIDTH] = Nearest(index{r}, f32(best{r}), f32(second{r}), 0u);
     }
-    if (lane + SUBGROUP_WIDTH < task.a_rows) {
-        nearest[task.out_first + lane + SUBGROUP_WIDTH] = Nearest(index_hi, f32(best_hi), f32(second_hi), 0u);
-    }
+    //#end
 }

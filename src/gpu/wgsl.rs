@@ -16,7 +16,9 @@
 //! //#end
 //! ```
 //! repeats its lines for `i` in `0..PIXELS`; `{i}`, `{i/N}` and `{i%N}` are
-//! replaced, `N` a number or a constant's name. Blocks do not nest.
+//! replaced, `N` a number or a constant's name. Blocks nest: an inner
+//! block is expanded after the outer one, so its lines may use both
+//! variables (`s{k}_{r}` over `k` and `r`).
 
 /// The source: constants, then `sources` in order, unroll blocks expanded.
 /// Panics on a malformed block or an unknown name: sources are compiled
@@ -27,24 +29,40 @@ pub fn assemble(constants: &[(&str, u32)], sources: &[&str]) -> String {
         token.parse().ok().or_else(|| constants.iter().find(|(n, _)| *n == token).map(|c| c.1)).unwrap_or_else(|| panic!("WGSL unroll: unknown constant {token:?}"))
     };
     for source in sources {
-        let mut lines = source.lines();
-        while let Some(line) = lines.next() {
-            let Some(spec) = line.trim().strip_prefix("//#unroll ") else {
-                out.push_str(line);
-                out.push('\n');
-                continue;
-            };
-            let (var, count) = spec.split_once(' ').unwrap_or_else(|| panic!("WGSL unroll: {line:?} needs a variable and a count"));
-            let body: Vec<&str> = lines.by_ref().take_while(|l| l.trim() != "//#end").collect();
-            for i in 0..lookup(count.trim()) {
-                for l in &body {
-                    out.push_str(&substitute(l, var, i, &lookup));
-                    out.push('\n');
-                }
-            }
-        }
+        expand(source.lines(), &lookup, &mut out);
     }
     out
+}
+
+/// `lines` with their unroll blocks expanded, appended to `out`; a
+/// block's body (inner blocks included, to their matching `//#end`) is
+/// substituted for each value and then expanded again.
+fn expand<'a>(mut lines: impl Iterator<Item = &'a str>, lookup: &dyn Fn(&str) -> u32, out: &mut String) {
+    while let Some(line) = lines.next() {
+        let Some(spec) = line.trim().strip_prefix("//#unroll ") else {
+            out.push_str(line);
+            out.push('\n');
+            continue;
+        };
+        let (var, count) = spec.split_once(' ').unwrap_or_else(|| panic!("WGSL unroll: {line:?} needs a variable and a count"));
+        let mut depth = 0usize;
+        let body: Vec<&str> = lines
+            .by_ref()
+            .take_while(|l| {
+                match l.trim() {
+                    t if t.starts_with("//#unroll ") => depth += 1,
+                    "//#end" if depth == 0 => return false,
+                    "//#end" => depth -= 1,
+                    _ => {}
+                }
+                true
+            })
+            .collect();
+        for i in 0..lookup(count.trim()) {
+            let substituted: Vec<String> = body.iter().map(|l| substitute(l, var, i, lookup)).collect();
+            expand(substituted.iter().map(String::as_str), lookup, out);
+        }
+    }
 }
 
 /// `{var}`, `{var/N}` and `{var%N}` in `line` with `var = i`.
@@ -87,6 +105,14 @@ mod tests {
         let src = "fn f() {\n    //#unroll i N\n    if (c) { a{i} = x{i/W}[{i%W}]; }\n    //#end\n}\n";
         let got = assemble(&[("N", 3), ("W", 2)], &[src]);
         let want = "const N: u32 = 3u;\nconst W: u32 = 2u;\nfn f() {\n    if (c) { a0 = x0[0]; }\n    if (c) { a1 = x0[1]; }\n    if (c) { a2 = x1[0]; }\n}\n";
+        assert_eq!(got, want);
+    }
+
+    #[test]
+    fn nested_blocks_expand_with_both_variables() {
+        let src = "//#unroll k 2\nlet x{k} = b{k};\n//#unroll r R\ns{k}_{r} += x{k} * a{r};\n//#end\n//#end\ndone;\n";
+        let got = assemble(&[("R", 2)], &[src]);
+        let want = "const R: u32 = 2u;\nlet x0 = b0;\ns0_0 += x0 * a0;\ns0_1 += x0 * a1;\nlet x1 = b1;\ns1_0 += x1 * a0;\ns1_1 += x1 * a1;\ndone;\n";
         assert_eq!(got, want);
     }
 }

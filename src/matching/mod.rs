@@ -32,9 +32,16 @@ const TILE_ROWS: usize = 64;
 /// check: a few dozen instructions each): llvmpipe pays per workgroup, so
 /// many rows to one.
 const ROW_GROUP: usize = 256;
-/// A rows each lane of the subgroup kernel holds (`lo` and `hi` in
-/// shaders/match_subgroup.wgsl, written out there by name).
-const SUBGROUP_ROWS_PER_LANE: usize = 2;
+/// A rows each lane of the subgroup kernel holds (`a{r}_{j}` in
+/// shaders/match_subgroup.wgsl, unrolled there by name): each B row a lane
+/// gathers (a scalar loop over the lanes on llvmpipe) is scored against
+/// this many rows of every lane. Measured there (5 pairs of 1024 x 1024):
+/// 2 rows 87 ms, 4 rows 61-68, 8 rows 61-64 with a slower shader compile.
+const LANE_ROWS: usize = 4;
+/// B rows of the subgroup kernel's block scored per pass: LANE_ROWS x
+/// PASS_ROWS accumulators in registers (16: AVX2's register count).
+const PASS_ROWS: usize = 4;
+const _: () = assert!((SUBGROUP_WIDTH as usize).is_multiple_of(PASS_ROWS), "a block of SUBGROUP_WIDTH B rows takes whole passes");
 /// The score of a descriptor with itself, 255^2 (a unit vector quantised
 /// to bytes); the WGSL reads it as a u32.
 const FULL_SCORE_U32: u32 = 255 * 255;
@@ -51,6 +58,9 @@ pub fn shader_source(subgroups: bool) -> String {
         ("SUBGROUP_WIDTH", SUBGROUP_WIDTH),
         ("FULL_SCORE", FULL_SCORE_U32),
         ("ROW_GROUP", ROW_GROUP as u32),
+        ("LANE_ROWS", LANE_ROWS as u32),
+        ("PASS_ROWS", PASS_ROWS as u32),
+        ("PASSES", SUBGROUP_WIDTH / PASS_ROWS as u32),
         ("MAX_WORKGROUPS_PER_DIM", crate::gpu::MAX_WORKGROUPS_PER_DIM),
     ];
     let tiled = include_str!("../../shaders/match.wgsl");
@@ -67,9 +77,9 @@ pub fn shader_source(subgroups: bool) -> String {
 pub enum MatchKernel {
     /// WORKGROUP rows of A per workgroup, B staged in workgroup memory (any adapter).
     Tiled,
-    /// 2 x SUBGROUP_WIDTH rows of A per subgroup (two per lane), each B row
-    /// gathered by one lane and broadcast (adapters with 8-wide subgroups:
-    /// llvmpipe).
+    /// LANE_ROWS x SUBGROUP_WIDTH rows of A per subgroup, each B row
+    /// gathered by one lane and broadcast, scored in f32 (adapters with
+    /// 8-wide subgroups: llvmpipe).
     Subgroup,
 }
 
@@ -78,7 +88,7 @@ impl MatchKernel {
     fn rows_per_task(self) -> usize {
         match self {
             MatchKernel::Tiled => WORKGROUP,
-            MatchKernel::Subgroup => SUBGROUP_ROWS_PER_LANE * SUBGROUP_WIDTH as usize,
+            MatchKernel::Subgroup => LANE_ROWS * SUBGROUP_WIDTH as usize,
         }
     }
 }
