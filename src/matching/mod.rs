@@ -46,6 +46,10 @@ const _: () = assert!((SUBGROUP_WIDTH as usize).is_multiple_of(PASS_ROWS), "a bl
 /// to bytes); the WGSL reads it as a u32.
 const FULL_SCORE_U32: u32 = 255 * 255;
 const FULL_SCORE: f32 = FULL_SCORE_U32 as f32;
+// Every partial sum of a score is an integer below this, which f32 (and
+// the subgroup kernel's f32 multiply-adds) holds exactly: the GPU's scores
+// equal the CPU reference's bit for bit.
+const _: () = assert!((DESCRIPTOR_LEN as u32) * FULL_SCORE_U32 < 1 << f32::MANTISSA_DIGITS, "scores must stay exact in f32");
 
 /// The WGSL as the matcher compiles it: the shared constants, then the
 /// tiled kernel; with `subgroups`, the subgroup kernel after it; then the
