@@ -1,11 +1,12 @@
 // Feature matching: for every descriptor of a set A, its best and
 // second-best descriptor in a set B by dot product (Lowe's ratio test and the
-// mutual check happen on the host from these).
+// mutual check follow on the device: match_mutual.wgsl).
 //
 // Descriptors are RootSIFT quantised to bytes, packed four to a u32. Scores
-// are integer dot products of the bytes (`dot4U8Packed`, four products a
-// word): at most 128 * 255^2 < 2^24, so they are exact in the f32 written
-// out and equal the CPU reference bit for bit. Loading packed words instead
+// are integer dot products of the bytes (here `dot4U8Packed`, four products
+// a word; match_subgroup.wgsl forms the same integers in f32): at most
+// 128 * 255^2 < 2^24 (asserted in src/matching/mod.rs), so they are exact
+// in the f32 written out and equal the CPU reference bit for bit. Loading packed words instead
 // of vec4<f32> moves a quarter of the bytes: llvmpipe turns every
 // workgroup-memory load of the inner loop into per-lane scalar loads, so
 // that is where its time goes (measured: 2.6x faster than unpacking to f32

@@ -35,8 +35,7 @@ const ROW_GROUP: usize = 256;
 /// A rows each lane of the subgroup kernel holds (`a{r}_{j}` in
 /// shaders/match_subgroup.wgsl, unrolled there by name): each B row a lane
 /// gathers (a scalar loop over the lanes on llvmpipe) is scored against
-/// this many rows of every lane. Measured there (5 pairs of 1024 x 1024):
-/// 2 rows 87 ms, 4 rows 61-68, 8 rows 61-64 with a slower shader compile.
+/// this many rows of every lane (the measured choice: see the shader).
 const LANE_ROWS: usize = 4;
 /// B rows of the subgroup kernel's block scored per pass: LANE_ROWS x
 /// PASS_ROWS accumulators in registers (16: AVX2's register count).
