@@ -54,14 +54,11 @@ pub struct BenchArgs {
     /// and the query's SIFT as `--sift` says.
     #[arg(long, default_value = "learned")]
     pub relpose: String,
-    /// Where SIFT runs with --relpose geometric|hybrid: gpu, cpu or auto
-    /// (as `pairloc localize --sift`).
-    #[arg(long, default_value = "auto", value_parser = crate::parse_sift_backend)]
-    pub sift: pairloc::features::Backend,
-    /// The two-view solver with --relpose geometric|hybrid: rust or kornia
-    /// (as `pairloc localize --two-view`).
-    #[arg(long = "two-view", default_value = "rust", value_parser = crate::parse_two_view)]
-    pub two_view: pairloc::geometry::twoview::Solver,
+    // The map's and the timed frames' SIFT, with --relpose geometric|hybrid.
+    #[command(flatten)]
+    pub sift: crate::SiftArgs,
+    #[command(flatten)]
+    pub two_view: crate::TwoViewArgs,
     #[command(flatten)]
     pub device: DeviceArgs,
 }
@@ -208,7 +205,7 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     let bar = crate::localize::progress_bar(train.len());
     let map = pairloc::mapping::build_map(gpu.clone(), model, model.preprocess_or(None, None), &train, dir, 8, OnBadImage::Fail, &mut |done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
-    let sift = FeatureOptions { backend: args.sift, ..FeatureOptions::default() };
+    let sift = FeatureOptions { backend: args.sift.backend, ..FeatureOptions::default() };
     let bar = crate::localize::progress_bar(0);
     let records = pairloc::mapping::extract_features(gpu, &map, &train, dir, None, sift, &|_| false, &mut crate::localize::follow(&bar))?;
     bar.finish_and_clear();
@@ -216,12 +213,12 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     feature_file::write(&features_path, None, &records)?;
     let mut options = LocalizerOptions { relpose: Some(mode), ..LocalizerOptions::default() };
     options.geometry.features = sift;
-    options.geometry.twoview.solver = args.two_view;
+    options.geometry.twoview.solver = args.two_view.solver;
     let candidates = options.geometry.candidates;
     let mut localizer = Localizer::new(gpu.clone(), &model.backbone, head, &map, options)?.with_features(FeatureFile::open(&features_path)?)?;
     println!("adapter:          {}", gpu.info.name);
     println!("model:            {spec}");
-    println!("map:              {} rendered images with SIFT ({}), {} relative poses ({:?} two-view solver), {candidates} candidates", map.entries.len(), sift.backend.resolve().name(), mode.name(), args.two_view);
+    println!("map:              {} rendered images with SIFT ({}), {} relative poses ({:?} two-view solver), {candidates} candidates", map.entries.len(), sift.backend.resolve().name(), mode.name(), args.two_view.solver);
     println!("frames:           {} timed after {} warm-up, {}x{} renders of another walk", args.iters.max(1), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
     let mut per_frame = Vec::new();
     let mut solved = 0;

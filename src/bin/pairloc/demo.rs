@@ -49,15 +49,11 @@ pub struct DemoArgs {
     /// Map images retrieved and verified per query in the geometric modes.
     #[arg(long, default_value_t = pairloc::relpose::GeometryOptions::default().candidates)]
     pub candidates: usize,
-    /// Where SIFT runs, for the map and the queries: gpu (WGSL), cpu
-    /// (kornia-imgproc, the reference) or auto (the WGSL kernels on any
-    /// adapter, software ones included: the faster on lavapipe too).
-    #[arg(long, default_value = "auto", value_parser = crate::parse_sift_backend)]
-    pub sift: pairloc::features::Backend,
-    /// The two-view solver of the geometric modes: rust or kornia (as
-    /// `pairloc localize --two-view`).
-    #[arg(long = "two-view", default_value = "rust", value_parser = crate::parse_two_view)]
-    pub two_view: pairloc::geometry::twoview::Solver,
+    // The map's and the queries' SIFT.
+    #[command(flatten)]
+    pub sift: crate::SiftArgs,
+    #[command(flatten)]
+    pub two_view: crate::TwoViewArgs,
     /// Short side after resizing (default: the model's, else 256).
     #[arg(long)]
     pub resize: Option<usize>,
@@ -137,12 +133,12 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let bar = crate::localize::progress_bar(train.len());
     let map = build_map(gpu.clone(), &model, prep, &train, &building, 8, OnBadImage::Fail, &mut |done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
-    let sift = FeatureOptions { backend: args.sift, ..FeatureOptions::default() };
+    let sift = FeatureOptions { backend: args.sift.backend, ..FeatureOptions::default() };
     let features = cached_features(&gpu, &map, &train, &building, sift)?;
     let mut options = LocalizerOptions::default();
     options.geometry.candidates = crate::checked_candidates(args.candidates)?;
     options.geometry.features = sift;
-    options.geometry.twoview.solver = args.two_view;
+    options.geometry.twoview.solver = args.two_view.solver;
     let mut localizer = Localizer::new(gpu, &model.backbone, Some(head), &map, options)?.with_features(features)?;
     let poses: Vec<_> = map.entries.iter().map(|e| e.pose).collect();
     let mut reports = Vec::new();

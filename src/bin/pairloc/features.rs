@@ -24,10 +24,8 @@ pub struct FeaturesArgs {
     /// SIFT keypoints kept per image, strongest first (0: all).
     #[arg(long, default_value_t = FeatureOptions::default().max_keypoints)]
     pub max_keypoints: usize,
-    /// Where SIFT runs: gpu, cpu (kornia-imgproc) or auto (the WGSL
-    /// kernels on any adapter, software ones included).
-    #[arg(long, default_value = "auto", value_parser = crate::parse_sift_backend)]
-    pub sift: Backend,
+    #[command(flatten)]
+    pub sift: crate::SiftArgs,
     #[command(flatten)]
     pub device: DeviceArgs,
     /// Images (PNG, JPEG).
@@ -38,7 +36,7 @@ pub struct FeaturesArgs {
 pub fn run(args: &FeaturesArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
     let gpu = args.device.open()?;
-    let options = FeatureOptions { max_keypoints: args.max_keypoints, backend: args.sift, ..FeatureOptions::default() };
+    let options = FeatureOptions { max_keypoints: args.max_keypoints, backend: args.sift.backend, ..FeatureOptions::default() };
     let on = if options.backend.resolve() == Backend::Gpu { gpu.info.name.as_str() } else { "the CPU (kornia-imgproc)" };
     eprintln!("SIFT on {on}");
     let bar = crate::localize::progress_bar(args.images.len());

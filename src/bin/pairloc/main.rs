@@ -122,16 +122,33 @@ pub struct RelPoseArgs {
     /// ... and on at least this many inlier matches.
     #[arg(long, default_value_t = pairloc::localizer::GOOD_MIN_INLIERS)]
     pub good_min_inliers: usize,
-    /// Where the query's SIFT runs: gpu (WGSL), cpu (kornia-imgproc, the
-    /// reference) or auto (the WGSL kernels on any adapter, software ones
-    /// included). The map's features may come from either.
-    #[arg(long, default_value = "auto", value_parser = parse_sift_backend)]
-    pub sift: pairloc::features::Backend,
-    /// The two-view solver: rust (pairloc's own, the one the browser runs,
-    /// 3-4x faster) or kornia (kornia-3d's, the reference; the same
-    /// pipeline, tests/twoview.rs).
-    #[arg(long = "two-view", default_value = "rust", value_parser = parse_two_view)]
-    pub two_view: pairloc::geometry::twoview::Solver,
+    // The query's SIFT (the map's features may come from either backend).
+    #[command(flatten)]
+    pub sift: SiftArgs,
+    #[command(flatten)]
+    pub two_view: TwoViewArgs,
+}
+
+/// `--sift`, one declaration for every command that runs SIFT.
+#[derive(Args, Clone, Copy)]
+pub struct SiftArgs {
+    /// Where SIFT runs: gpu (the WGSL kernels on the engine's device), cpu
+    /// (kornia-imgproc, OpenCV's recipe: the reference) or auto (the WGSL
+    /// kernels on any adapter, software ones included). `localize` and
+    /// `eval` run it on the queries, `map`, `features`, `demo` and `bench`
+    /// on every image.
+    #[arg(id = "sift", long = "sift", value_name = "BACKEND", default_value = "auto", value_parser = parse_sift_backend)]
+    pub backend: pairloc::features::Backend,
+}
+
+/// `--two-view`, one declaration for every command with geometric poses.
+#[derive(Args, Clone, Copy)]
+pub struct TwoViewArgs {
+    /// The two-view solver of the geometric modes: rust (pairloc's own,
+    /// the one the browser runs, 3-4x faster) or kornia (kornia-3d's, the
+    /// reference; the same pipeline, tests/twoview.rs).
+    #[arg(id = "two_view", long = "two-view", value_name = "SOLVER", default_value = "rust", value_parser = parse_two_view)]
+    pub solver: pairloc::geometry::twoview::Solver,
 }
 
 /// `--two-view` values.
@@ -155,8 +172,8 @@ impl RelPoseArgs {
         }
         options.good_sigma_m = self.good_sigma;
         options.good_min_inliers = self.good_min_inliers;
-        options.geometry.features.backend = self.sift;
-        options.geometry.twoview.solver = self.two_view;
+        options.geometry.features.backend = self.sift.backend;
+        options.geometry.twoview.solver = self.two_view.solver;
         Ok(options)
     }
 }

@@ -7,7 +7,7 @@ use pairloc::data::dataset;
 use pairloc::data::feature_file::{self, FeatureFile, BYTES_PER_KEYPOINT};
 use pairloc::data::map_file::Map;
 use pairloc::data::poses::PosedImage;
-use pairloc::features::{Backend, FeatureOptions};
+use pairloc::features::FeatureOptions;
 use pairloc::gpu::Gpu;
 use pairloc::geometry::camera::Camera;
 use pairloc::mapping::{add_images, add_map_features, build_map, dataset_root, scene_counts, MapFeatures};
@@ -75,12 +75,8 @@ pub struct FeatureArgs {
     /// SIFT keypoints kept per image, strongest first (0: all).
     #[arg(long, default_value_t = FeatureOptions::default().max_keypoints)]
     pub max_keypoints: usize,
-    /// Where SIFT runs: gpu (WGSL kernels on the engine's device), cpu
-    /// (kornia-imgproc, OpenCV's bit for bit: the reference) or auto (the
-    /// WGSL kernels on any adapter: on lavapipe too, where they are now
-    /// the faster).
-    #[arg(long = "sift", default_value = "auto", value_parser = crate::parse_sift_backend)]
-    pub sift: Backend,
+    #[command(flatten)]
+    pub sift: crate::SiftArgs,
 }
 
 #[derive(Args)]
@@ -161,7 +157,7 @@ impl FeatureArgs {
 /// (atomically; with `keep`, its records are kept).
 #[allow(clippy::too_many_arguments)]
 fn add_features(gpu: &Arc<Gpu>, map: &Map, map_path: &Path, images: &[PosedImage], dataset: &Path, camera: Option<Camera>, args: &FeatureArgs, keep: bool) -> Result<()> {
-    let options = FeatureOptions { max_keypoints: args.max_keypoints, backend: args.sift, ..FeatureOptions::default() };
+    let options = FeatureOptions { max_keypoints: args.max_keypoints, backend: args.sift.backend, ..FeatureOptions::default() };
     let bar = crate::localize::progress_bar(0);
     let mut progress = crate::localize::follow(&bar);
     let done = add_map_features(gpu, map, map_path, images, dataset, camera, options, keep, &mut progress)?;
