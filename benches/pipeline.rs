@@ -257,6 +257,20 @@ fn sift_and_ransac(c: &mut Criterion) {
         group.bench_function(label, |b| b.iter(|| extractor.extract(&gray).unwrap()));
     }
     group.finish();
+    // Where the kernels' time goes (each launch timed apart by timestamp
+    // queries; the median of 7 images per kernel).
+    if pairloc::gpu::profile::can_profile(&gpu) {
+        let mut sift = pairloc::features::gpu::GpuSift::new(gpu.clone(), FeatureOptions::default());
+        let runs: Vec<_> = (0..7).map(|_| sift.profile(&gray.pixels, gray.width, gray.height).unwrap()).collect();
+        let median = |name: &str| {
+            let mut ms: Vec<f64> = runs.iter().map(|r| r.iter().filter(|t| t.name == name).map(|t| t.ms).sum()).collect();
+            ms.sort_by(f64::total_cmp);
+            ms[ms.len() / 2]
+        };
+        let kernels: Vec<String> = runs[0].iter().map(|t| format!("{} {:.1} ({} launches)", t.name, median(t.name), t.launches)).collect();
+        let total: f64 = runs[0].iter().map(|t| median(t.name)).sum();
+        println!("SIFT kernels on {} (device ms per {}x{} image, median of 7): {}; sum {total:.1}", gpu.info.name, gray.width, gray.height, kernels.join(", "));
+    }
     let mut group = c.benchmark_group("two-view RANSAC [CPU]");
     group.sample_size(10).measurement_time(Duration::from_secs(5));
     // 300 exact correspondences of a random scene, a fifth of them wrong.

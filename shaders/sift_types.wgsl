@@ -1,8 +1,22 @@
-// Types and constants that SIFT's keypoint kernels share
-// (sift_keypoints.wgsl, sift_orientation.wgsl, sift_descriptors.wgsl), and
+// Types and constants that SIFT's kernels share (the scale space's
+// `Plane`, the keypoint kernels' `Octave` and `RawKeypoint`), and
 // OpenCV's fastAtan2. src/features/gpu.rs prepends this file to each; its
 // Rust twins (the #[repr(C)] structs there) have the same fields in the
 // same order.
+
+// One plane's pass (the blurs, the halving, the upsampling).
+struct Plane {
+    width: u32,
+    height: u32,
+    // Halving: the row length of the layer it samples.
+    source_width: u32,
+    // Blur column pass: 1 writes `dog = blurred - previous` as well.
+    with_dog: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+    _pad3: u32,
+}
 
 struct Octave {
     width: u32,

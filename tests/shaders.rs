@@ -32,4 +32,7 @@ fn all_shaders_validate() {
     for (name, source) in names.iter().zip(pairloc::features::gpu::shader_sources()) {
         validate(name, &source);
     }
+    for (sigma, source) in pairloc::features::gpu::blur_sources() {
+        validate(&format!("sift_blur.wgsl, sigma {sigma:.3}"), &source);
+    }
 }

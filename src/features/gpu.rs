@@ -10,7 +10,8 @@
 //!   ─→ descriptors of the kept ones, RootSIFT u8 (second submission)
 //! ```
 //!
-//! Shaders: `sift_scale_space.wgsl`, `sift_keypoints.wgsl`,
+//! Shaders: `sift_scale_space.wgsl`, `sift_blur.wgsl` (one module per
+//! set of taps), `sift_keypoints.wgsl`,
 //! `sift_orientation.wgsl`, `sift_descriptors.wgsl` (types shared in
 //! `sift_types.wgsl`). Every plane is a buffer of its own, so an image is
 //! limited by one plane (width x height f32) against the adapter's binding
@@ -21,6 +22,7 @@
 
 use super::{FeatureOptions, Keypoint, Sift, DESCRIPTOR_LEN, EDGE_THRESHOLD, OCTAVE_LAYERS, SIGMA};
 use crate::error::{Error, Result};
+use crate::gpu::profile::{profile, KernelTime};
 use crate::gpu::{bind_numbered, Dispatch, Gpu, Launch};
 use std::sync::Arc;
 
@@ -42,11 +44,17 @@ const DESCRIPTOR_WORDS: usize = DESCRIPTOR_LEN / 4;
 /// give a few thousand.
 const PREFETCH: usize = 8192;
 
-/// The WGSL modules as compiled: constants, the shared types, the kernels.
+const SIFT_TYPES: &str = include_str!("../../shaders/sift_types.wgsl");
+
+/// The constants every SIFT module is assembled with.
+fn shader_constants() -> [(&'static str, u32); 5] {
+    [("IMAGE_WORKGROUP", IMAGE_WORKGROUP), ("BLUR_BLOCK", BLUR_BLOCK), ("KEYPOINT_WORKGROUP", KEYPOINT_WORKGROUP), ("EXTREMA_ROWS", EXTREMA_ROWS), ("OCTAVE_LAYERS", OCTAVE_LAYERS as u32)]
+}
+
+/// The WGSL modules as compiled: constants, the shared types, the kernels
+/// (the blurs: [`blur_sources`]).
 pub fn shader_sources() -> [String; 4] {
-    let constants = [("IMAGE_WORKGROUP", IMAGE_WORKGROUP), ("BLUR_BLOCK", BLUR_BLOCK), ("KEYPOINT_WORKGROUP", KEYPOINT_WORKGROUP), ("EXTREMA_ROWS", EXTREMA_ROWS), ("OCTAVE_LAYERS", OCTAVE_LAYERS as u32)];
-    let types = include_str!("../../shaders/sift_types.wgsl");
-    let assemble = |kernel: &str| crate::gpu::wgsl::assemble(&constants, &[types, kernel]);
+    let assemble = |kernel: &str| crate::gpu::wgsl::assemble(&shader_constants(), &[SIFT_TYPES, kernel]);
     [
         assemble(include_str!("../../shaders/sift_scale_space.wgsl")),
         assemble(include_str!("../../shaders/sift_keypoints.wgsl")),
@@ -55,16 +63,37 @@ pub fn shader_sources() -> [String; 4] {
     ]
 }
 
+/// Every blur module SIFT compiles (an image's own and an upsampled one's),
+/// with its sigma.
+pub fn blur_sources() -> Vec<(f64, String)> {
+    let mut sigmas = blur_sigmas(false);
+    sigmas.push(blur_sigmas(true)[0]);
+    sigmas.into_iter().map(|s| (s, blur_source(&gaussian_taps(s)))).collect()
+}
+
+/// `sift_blur.wgsl` for one set of taps: their count as TAP_COUNT, the
+/// taps as a `TAPS` array of f32 literals (Rust's shortest round-trip
+/// digits with the `f` suffix, so each parses back to the same f32).
+pub fn blur_source(taps: &[f32]) -> String {
+    // sift_blur.wgsl's reflection holds for radii under the smallest
+    // plane's side (an octave under 16 pixels ends the pyramid).
+    assert!(taps.len() % 2 == 1 && taps.len() / 2 < 16, "SIFT blur of {} taps", taps.len());
+    let mut constants = shader_constants().to_vec();
+    constants.push(("TAP_COUNT", taps.len() as u32));
+    let literals: Vec<String> = taps.iter().map(|t| format!("{t:?}f")).collect();
+    let taps = format!("const TAPS = array<f32, {}>({});\n", taps.len(), literals.join(", "));
+    crate::gpu::wgsl::assemble(&constants, &[SIFT_TYPES, &taps, include_str!("../../shaders/sift_blur.wgsl")])
+}
+
 // Twins of the WGSL structs (same fields, same order).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 struct PlaneParams {
     width: u32,
     height: u32,
-    taps_first: u32,
-    radius: u32,
+    source_width: u32,
     with_dog: u32,
-    _pad: [u32; 3],
+    _pad: [u32; 4],
 }
 
 #[repr(C)]
@@ -121,14 +150,21 @@ struct DescribeParams {
 const RAW_BYTES: u64 = 32;
 
 struct Kernels {
-    blur_rows: wgpu::ComputePipeline,
-    blur_columns: wgpu::ComputePipeline,
+    /// One pair of blur passes per set of taps, made as plans need them.
+    blurs: Vec<Blur>,
     halve: wgpu::ComputePipeline,
     upsample: wgpu::ComputePipeline,
     extrema: wgpu::ComputePipeline,
     orientation_grid: wgpu::ComputePipeline,
     orientation: wgpu::ComputePipeline,
     describe: wgpu::ComputePipeline,
+}
+
+/// The two passes of one Gaussian blur, its taps in the code.
+struct Blur {
+    taps: Vec<f32>,
+    rows: wgpu::ComputePipeline,
+    columns: wgpu::ComputePipeline,
 }
 
 impl Kernels {
@@ -139,8 +175,7 @@ impl Kernels {
         let orientation = gpu.shader("sift_orientation.wgsl", &orientation);
         let descriptors = gpu.shader("sift_descriptors.wgsl", &descriptors);
         Kernels {
-            blur_rows: gpu.pipeline(&scale_space, "blur_rows"),
-            blur_columns: gpu.pipeline(&scale_space, "blur_columns"),
+            blurs: Vec::new(),
             halve: gpu.pipeline(&scale_space, "halve"),
             upsample: gpu.pipeline(&scale_space, "upsample"),
             extrema: gpu.pipeline(&keypoints, "extrema"),
@@ -148,6 +183,21 @@ impl Kernels {
             orientation: gpu.pipeline(&orientation, "orientation"),
             describe: gpu.pipeline(&descriptors, "describe"),
         }
+    }
+
+    /// Compiles the blurs of these taps unless an earlier plan did (an
+    /// upsampled image adds one: its base blur differs).
+    fn make_blurs(&mut self, gpu: &Gpu, taps: &[Vec<f32>]) {
+        for t in taps {
+            if self.blurs.iter().all(|b| &b.taps != t) {
+                let module = gpu.shader("sift_blur.wgsl", &blur_source(t));
+                self.blurs.push(Blur { taps: t.clone(), rows: gpu.pipeline(&module, "blur_rows"), columns: gpu.pipeline(&module, "blur_columns") });
+            }
+        }
+    }
+
+    fn blur(&self, taps: &[f32]) -> &Blur {
+        self.blurs.iter().find(|b| b.taps == taps).expect("make_blurs compiled every plan's blurs")
     }
 }
 
@@ -166,6 +216,8 @@ struct OctavePlan {
 struct Plan {
     width: usize,
     height: usize,
+    /// Whether octave 0 is the image upsampled 2x.
+    doubled: bool,
     capacity: Capacity,
     input: wgpu::Buffer,
     octaves: Vec<OctavePlan>,
@@ -176,10 +228,22 @@ struct Plan {
     descriptors: wgpu::Buffer,
     /// The descriptors' readback, as large as `descriptors`.
     describe_readback: wgpu::Buffer,
-    detect: Vec<Launch>,
+    /// The detection's launches, each named for [`GpuSift::profile`].
+    detect: Vec<(&'static str, Launch)>,
     /// Buffers only the recorded launches read (the DoGs, the upper
     /// layers): held here so that their life is the plan's.
     _held: Vec<wgpu::Buffer>,
+}
+
+impl Plan {
+    /// Image pixels per octave-0 pixel.
+    fn scale(&self) -> f32 {
+        if self.doubled {
+            0.5
+        } else {
+            1.0
+        }
+    }
 }
 
 /// Room for keypoints: raw ones per octave, and oriented ones of the image
@@ -305,26 +369,20 @@ impl GpuSift {
                 None => break oriented,
             }
         };
-        let scale = if doubled { 0.5 } else { 1.0 };
-        let keypoints: Vec<Keypoint> = oriented.iter().map(|k| image_keypoint(k, scale, doubled)).collect();
+        let plan = self.plan.as_ref().expect("a plan was just made");
+        let keypoints: Vec<Keypoint> = oriented.iter().map(|k| image_keypoint(k, plan.scale(), plan.doubled)).collect();
         let order = super::final_order(&keypoints, self.options.max_keypoints);
         let descriptors = self.describe(&oriented, &order).await?;
         Ok(Sift { width: width as u32, height: height as u32, keypoints: order.iter().map(|&i| keypoints[i]).collect(), descriptors })
     }
 
-    fn build_plan(&self, width: usize, height: usize, doubled: bool, sizes: &[(usize, usize)], capacity: Capacity) -> Result<Plan> {
+    fn build_plan(&mut self, width: usize, height: usize, doubled: bool, sizes: &[(usize, usize)], capacity: Capacity) -> Result<Plan> {
+        let taps: Vec<Vec<f32>> = blur_sigmas(doubled).into_iter().map(gaussian_taps).collect();
+        self.kernels.make_blurs(&self.gpu, &taps);
         let gpu = &*self.gpu;
         let k = &self.kernels;
         let layers = OCTAVE_LAYERS + 3;
-        let sigmas = blur_sigmas(doubled);
-        let mut taps = Vec::new();
-        let mut kernel_at = Vec::new();
-        for &s in &sigmas {
-            let t = gaussian_taps(s);
-            kernel_at.push((taps.len() as u32, (t.len() / 2) as u32));
-            taps.extend(t);
-        }
-        let taps = gpu.storage_init("sift taps", &taps)?;
+        let blurs: Vec<&Blur> = taps.iter().map(|t| k.blur(t)).collect();
         let plane_bytes = |w: usize, h: usize| (w * h * 4) as u64;
         let input = gpu.storage("sift input", plane_bytes(width, height))?;
         let (bw, bh) = sizes[0];
@@ -351,24 +409,30 @@ impl GpuSift {
         let grid_of = |w: usize, h: usize| [(w as u32).div_ceil(IMAGE_WORKGROUP), h as u32, 1];
         let row_blocks = |w: usize, h: usize| [(w as u32).div_ceil(BLUR_BLOCK).div_ceil(IMAGE_WORKGROUP), h as u32, 1];
         let column_blocks = |w: usize, h: usize| [(w as u32).div_ceil(IMAGE_WORKGROUP), (h as u32).div_ceil(BLUR_BLOCK), 1];
-        let plane_uniform = |w: usize, h: usize, (first, radius): (u32, u32), with_dog: bool| {
-            gpu.uniform("sift plane", &PlaneParams { width: w as u32, height: h as u32, taps_first: first, radius, with_dog: with_dog as u32, _pad: [0; 3] })
+        let plane_uniform = |w: usize, h: usize, source_width: u32, with_dog: bool| {
+            gpu.uniform("sift plane", &PlaneParams { width: w as u32, height: h as u32, source_width, with_dog: with_dog as u32, _pad: [0; 4] })
         };
         // Row pass then column pass (with the DoG against `previous` when given).
-        let blur = |detect: &mut Vec<Launch>, from: &wgpu::Buffer, to: &wgpu::Buffer, w: usize, h: usize, kernel: (u32, u32), dog: Option<(&wgpu::Buffer, &wgpu::Buffer)>| {
-            let rows = plane_uniform(w, h, kernel, false);
-            detect.push(Launch::Direct(Dispatch {
-                bind_group: bind_numbered(gpu, &k.blur_rows, &[(0, from), (1, &tmp), (2, &rows), (3, &taps)]),
-                pipeline: k.blur_rows.clone(),
-                workgroups: row_blocks(w, h),
-            }));
-            let columns = plane_uniform(w, h, kernel, dog.is_some());
+        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &wgpu::Buffer, to: &wgpu::Buffer, w: usize, h: usize, kernel: &Blur, dog: Option<(&wgpu::Buffer, &wgpu::Buffer)>| {
+            let rows = plane_uniform(w, h, 0, false);
+            detect.push((
+                "blur rows",
+                Launch::Direct(Dispatch {
+                    bind_group: bind_numbered(gpu, &kernel.rows, &[(0, from), (1, &tmp), (2, &rows)]),
+                    pipeline: kernel.rows.clone(),
+                    workgroups: row_blocks(w, h),
+                }),
+            ));
+            let columns = plane_uniform(w, h, 0, dog.is_some());
             let (previous, dog) = dog.unwrap_or((&unused_read, &unused_write));
-            detect.push(Launch::Direct(Dispatch {
-                bind_group: bind_numbered(gpu, &k.blur_columns, &[(0, &tmp), (1, to), (2, &columns), (3, &taps), (4, previous), (5, dog)]),
-                pipeline: k.blur_columns.clone(),
-                workgroups: column_blocks(w, h),
-            }));
+            detect.push((
+                "blur columns, DoG",
+                Launch::Direct(Dispatch {
+                    bind_group: bind_numbered(gpu, &kernel.columns, &[(0, &tmp), (1, to), (2, &columns), (4, previous), (5, dog)]),
+                    pipeline: kernel.columns.clone(),
+                    workgroups: column_blocks(w, h),
+                }),
+            ));
         };
 
         let mut octaves: Vec<OctavePlan> = Vec::with_capacity(sizes.len());
@@ -380,30 +444,35 @@ impl GpuSift {
             if o == 0 {
                 let from = if doubled {
                     let up = gpu.storage("sift upsampled", plane_bytes(w, h))?;
-                    let params = plane_uniform(w, h, (0, 0), false);
-                    detect.push(Launch::Direct(Dispatch {
-                        bind_group: bind_numbered(gpu, &k.upsample, &[(0, &input), (1, &up), (2, &params)]),
-                        pipeline: k.upsample.clone(),
-                        workgroups: grid_of(w, h),
-                    }));
+                    let params = plane_uniform(w, h, 0, false);
+                    detect.push((
+                        "upsample",
+                        Launch::Direct(Dispatch {
+                            bind_group: bind_numbered(gpu, &k.upsample, &[(0, &input), (1, &up), (2, &params)]),
+                            pipeline: k.upsample.clone(),
+                            workgroups: grid_of(w, h),
+                        }),
+                    ));
                     held.push(up.clone());
                     up
                 } else {
                     input.clone()
                 };
-                blur(&mut detect, &from, &gauss[0], w, h, kernel_at[0], None);
+                blur(&mut detect, &from, &gauss[0], w, h, blurs[0], None);
             } else {
                 let below = &octaves[o - 1];
-                // `taps_first` carries the source row length (see `halve`).
-                let params = plane_uniform(w, h, (below.width, 0), false);
-                detect.push(Launch::Direct(Dispatch {
-                    bind_group: bind_numbered(gpu, &k.halve, &[(0, &below.gauss[OCTAVE_LAYERS]), (1, &gauss[0]), (2, &params)]),
-                    pipeline: k.halve.clone(),
-                    workgroups: grid_of(w, h),
-                }));
+                let params = plane_uniform(w, h, below.width, false);
+                detect.push((
+                    "halve",
+                    Launch::Direct(Dispatch {
+                        bind_group: bind_numbered(gpu, &k.halve, &[(0, &below.gauss[OCTAVE_LAYERS]), (1, &gauss[0]), (2, &params)]),
+                        pipeline: k.halve.clone(),
+                        workgroups: grid_of(w, h),
+                    }),
+                ));
             }
             for i in 1..layers {
-                blur(&mut detect, &gauss[i - 1], &gauss[i], w, h, kernel_at[i], Some((&gauss[i - 1], &dog[i - 1])));
+                blur(&mut detect, &gauss[i - 1], &gauss[i], w, h, blurs[i], Some((&gauss[i - 1], &dog[i - 1])));
             }
             let octave = gpu.uniform(
                 "sift octave",
@@ -423,18 +492,25 @@ impl GpuSift {
             );
             let mut extrema: Vec<(u32, &wgpu::Buffer)> = dog.iter().enumerate().map(|(i, b)| (i as u32, b)).collect();
             extrema.extend([(5, &raw), (6, &counts), (7, &octave)]);
-            detect.push(Launch::Direct(Dispatch { bind_group: bind_numbered(gpu, &k.extrema, &extrema), pipeline: k.extrema.clone(), workgroups: [(w as u32).div_ceil(IMAGE_WORKGROUP), (h as u32).div_ceil(EXTREMA_ROWS), 1] }));
-            detect.push(Launch::Direct(Dispatch {
-                bind_group: bind_numbered(gpu, &k.orientation_grid, &[(4, &counts), (6, &octave), (7, &grid)]),
-                pipeline: k.orientation_grid.clone(),
-                workgroups: [1, 1, 1],
-            }));
-            detect.push(Launch::Indirect {
-                bind_group: bind_numbered(gpu, &k.orientation, &[(0, &gauss[1]), (1, &gauss[2]), (2, &gauss[3]), (3, &raw), (4, &counts), (5, &oriented), (6, &octave)]),
-                pipeline: k.orientation.clone(),
-                grid: grid.clone(),
-                offset: 12 * o as u64,
-            });
+            let extrema_grid = [(w as u32).div_ceil(IMAGE_WORKGROUP), (h as u32).div_ceil(EXTREMA_ROWS), 1];
+            detect.push(("extrema", Launch::Direct(Dispatch { bind_group: bind_numbered(gpu, &k.extrema, &extrema), pipeline: k.extrema.clone(), workgroups: extrema_grid })));
+            detect.push((
+                "orientation grid",
+                Launch::Direct(Dispatch {
+                    bind_group: bind_numbered(gpu, &k.orientation_grid, &[(4, &counts), (6, &octave), (7, &grid)]),
+                    pipeline: k.orientation_grid.clone(),
+                    workgroups: [1, 1, 1],
+                }),
+            ));
+            detect.push((
+                "orientation",
+                Launch::Indirect {
+                    bind_group: bind_numbered(gpu, &k.orientation, &[(0, &gauss[1]), (1, &gauss[2]), (2, &gauss[3]), (3, &raw), (4, &counts), (5, &oriented), (6, &octave)]),
+                    pipeline: k.orientation.clone(),
+                    grid: grid.clone(),
+                    offset: 12 * o as u64,
+                },
+            ));
             let describe_params = gpu.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("sift describe"),
                 size: std::mem::size_of::<DescribeParams>() as u64,
@@ -446,8 +522,8 @@ impl GpuSift {
             held.extend(dog);
             octaves.push(OctavePlan { width: w as u32, height: h as u32, gauss, describe_params, describe_bind });
         }
-        held.extend([taps, tmp, unused_read, unused_write, raw]);
-        Ok(Plan { width, height, capacity, input, octaves, counts, oriented, readback, tasks, descriptors, describe_readback, detect, _held: held })
+        held.extend([tmp, unused_read, unused_write, raw]);
+        Ok(Plan { width, height, doubled, capacity, input, octaves, counts, oriented, readback, tasks, descriptors, describe_readback, detect, _held: held })
     }
 
     /// Runs the scale space, the extrema and the orientations; returns the
@@ -460,7 +536,7 @@ impl GpuSift {
         encoder.clear_buffer(&plan.counts, 0, None);
         {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("sift detect"), timestamp_writes: None });
-            for launch in &plan.detect {
+            for (_, launch) in &plan.detect {
                 launch.record(&mut pass);
             }
         }
@@ -485,6 +561,24 @@ impl GpuSift {
             return Ok(Vec::new());
         }
         let plan = self.plan.as_ref().expect("detect made a plan");
+        let gpu = &*self.gpu;
+        let bytes = (order.len() * DESCRIPTOR_LEN) as u64;
+        let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift describe") });
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("sift describe"), timestamp_writes: None });
+            for launch in self.describe_launches(plan, oriented, order) {
+                launch.record(&mut pass);
+            }
+        }
+        encoder.copy_buffer_to_buffer(&plan.descriptors, 0, &plan.describe_readback, 0, bytes.next_multiple_of(16).min(plan.descriptors.size()));
+        gpu.queue.submit([encoder.finish()]);
+        let words = gpu.read_f32_async(&plan.describe_readback, order.len() * DESCRIPTOR_WORDS).await?;
+        Ok(words.iter().flat_map(|w| w.to_bits().to_le_bytes()).collect())
+    }
+
+    /// Writes the descriptor tasks of `oriented[order[i]]` (row i) and
+    /// returns the launches that describe them, one per octave with any.
+    fn describe_launches(&self, plan: &Plan, oriented: &[OrientedKeypoint], order: &[usize]) -> Vec<Launch> {
         let gpu = &*self.gpu;
         // Tasks grouped by octave (one dispatch each).
         let mut tasks = Vec::with_capacity(order.len());
@@ -515,23 +609,38 @@ impl GpuSift {
             let params = DescribeParams { width: octave.width, height: octave.height, first, count };
             gpu.queue.write_buffer(&octave.describe_params, 0, bytemuck::bytes_of(&params));
         }
-        let bytes = (order.len() * DESCRIPTOR_LEN) as u64;
-        let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift describe") });
-        {
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("sift describe"), timestamp_writes: None });
-            for (octave, &(_, count)) in plan.octaves.iter().zip(&ranges) {
-                if count == 0 {
-                    continue;
-                }
-                pass.set_pipeline(&self.kernels.describe);
-                pass.set_bind_group(0, &octave.describe_bind, &[]);
-                pass.dispatch_workgroups(count.div_ceil(KEYPOINT_WORKGROUP), 1, 1);
-            }
-        }
-        encoder.copy_buffer_to_buffer(&plan.descriptors, 0, &plan.describe_readback, 0, bytes.next_multiple_of(16).min(plan.descriptors.size()));
-        gpu.queue.submit([encoder.finish()]);
-        let words = gpu.read_f32_async(&plan.describe_readback, order.len() * DESCRIPTOR_WORDS).await?;
-        Ok(words.iter().flat_map(|w| w.to_bits().to_le_bytes()).collect())
+        plan.octaves
+            .iter()
+            .zip(&ranges)
+            .filter(|(_, &(_, count))| count > 0)
+            .map(|(octave, &(_, count))| {
+                Launch::Direct(Dispatch { pipeline: self.kernels.describe.clone(), bind_group: octave.describe_bind.clone(), workgroups: [count.div_ceil(KEYPOINT_WORKGROUP), 1, 1] })
+            })
+            .collect()
+    }
+
+    /// Where an image's SIFT spends its device time, kernel by kernel
+    /// ([`crate::gpu::profile`]): the detection's launches and the
+    /// descriptors of the keypoints [`GpuSift::detect`] keeps, each timed
+    /// apart; the host's step between them (sorting, keeping the strongest)
+    /// is not in it. Native builds, on devices with timestamp queries.
+    pub fn profile(&mut self, pixels: &[f32], width: usize, height: usize) -> Result<Vec<KernelTime>> {
+        // A plain run first: the plan, sized for this image's keypoints,
+        // and the order of the kept ones.
+        self.detect(pixels, width, height)?;
+        let Some(plan) = self.plan.as_ref().filter(|p| p.width == width && p.height == height) else {
+            return Ok(Vec::new());
+        };
+        self.gpu.queue.write_buffer(&plan.input, 0, bytemuck::cast_slice(pixels));
+        let detect: Vec<(&'static str, &Launch)> = plan.detect.iter().map(|(name, launch)| (*name, launch)).collect();
+        let mut times = profile(&self.gpu, &detect, |encoder| encoder.clear_buffer(&plan.counts, 0, None))?;
+        let (_, oriented) = crate::gpu::block_on(self.run_detect(plan))?;
+        let keypoints: Vec<Keypoint> = oriented.iter().map(|k| image_keypoint(k, plan.scale(), plan.doubled)).collect();
+        let order = super::final_order(&keypoints, self.options.max_keypoints);
+        let describe = self.describe_launches(plan, &oriented, &order);
+        let named: Vec<(&'static str, &Launch)> = describe.iter().map(|launch| ("descriptors", launch)).collect();
+        times.extend(profile(&self.gpu, &named, |_| {})?);
+        Ok(times)
     }
 }
 

@@ -184,7 +184,9 @@ impl Gpu {
         let limits = adapter.limits();
         let desc = wgpu::DeviceDescriptor {
             label: Some("pairloc"),
-            required_features: adapter.features() & wgpu::Features::SUBGROUP,
+            // Timestamps only for gpu::profile's kernel times (tools and
+            // benchmarks); having them enabled costs nothing otherwise.
+            required_features: adapter.features() & (wgpu::Features::SUBGROUP | wgpu::Features::TIMESTAMP_QUERY),
             required_limits: limits.clone(),
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,

@@ -5,6 +5,7 @@
 pub mod conv;
 pub mod device;
 pub mod pool;
+pub mod profile;
 pub mod readback;
 pub mod winograd;
 pub mod wgsl;
