@@ -235,17 +235,6 @@ struct Plan {
     _held: Vec<wgpu::Buffer>,
 }
 
-impl Plan {
-    /// Image pixels per octave-0 pixel.
-    fn scale(&self) -> f32 {
-        if self.doubled {
-            0.5
-        } else {
-            1.0
-        }
-    }
-}
-
 /// Room for keypoints: raw ones per octave, and oriented ones of the image
 /// (every oriented keypoint can be described, so the descriptor lists have
 /// the same room).
@@ -369,11 +358,18 @@ impl GpuSift {
                 None => break oriented,
             }
         };
-        let plan = self.plan.as_ref().expect("a plan was just made");
-        let keypoints: Vec<Keypoint> = oriented.iter().map(|k| image_keypoint(k, plan.scale(), plan.doubled)).collect();
-        let order = super::final_order(&keypoints, self.options.max_keypoints);
+        let (keypoints, order) = self.kept(&oriented);
         let descriptors = self.describe(&oriented, &order).await?;
         Ok(Sift { width: width as u32, height: height as u32, keypoints: order.iter().map(|&i| keypoints[i]).collect(), descriptors })
+    }
+
+    /// The oriented keypoints in the image's pixels, and the indices of
+    /// the ones kept, in OpenCV's order.
+    fn kept(&self, oriented: &[OrientedKeypoint]) -> (Vec<Keypoint>, Vec<usize>) {
+        let doubled = self.plan.as_ref().expect("detection made a plan").doubled;
+        let keypoints: Vec<Keypoint> = oriented.iter().map(|k| image_keypoint(k, doubled)).collect();
+        let order = super::final_order(&keypoints, self.options.max_keypoints);
+        (keypoints, order)
     }
 
     fn build_plan(&mut self, width: usize, height: usize, doubled: bool, sizes: &[(usize, usize)], capacity: Capacity) -> Result<Plan> {
@@ -529,10 +525,7 @@ impl GpuSift {
     /// Runs the scale space, the extrema and the orientations; returns the
     /// counts and the oriented keypoints (those that fit).
     async fn run_detect(&self, plan: &Plan) -> Result<(Vec<u32>, Vec<OrientedKeypoint>)> {
-        let gpu = &*self.gpu;
-        let count_bytes = 4 * (1 + plan.octaves.len() as u64);
-        let prefetch = self.prefetch.min(plan.capacity.oriented as usize);
-        let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift detect") });
+        let mut encoder = self.gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift detect") });
         encoder.clear_buffer(&plan.counts, 0, None);
         {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("sift detect"), timestamp_writes: None });
@@ -540,6 +533,16 @@ impl GpuSift {
                 launch.record(&mut pass);
             }
         }
+        self.read_detected(plan, encoder).await
+    }
+
+    /// Appends the copies of the counts and the first oriented keypoints
+    /// to `encoder` (the detection's, or an empty one after it ran),
+    /// submits it, and returns them with the rest of the oriented ones.
+    async fn read_detected(&self, plan: &Plan, mut encoder: wgpu::CommandEncoder) -> Result<(Vec<u32>, Vec<OrientedKeypoint>)> {
+        let gpu = &*self.gpu;
+        let count_bytes = 4 * (1 + plan.octaves.len() as u64);
+        let prefetch = self.prefetch.min(plan.capacity.oriented as usize);
         encoder.copy_buffer_to_buffer(&plan.counts, 0, &plan.readback, 0, count_bytes.next_multiple_of(16).min(plan.counts.size()));
         let count_words = count_bytes.next_multiple_of(16);
         encoder.copy_buffer_to_buffer(&plan.oriented, 0, &plan.readback, count_words, prefetch as u64 * RAW_BYTES);
@@ -634,9 +637,10 @@ impl GpuSift {
         self.gpu.queue.write_buffer(&plan.input, 0, bytemuck::cast_slice(pixels));
         let detect: Vec<(&'static str, &Launch)> = plan.detect.iter().map(|(name, launch)| (*name, launch)).collect();
         let mut times = profile(&self.gpu, &detect, |encoder| encoder.clear_buffer(&plan.counts, 0, None))?;
-        let (_, oriented) = crate::gpu::block_on(self.run_detect(plan))?;
-        let keypoints: Vec<Keypoint> = oriented.iter().map(|k| image_keypoint(k, plan.scale(), plan.doubled)).collect();
-        let order = super::final_order(&keypoints, self.options.max_keypoints);
+        // The timed run's keypoints, read back (not detected again).
+        let encoder = self.gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift profile readback") });
+        let (_, oriented) = crate::gpu::block_on(self.read_detected(plan, encoder))?;
+        let (_, order) = self.kept(&oriented);
         let describe = self.describe_launches(plan, &oriented, &order);
         let named: Vec<(&'static str, &Launch)> = describe.iter().map(|launch| ("descriptors", launch)).collect();
         times.extend(profile(&self.gpu, &named, |_| {})?);
@@ -671,7 +675,8 @@ fn grown(plan: &Plan, counts: &[u32]) -> Option<Capacity> {
 
 /// An oriented keypoint in the input image's pixels, with OpenCV's octave
 /// field (for an upsampled base: octave -1 in the low byte).
-fn image_keypoint(k: &OrientedKeypoint, scale: f32, doubled: bool) -> Keypoint {
+fn image_keypoint(k: &OrientedKeypoint, doubled: bool) -> Keypoint {
+    let scale = if doubled { 0.5 } else { 1.0 };
     let to_base = (1u32 << k.octave_index) as f32;
     let octave = if doubled { (k.octave & !255) | ((k.octave - 1) & 255) } else { k.octave };
     Keypoint { x: k.x * to_base * scale, y: k.y * to_base * scale, size: k.size * to_base * scale, angle: k.angle, response: k.response, octave }

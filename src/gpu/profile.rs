@@ -85,8 +85,3 @@ pub fn profile(gpu: &Gpu, launches: &[(&'static str, &Launch)], before: impl FnO
     }
     Ok(times)
 }
-
-/// "name 1.23 ms (4), ..." for a report line.
-pub fn describe(times: &[KernelTime]) -> String {
-    times.iter().map(|t| format!("{} {:.2} ms ({})", t.name, t.ms, t.launches)).collect::<Vec<_>>().join(", ")
-}
