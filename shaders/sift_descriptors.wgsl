@@ -1,6 +1,8 @@
 // SIFT descriptors (src/features/gpu.rs): OpenCV's `calcSIFTDescriptor`
-// for the keypoints the host kept, one octave per dispatch, one invocation
-// per keypoint. Gradients of the keypoint's Gaussian layer in a window of
+// for the keypoints the host kept, one Gaussian layer of one octave per
+// dispatch (the layer is then one binding: chosen per invocation, each of
+// a sample's loads ran once per layer on llvmpipe), one invocation per
+// keypoint. Gradients of the keypoint's Gaussian layer in a window of
 // 3 sigma per cell, rotated to the keypoint's angle, Gaussian-weighted and
 // spread trilinearly over 4 x 4 cells x 8 directions; then normalised,
 // clamped at 0.2, renormalised and rounded to OpenCV's 0..255 integers
@@ -15,7 +17,7 @@ struct Task {
     y: f32,
     scale: f32,      // half the keypoint's size, in the octave's pixels
     angle: f32,      // 360 - KeyPoint::angle (clockwise), in [0, 360)
-    layer: u32,      // Gaussian layer (1..OCTAVE_LAYERS)
+    layer: u32,      // Gaussian layer (1..OCTAVE_LAYERS), the one `gauss` binds
     out: u32,        // row of the descriptor in `descriptors`
     _pad0: u32,
     _pad1: u32,
@@ -24,16 +26,14 @@ struct Task {
 struct Describe {
     width: u32,
     height: u32,
-    first: u32,      // this octave's tasks
+    first: u32,      // this layer's tasks
     count: u32,
 }
 
-@group(0) @binding(0) var<storage, read> gauss1: array<f32>;
-@group(0) @binding(1) var<storage, read> gauss2: array<f32>;
-@group(0) @binding(2) var<storage, read> gauss3: array<f32>;
-@group(0) @binding(3) var<storage, read> tasks: array<Task>;
-@group(0) @binding(4) var<storage, read_write> descriptors: array<u32>;
-@group(0) @binding(5) var<uniform> params: Describe;
+@group(0) @binding(0) var<storage, read> gauss: array<f32>;
+@group(0) @binding(1) var<storage, read> tasks: array<Task>;
+@group(0) @binding(2) var<storage, read_write> descriptors: array<u32>;
+@group(0) @binding(3) var<uniform> params: Describe;
 
 const D: i32 = 4;          // cells per side (SIFT_DESCR_WIDTH)
 const N: i32 = 8;          // directions per cell (SIFT_DESCR_HIST_BINS)
@@ -41,14 +41,6 @@ const LEN: i32 = 128;      // D * D * N
 const SCL_FCTR: f32 = 3.0; // cell width in sigmas
 const MAG_THR: f32 = 0.2;
 const INT_FCTR: f32 = 512.0;
-
-fn gauss_at(layer: u32, i: u32) -> f32 {
-    switch layer {
-        case 1u: { return gauss1[i]; }
-        case 2u: { return gauss2[i]; }
-        default: { return gauss3[i]; }
-    }
-}
 
 // The columns j of window row i whose rotated position can fall in the
 // 4 x 4 grid (-1 < bin < D on both axes): each axis is linear in j, so
@@ -113,8 +105,8 @@ fn describe(@builtin(global_invocation_id) gid: vec3<u32>) {
                 continue;
             }
             let at = row + u32(px + j);
-            let dx = gauss_at(t.layer, at + 1u) - gauss_at(t.layer, at - 1u);
-            let dy = gauss_at(t.layer, at - params.width) - gauss_at(t.layer, at + params.width);
+            let dx = gauss[at + 1u] - gauss[at - 1u];
+            let dy = gauss[at - params.width] - gauss[at + params.width];
             let magnitude = sqrt(dx * dx + dy * dy) * exp((c_rot * c_rot + r_rot * r_rot) * exp_scale);
             var obin = (fast_atan2_deg(dy, dx) - t.angle) * bins_per_degree;
             let r0 = i32(floor(rbin));

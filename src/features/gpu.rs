@@ -207,8 +207,16 @@ struct OctavePlan {
     height: u32,
     /// Gaussian layers 0..OCTAVE_LAYERS + 3.
     gauss: Vec<wgpu::Buffer>,
-    describe_params: wgpu::Buffer,
-    describe_bind: wgpu::BindGroup,
+    /// The descriptor dispatch of each layer keypoints are found in
+    /// (1..=OCTAVE_LAYERS), in that order.
+    describe: Vec<DescribeLayer>,
+}
+
+/// One Gaussian layer's descriptor dispatch: its range of the tasks and the
+/// layer bound.
+struct DescribeLayer {
+    params: wgpu::Buffer,
+    bind: wgpu::BindGroup,
 }
 
 /// Everything one image size needs, built once per size (and again,
@@ -507,16 +515,21 @@ impl GpuSift {
                     offset: 12 * o as u64,
                 },
             ));
-            let describe_params = gpu.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("sift describe"),
-                size: std::mem::size_of::<DescribeParams>() as u64,
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
-            let describe_bind = bind_numbered(gpu, &k.describe, &[(0, &gauss[1]), (1, &gauss[2]), (2, &gauss[3]), (3, &tasks), (4, &descriptors), (5, &describe_params)]);
+            let describe = (1..=OCTAVE_LAYERS)
+                .map(|layer| {
+                    let params = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                        label: Some("sift describe"),
+                        size: std::mem::size_of::<DescribeParams>() as u64,
+                        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                        mapped_at_creation: false,
+                    });
+                    let bind = bind_numbered(gpu, &k.describe, &[(0, &gauss[layer]), (1, &tasks), (2, &descriptors), (3, &params)]);
+                    DescribeLayer { params, bind }
+                })
+                .collect();
             raw_first += capacity.raw[o];
             held.extend(dog);
-            octaves.push(OctavePlan { width: w as u32, height: h as u32, gauss, describe_params, describe_bind });
+            octaves.push(OctavePlan { width: w as u32, height: h as u32, gauss, describe });
         }
         held.extend([tmp, unused_read, unused_write, raw]);
         Ok(Plan { width, height, doubled, capacity, input, octaves, counts, oriented, readback, tasks, descriptors, describe_readback, detect, _held: held })
@@ -580,17 +593,20 @@ impl GpuSift {
     }
 
     /// Writes the descriptor tasks of `oriented[order[i]]` (row i) and
-    /// returns the launches that describe them, one per octave with any.
+    /// returns the launches that describe them, one per octave and
+    /// Gaussian layer with any.
     fn describe_launches(&self, plan: &Plan, oriented: &[OrientedKeypoint], order: &[usize]) -> Vec<Launch> {
         let gpu = &*self.gpu;
-        // Tasks grouped by octave (one dispatch each).
+        // Tasks grouped by octave and layer (one dispatch each): octave o's
+        // layer l is range o * OCTAVE_LAYERS + l - 1.
         let mut tasks = Vec::with_capacity(order.len());
-        let mut ranges = vec![(0u32, 0u32); plan.octaves.len()];
-        for (o, range) in ranges.iter_mut().enumerate() {
+        let mut ranges = vec![(0u32, 0u32); plan.octaves.len() * OCTAVE_LAYERS];
+        for (slot, range) in ranges.iter_mut().enumerate() {
+            let (o, layer) = (slot / OCTAVE_LAYERS, (slot % OCTAVE_LAYERS + 1) as u32);
             range.0 = tasks.len() as u32;
             for (row, &i) in order.iter().enumerate() {
                 let k = &oriented[i];
-                if k.octave_index as usize != o {
+                if k.octave_index as usize != o || k.layer != layer {
                     continue;
                 }
                 // The descriptor turns the other way (OpenCV's 360 - angle).
@@ -600,26 +616,26 @@ impl GpuSift {
                 }
                 tasks.push(Task { x: k.x, y: k.y, scale: k.size * 0.5, angle, layer: k.layer, out: row as u32, _pad: [0; 2] });
             }
-            // By size within the octave: a SIMD group of invocations
+            // By size within the layer: a SIMD group of invocations
             // (8 on llvmpipe) walks the largest window among its
             // keypoints, so neighbours of one size waste no iterations.
             // Each task carries its output row: the result is the same.
             tasks[range.0 as usize..].sort_by(|a, b| b.scale.total_cmp(&a.scale));
             range.1 = tasks.len() as u32 - range.0;
         }
+        // The extrema kernel keeps only layers 1..=OCTAVE_LAYERS.
+        debug_assert_eq!(tasks.len(), order.len(), "a kept keypoint outside the describable layers");
         gpu.queue.write_buffer(&plan.tasks, 0, bytemuck::cast_slice(&tasks));
-        for (octave, &(first, count)) in plan.octaves.iter().zip(&ranges) {
+        let layers = plan.octaves.iter().flat_map(|octave| octave.describe.iter().map(move |layer| (octave, layer)));
+        let mut launches = Vec::new();
+        for ((octave, layer), &(first, count)) in layers.zip(&ranges) {
             let params = DescribeParams { width: octave.width, height: octave.height, first, count };
-            gpu.queue.write_buffer(&octave.describe_params, 0, bytemuck::bytes_of(&params));
+            gpu.queue.write_buffer(&layer.params, 0, bytemuck::bytes_of(&params));
+            if count > 0 {
+                launches.push(Launch::Direct(Dispatch { pipeline: self.kernels.describe.clone(), bind_group: layer.bind.clone(), workgroups: [count.div_ceil(KEYPOINT_WORKGROUP), 1, 1] }));
+            }
         }
-        plan.octaves
-            .iter()
-            .zip(&ranges)
-            .filter(|(_, &(_, count))| count > 0)
-            .map(|(octave, &(_, count))| {
-                Launch::Direct(Dispatch { pipeline: self.kernels.describe.clone(), bind_group: octave.describe_bind.clone(), workgroups: [count.div_ceil(KEYPOINT_WORKGROUP), 1, 1] })
-            })
-            .collect()
+        launches
     }
 
     /// Where an image's SIFT spends its device time, kernel by kernel
