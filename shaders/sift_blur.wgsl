@@ -127,8 +127,10 @@ fn blur_columns(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var j = 0u; j < BLUR_BLOCK && y0 + j < plane.height; j++) {
         let i = (y0 + j) * plane.width + x;
         let v = block_value(o, j);
-        dst[i] = v;
-        if (plane.with_dog == 1u) {
+        if (plane.column_writes != COLUMN_DOG) {
+            dst[i] = v;
+        }
+        if (plane.column_writes != COLUMN_GAUSSIAN) {
             dog[i] = v - previous[i];
         }
     }

@@ -35,18 +35,20 @@ fn dog_at(layer: i32, r: i32, c: i32) -> f32 {
 }
 
 // The largest and smallest DoG value of the three pixels (r, c - 1..c + 1)
-// of a layer; a row outside the plane reads its nearest row (the extrema
-// kernel slides over such a row without testing next to it).
-fn row_extent(layer: i32, r: i32, c: i32) -> vec2<f32> {
+// of a layer, and the centre's value (the extremum test's candidate, so
+// that it is not loaded again); a row outside the plane reads its nearest
+// row (the extrema kernel slides over such a row without testing next to
+// it).
+fn row_extent(layer: i32, r: i32, c: i32) -> vec3<f32> {
     let row = clamp(r, 0, i32(octave.height) - 1);
     let left = dog_at(layer, row, c - 1);
     let centre = dog_at(layer, row, c);
     let right = dog_at(layer, row, c + 1);
-    return vec2<f32>(max(max(left, centre), right), min(min(left, centre), right));
+    return vec3<f32>(max(max(left, centre), right), min(min(left, centre), right), centre);
 }
 
 // The extent of a 3 x 3 patch from its three rows' extents.
-fn patch_of(up: vec2<f32>, mid: vec2<f32>, down: vec2<f32>) -> vec2<f32> {
+fn patch_of(up: vec3<f32>, mid: vec3<f32>, down: vec3<f32>) -> vec2<f32> {
     return vec2<f32>(max(max(up.x, mid.x), down.x), min(min(up.y, mid.y), down.y));
 }
 
@@ -209,8 +211,8 @@ fn inverse3(m: mat3x3<f32>, det: f32) -> mat3x3<f32> {
 // One invocation per EXTREMA_ROWS pixels of a column, every extremum
 // layer of each: the 3 x 3 patches of the five DoG layers slide down the
 // column a row at a time, so a pixel reads the three new values of each
-// layer's next row and its three centres (18 loads) instead of five whole
-// patches (48). llvmpipe turns each load into one per lane (measured on
+// layer's next row (15 loads; its centres are among them) instead of five
+// whole patches (48). llvmpipe turns each load into one per lane (measured on
 // a 640x480 photo: 25 -> 22 ms for all octaves). The refinement runs
 // after the walk, once per extremum of the busiest lane: run per row, a
 // SIMD group took it whenever any of its 8 pixels of that row was one
@@ -243,9 +245,10 @@ fn extrema(@builtin(global_invocation_id) gid: vec3<u32>) {
             continue;
         }
         let bits = 4u * u32(i);
-        found |= select(0u, 2u << bits, is_extremum(dog_at(1, r, c), e0, e1, e2));
-        found |= select(0u, 4u << bits, is_extremum(dog_at(2, r, c), e1, e2, e3));
-        found |= select(0u, 8u << bits, is_extremum(dog_at(3, r, c), e2, e3, e4));
+        // Row r's extents are `up` now; their centres are the candidates.
+        found |= select(0u, 2u << bits, is_extremum(up1.z, e0, e1, e2));
+        found |= select(0u, 4u << bits, is_extremum(up2.z, e1, e2, e3));
+        found |= select(0u, 8u << bits, is_extremum(up3.z, e2, e3, e4));
     }
     // One refinement in the program (it is long), entered once per extremum
     // after the walk: a SIMD group runs it as often as its busiest lane has

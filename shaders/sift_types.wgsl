@@ -10,8 +10,10 @@ struct Plane {
     height: u32,
     // Halving: the row length of the layer it samples.
     source_width: u32,
-    // Blur column pass: 1 writes `dog = blurred - previous` as well.
-    with_dog: u32,
+    // Blur column pass: COLUMN_GAUSSIAN writes the blurred layer,
+    // COLUMN_GAUSSIAN_AND_DOG `dog = blurred - previous` as well,
+    // COLUMN_DOG only the DoG (an octave's top layer; nothing reads it).
+    column_writes: u32,
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,

@@ -46,9 +46,25 @@ const PREFETCH: usize = 8192;
 
 const SIFT_TYPES: &str = include_str!("../../shaders/sift_types.wgsl");
 
+/// What a blur's column pass writes (`Plane::column_writes`): the Gaussian
+/// layer; the layer and its DoG against the layer below; or the DoG alone,
+/// for an octave's top layer, which nothing reads but its DoG.
+const COLUMN_GAUSSIAN: u32 = 0;
+const COLUMN_GAUSSIAN_AND_DOG: u32 = 1;
+const COLUMN_DOG: u32 = 2;
+
 /// The constants every SIFT module is assembled with.
-fn shader_constants() -> [(&'static str, u32); 5] {
-    [("IMAGE_WORKGROUP", IMAGE_WORKGROUP), ("BLUR_BLOCK", BLUR_BLOCK), ("KEYPOINT_WORKGROUP", KEYPOINT_WORKGROUP), ("EXTREMA_ROWS", EXTREMA_ROWS), ("OCTAVE_LAYERS", OCTAVE_LAYERS as u32)]
+fn shader_constants() -> [(&'static str, u32); 8] {
+    [
+        ("IMAGE_WORKGROUP", IMAGE_WORKGROUP),
+        ("BLUR_BLOCK", BLUR_BLOCK),
+        ("KEYPOINT_WORKGROUP", KEYPOINT_WORKGROUP),
+        ("EXTREMA_ROWS", EXTREMA_ROWS),
+        ("OCTAVE_LAYERS", OCTAVE_LAYERS as u32),
+        ("COLUMN_GAUSSIAN", COLUMN_GAUSSIAN),
+        ("COLUMN_GAUSSIAN_AND_DOG", COLUMN_GAUSSIAN_AND_DOG),
+        ("COLUMN_DOG", COLUMN_DOG),
+    ]
 }
 
 /// The WGSL modules as compiled: constants, the shared types, the kernels
@@ -92,7 +108,7 @@ struct PlaneParams {
     width: u32,
     height: u32,
     source_width: u32,
-    with_dog: u32,
+    column_writes: u32,
     _pad: [u32; 4],
 }
 
@@ -413,12 +429,13 @@ impl GpuSift {
         let grid_of = |w: usize, h: usize| [(w as u32).div_ceil(IMAGE_WORKGROUP), h as u32, 1];
         let row_blocks = |w: usize, h: usize| [(w as u32).div_ceil(BLUR_BLOCK).div_ceil(IMAGE_WORKGROUP), h as u32, 1];
         let column_blocks = |w: usize, h: usize| [(w as u32).div_ceil(IMAGE_WORKGROUP), (h as u32).div_ceil(BLUR_BLOCK), 1];
-        let plane_uniform = |w: usize, h: usize, source_width: u32, with_dog: bool| {
-            gpu.uniform("sift plane", &PlaneParams { width: w as u32, height: h as u32, source_width, with_dog: with_dog as u32, _pad: [0; 4] })
+        let plane_uniform = |w: usize, h: usize, source_width: u32, column_writes: u32| {
+            gpu.uniform("sift plane", &PlaneParams { width: w as u32, height: h as u32, source_width, column_writes, _pad: [0; 4] })
         };
-        // Row pass then column pass (with the DoG against `previous` when given).
-        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &wgpu::Buffer, to: &wgpu::Buffer, w: usize, h: usize, kernel: &Blur, dog: Option<(&wgpu::Buffer, &wgpu::Buffer)>| {
-            let rows = plane_uniform(w, h, 0, false);
+        // Row pass then column pass (with the DoG against `previous` when
+        // given, and then `to` too unless `columns` is COLUMN_DOG).
+        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &wgpu::Buffer, to: &wgpu::Buffer, w: usize, h: usize, kernel: &Blur, dog: Option<(&wgpu::Buffer, &wgpu::Buffer, u32)>| {
+            let rows = plane_uniform(w, h, 0, COLUMN_GAUSSIAN);
             detect.push((
                 "blur rows",
                 Launch::Direct(Dispatch {
@@ -427,8 +444,8 @@ impl GpuSift {
                     workgroups: row_blocks(w, h),
                 }),
             ));
-            let columns = plane_uniform(w, h, 0, dog.is_some());
-            let (previous, dog) = dog.unwrap_or((&unused_read, &unused_write));
+            let (previous, dog, writes) = dog.unwrap_or((&unused_read, &unused_write, COLUMN_GAUSSIAN));
+            let columns = plane_uniform(w, h, 0, writes);
             detect.push((
                 "blur columns, DoG",
                 Launch::Direct(Dispatch {
@@ -448,7 +465,7 @@ impl GpuSift {
             if o == 0 {
                 let from = if doubled {
                     let up = gpu.storage("sift upsampled", plane_bytes(w, h))?;
-                    let params = plane_uniform(w, h, 0, false);
+                    let params = plane_uniform(w, h, 0, COLUMN_GAUSSIAN);
                     detect.push((
                         "upsample",
                         Launch::Direct(Dispatch {
@@ -465,7 +482,7 @@ impl GpuSift {
                 blur(&mut detect, &from, &gauss[0], w, h, blurs[0], None);
             } else {
                 let below = &octaves[o - 1];
-                let params = plane_uniform(w, h, below.width, false);
+                let params = plane_uniform(w, h, below.width, COLUMN_GAUSSIAN);
                 detect.push((
                     "halve",
                     Launch::Direct(Dispatch {
@@ -476,7 +493,8 @@ impl GpuSift {
                 ));
             }
             for i in 1..layers {
-                blur(&mut detect, &gauss[i - 1], &gauss[i], w, h, blurs[i], Some((&gauss[i - 1], &dog[i - 1])));
+                let writes = if i + 1 == layers { COLUMN_DOG } else { COLUMN_GAUSSIAN_AND_DOG };
+                blur(&mut detect, &gauss[i - 1], &gauss[i], w, h, blurs[i], Some((&gauss[i - 1], &dog[i - 1], writes)));
             }
             let octave = gpu.uniform(
                 "sift octave",
