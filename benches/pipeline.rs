@@ -175,7 +175,8 @@ fn localizer(c: &mut Criterion) {
 }
 
 /// Criterion timing of `loc` on encoded `frames` (cycled), decode
-/// included, then the mean per stage on stderr under `label`.
+/// included, then the mean per stage on stderr under `label` (where any
+/// frame ran).
 fn time_frames(group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>, name: &str, loc: &mut Localizer, frames: &[Vec<u8>], label: &str) {
     let mut totals = StageTimes::default();
     let (mut decode, mut count) = (Duration::ZERO, 0usize);
@@ -188,7 +189,11 @@ fn time_frames(group: &mut criterion::BenchmarkGroup<'_, criterion::measurement:
             count += 1;
         })
     });
-    let ms = |d: Duration| d.as_secs_f64() * 1e3 / count.max(1) as f64;
+    // A filter that left this benchmark out ran no frame: nothing to report.
+    if count == 0 {
+        return;
+    }
+    let ms = |d: Duration| d.as_secs_f64() * 1e3 / count as f64;
     let stages: Vec<String> = totals.stages().iter().map(|(name, t)| format!("{name} {:.2}", ms(*t))).collect();
     eprintln!("localizer stages, {label} (ms per frame, mean of {count}): decode {:.2}, {}", ms(decode), stages.join(", "));
 }
