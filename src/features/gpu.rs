@@ -228,8 +228,8 @@ struct OctavePlan {
     describe: Vec<DescribeLayer>,
 }
 
-/// One Gaussian layer's descriptor dispatch: its range of the tasks and the
-/// layer bound.
+/// One Gaussian layer's descriptor dispatch: `params` holds its range of
+/// the tasks, `bind` binds that layer.
 struct DescribeLayer {
     params: wgpu::Buffer,
     bind: wgpu::BindGroup,
@@ -432,8 +432,9 @@ impl GpuSift {
         let plane_uniform = |w: usize, h: usize, source_width: u32, column_writes: u32| {
             gpu.uniform("sift plane", &PlaneParams { width: w as u32, height: h as u32, source_width, column_writes, _pad: [0; 4] })
         };
-        // Row pass then column pass (with the DoG against `previous` when
-        // given, and then `to` too unless `columns` is COLUMN_DOG).
+        // Row pass then column pass: `to`, or with `dog` given as
+        // (previous, dog, writes) what `writes` names of `to` and the DoG
+        // against `previous`.
         let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &wgpu::Buffer, to: &wgpu::Buffer, w: usize, h: usize, kernel: &Blur, dog: Option<(&wgpu::Buffer, &wgpu::Buffer, u32)>| {
             let rows = plane_uniform(w, h, 0, COLUMN_GAUSSIAN);
             detect.push((
