@@ -17,10 +17,10 @@ struct Task {
     y: f32,
     scale: f32,      // half the keypoint's size, in the octave's pixels
     angle: f32,      // 360 - KeyPoint::angle (clockwise), in [0, 360)
-    layer: u32,      // Gaussian layer (1..OCTAVE_LAYERS), the one `gauss` binds
     out: u32,        // row of the descriptor in `descriptors`
-    _pad0: u32,
+    _pad0: u32,      // (the layer is the dispatch's: `gauss`)
     _pad1: u32,
+    _pad2: u32,
 }
 
 struct Describe {

@@ -148,9 +148,8 @@ struct Task {
     y: f32,
     scale: f32,
     angle: f32,
-    layer: u32,
     out: u32,
-    _pad: [u32; 2],
+    _pad: [u32; 3],
 }
 
 #[repr(C)]
@@ -601,7 +600,7 @@ impl GpuSift {
         let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift describe") });
         {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("sift describe"), timestamp_writes: None });
-            for launch in self.describe_launches(plan, oriented, order) {
+            for launch in self.describe_launches(plan, oriented, order)? {
                 launch.record(&mut pass);
             }
         }
@@ -613,8 +612,10 @@ impl GpuSift {
 
     /// Writes the descriptor tasks of `oriented[order[i]]` (row i) and
     /// returns the launches that describe them, one per octave and
-    /// Gaussian layer with any.
-    fn describe_launches(&self, plan: &Plan, oriented: &[OrientedKeypoint], order: &[usize]) -> Vec<Launch> {
+    /// Gaussian layer with any. A kept keypoint of no octave and layer the
+    /// plan describes (the kernels write none) is an error: its row would
+    /// keep another image's descriptor.
+    fn describe_launches(&self, plan: &Plan, oriented: &[OrientedKeypoint], order: &[usize]) -> Result<Vec<Launch>> {
         let gpu = &*self.gpu;
         // Tasks grouped by octave and layer (one dispatch each): octave o's
         // layer l is range o * OCTAVE_LAYERS + l - 1.
@@ -633,7 +634,7 @@ impl GpuSift {
                 if (angle - 360.0).abs() < f32::EPSILON {
                     angle = 0.0;
                 }
-                tasks.push(Task { x: k.x, y: k.y, scale: k.size * 0.5, angle, layer: k.layer, out: row as u32, _pad: [0; 2] });
+                tasks.push(Task { x: k.x, y: k.y, scale: k.size * 0.5, angle, out: row as u32, _pad: [0; 3] });
             }
             // By size within the layer: a SIMD group of invocations
             // (8 on llvmpipe) walks the largest window among its
@@ -642,8 +643,13 @@ impl GpuSift {
             tasks[range.0 as usize..].sort_by(|a, b| b.scale.total_cmp(&a.scale));
             range.1 = tasks.len() as u32 - range.0;
         }
-        // The extrema kernel keeps only layers 1..=OCTAVE_LAYERS.
-        debug_assert_eq!(tasks.len(), order.len(), "a kept keypoint outside the describable layers");
+        if tasks.len() != order.len() {
+            return Err(Error::Gpu(format!(
+                "SIFT: {} of {} kept keypoints are in no octave and Gaussian layer 1..={OCTAVE_LAYERS} of the plan: the device returned what the kernels cannot write",
+                order.len() - tasks.len(),
+                order.len()
+            )));
+        }
         gpu.queue.write_buffer(&plan.tasks, 0, bytemuck::cast_slice(&tasks));
         let layers = plan.octaves.iter().flat_map(|octave| octave.describe.iter().map(move |layer| (octave, layer)));
         let mut launches = Vec::new();
@@ -654,7 +660,7 @@ impl GpuSift {
                 launches.push(Launch::Direct(Dispatch { pipeline: self.kernels.describe.clone(), bind_group: layer.bind.clone(), workgroups: [count.div_ceil(KEYPOINT_WORKGROUP), 1, 1] }));
             }
         }
-        launches
+        Ok(launches)
     }
 
     /// Where an image's SIFT spends its device time, kernel by kernel
@@ -676,7 +682,7 @@ impl GpuSift {
         let encoder = self.gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift profile readback") });
         let (_, oriented) = crate::gpu::block_on(self.read_detected(plan, encoder))?;
         let (_, order) = self.kept(&oriented);
-        let describe = self.describe_launches(plan, &oriented, &order);
+        let describe = self.describe_launches(plan, &oriented, &order)?;
         let named: Vec<(&'static str, &Launch)> = describe.iter().map(|launch| ("descriptors", launch)).collect();
         times.extend(profile(&self.gpu, &named, |_| {})?);
         Ok(times)
