@@ -22,7 +22,11 @@
 @group(0) @binding(1) var<storage, read_write> dst: array<f32>;
 @group(0) @binding(2) var<uniform> plane: Plane;
 // Column pass only: the layer below (the DoG's subtrahend) and the DoG.
-@group(0) @binding(4) var<storage, read> previous: array<f32>;
+// `previous` is only read, but declared read_write: layers 1..=3 share one
+// buffer (for sift_orientation.wgsl), so it and `dst` may be ranges of the
+// same buffer, and WebGPU lets a buffer be bound twice in a dispatch only
+// when neither binding is read-only beside a writable one.
+@group(0) @binding(4) var<storage, read_write> previous: array<f32>;
 @group(0) @binding(5) var<storage, read_write> dog: array<f32>;
 
 // OpenCV's BORDER_REFLECT_101 (gfedcb|abcdefgh|gfedcba), for offsets of

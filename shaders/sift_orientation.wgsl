@@ -14,9 +14,10 @@
 // sift_types.wgsl, OCTAVE_LAYERS and KEYPOINT_WORKGROUP are prepended by
 // the host.
 
-@group(0) @binding(0) var<storage, read> gauss1: array<f32>;
-@group(0) @binding(1) var<storage, read> gauss2: array<f32>;
-@group(0) @binding(2) var<storage, read> gauss3: array<f32>;
+// The octave's Gaussian layers 1..=OCTAVE_LAYERS, octave.layer_stride
+// apart: one binding, so a keypoint's layer is an offset, not a switch
+// between bindings (llvmpipe ran every case's per-lane loads).
+@group(0) @binding(0) var<storage, read> gauss: array<f32>;
 @group(0) @binding(3) var<storage, read> raw: array<RawKeypoint>;
 @group(0) @binding(4) var<storage, read_write> counts: array<atomic<u32>>;
 @group(0) @binding(5) var<storage, read_write> oriented: array<OrientedKeypoint>;
@@ -38,12 +39,7 @@ fn orientation_grid() {
 }
 
 fn gauss_at(layer: i32, r: i32, c: i32) -> f32 {
-    let i = u32(r) * octave.width + u32(c);
-    switch layer {
-        case 1: { return gauss1[i]; }
-        case 2: { return gauss2[i]; }
-        default: { return gauss3[i]; }
-    }
+    return gauss[u32(layer - 1) * octave.layer_stride + u32(r) * octave.width + u32(c)];
 }
 
 @compute @workgroup_size(KEYPOINT_WORKGROUP, 1, 1)

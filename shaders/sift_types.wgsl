@@ -31,8 +31,8 @@ struct Octave {
     contrast: f32,       // contrast threshold (OpenCV's contrastThreshold)
     edge: f32,           // edge threshold (OpenCV's edgeThreshold)
     sigma: f32,          // blur of each octave's base (1.6)
-    _pad0: u32,
-    _pad1: u32,
+    layer_stride: u32,   // f32s from one layer to the next in sift_orientation.wgsl's `gauss`
+    _pad: u32,
 }
 
 struct RawKeypoint {

@@ -23,7 +23,7 @@
 use super::{FeatureOptions, Keypoint, Sift, DESCRIPTOR_LEN, EDGE_THRESHOLD, OCTAVE_LAYERS, SIGMA};
 use crate::error::{Error, Result};
 use crate::gpu::profile::{profile, KernelTime};
-use crate::gpu::{bind_numbered, Dispatch, Gpu, Launch};
+use crate::gpu::{bind_numbered, bind_resources, Dispatch, Gpu, Launch};
 use std::sync::Arc;
 
 /// Pixels of a row per workgroup of the image kernels.
@@ -125,7 +125,9 @@ struct OctaveParams {
     contrast: f32,
     edge: f32,
     sigma: f32,
-    _pad: [u32; 2],
+    /// f32s from one layer to the next in the octave's `shared` buffer.
+    layer_stride: u32,
+    _pad: u32,
 }
 
 #[repr(C)]
@@ -221,10 +223,33 @@ struct OctavePlan {
     width: u32,
     height: u32,
     /// Gaussian layers 0..OCTAVE_LAYERS + 3.
-    gauss: Vec<wgpu::Buffer>,
+    gauss: Vec<Layer>,
     /// The descriptor dispatch of each layer keypoints are found in
     /// (1..=OCTAVE_LAYERS), in that order.
     describe: Vec<DescribeLayer>,
+}
+
+/// A plane of f32s: a whole buffer, or one of the Gaussian layers
+/// 1..=OCTAVE_LAYERS that an octave keeps in one buffer, so that the
+/// orientation kernel reads the layer of each keypoint through one binding
+/// (three bindings meant a three-way switch per load, each case's per-lane
+/// loads run for every lane on llvmpipe). The blurs, the halving and the
+/// descriptors bind the layer's range.
+#[derive(Clone)]
+struct Layer {
+    buffer: wgpu::Buffer,
+    offset: u64,
+    bytes: u64,
+}
+
+impl Layer {
+    fn whole(buffer: &wgpu::Buffer) -> Layer {
+        Layer { buffer: buffer.clone(), offset: 0, bytes: buffer.size() }
+    }
+
+    fn binding(&self) -> wgpu::BindingResource<'_> {
+        wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: &self.buffer, offset: self.offset, size: std::num::NonZeroU64::new(self.bytes) })
+    }
 }
 
 /// One Gaussian layer's descriptor dispatch: `params` holds its range of
@@ -407,7 +432,7 @@ impl GpuSift {
         let (bw, bh) = sizes[0];
         let tmp = gpu.storage("sift row pass", plane_bytes(bw, bh))?;
         // Bound where the base's column pass writes no DoG.
-        let (unused_read, unused_write) = (gpu.storage("sift unused", 16)?, gpu.storage("sift unused", 16)?);
+        let (unused_read, unused_write) = (Layer::whole(&gpu.storage("sift unused", 16)?), gpu.storage("sift unused", 16)?);
         let raw_total: u64 = capacity.raw.iter().map(|&c| c as u64).sum();
         let raw = gpu.storage("sift raw keypoints", raw_total * RAW_BYTES)?;
         let counts = gpu.storage("sift counts", 4 * (1 + sizes.len() as u64))?;
@@ -434,22 +459,23 @@ impl GpuSift {
         // Row pass then column pass: `to`, or with `dog` given as
         // (previous, dog, writes) what `writes` names of `to` and the DoG
         // against `previous`.
-        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &wgpu::Buffer, to: &wgpu::Buffer, w: usize, h: usize, kernel: &Blur, dog: Option<(&wgpu::Buffer, &wgpu::Buffer, u32)>| {
+        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &Layer, to: &Layer, w: usize, h: usize, kernel: &Blur, dog: Option<(&Layer, &wgpu::Buffer, u32)>| {
             let rows = plane_uniform(w, h, 0, COLUMN_GAUSSIAN);
             detect.push((
                 "blur rows",
                 Launch::Direct(Dispatch {
-                    bind_group: bind_numbered(gpu, &kernel.rows, &[(0, from), (1, &tmp), (2, &rows)]),
+                    bind_group: bind_resources(gpu, &kernel.rows, vec![(0, from.binding()), (1, tmp.as_entire_binding()), (2, rows.as_entire_binding())]),
                     pipeline: kernel.rows.clone(),
                     workgroups: row_blocks(w, h),
                 }),
             ));
             let (previous, dog, writes) = dog.unwrap_or((&unused_read, &unused_write, COLUMN_GAUSSIAN));
             let columns = plane_uniform(w, h, 0, writes);
+            let bindings = vec![(0, tmp.as_entire_binding()), (1, to.binding()), (2, columns.as_entire_binding()), (4, previous.binding()), (5, dog.as_entire_binding())];
             detect.push((
                 "blur columns, DoG",
                 Launch::Direct(Dispatch {
-                    bind_group: bind_numbered(gpu, &kernel.columns, &[(0, &tmp), (1, to), (2, &columns), (4, previous), (5, dog)]),
+                    bind_group: bind_resources(gpu, &kernel.columns, bindings),
                     pipeline: kernel.columns.clone(),
                     workgroups: column_blocks(w, h),
                 }),
@@ -459,7 +485,15 @@ impl GpuSift {
         let mut octaves: Vec<OctavePlan> = Vec::with_capacity(sizes.len());
         let mut raw_first = 0u32;
         for (o, &(w, h)) in sizes.iter().enumerate() {
-            let gauss: Vec<wgpu::Buffer> = (0..layers).map(|_| gpu.storage("sift gaussian", plane_bytes(w, h))).collect::<Result<_>>()?;
+            let plane = plane_bytes(w, h);
+            let stride = plane.next_multiple_of(gpu.limits.min_storage_buffer_offset_alignment as u64);
+            let shared = gpu.storage("sift gaussian layers 1-3", stride * OCTAVE_LAYERS as u64)?;
+            let gauss: Vec<Layer> = (0..layers)
+                .map(|i| match i {
+                    1..=OCTAVE_LAYERS => Ok(Layer { buffer: shared.clone(), offset: (i - 1) as u64 * stride, bytes: plane }),
+                    _ => gpu.storage("sift gaussian", plane).map(|b| Layer::whole(&b)),
+                })
+                .collect::<Result<_>>()?;
             let dog: Vec<wgpu::Buffer> = (0..layers - 1).map(|_| gpu.storage("sift dog", plane_bytes(w, h))).collect::<Result<_>>()?;
             // The octave's base.
             if o == 0 {
@@ -475,9 +509,9 @@ impl GpuSift {
                         }),
                     ));
                     held.push(up.clone());
-                    up
+                    Layer::whole(&up)
                 } else {
-                    input.clone()
+                    Layer::whole(&input)
                 };
                 blur(&mut detect, &from, &gauss[0], w, h, blurs[0], None);
             } else {
@@ -486,7 +520,7 @@ impl GpuSift {
                 detect.push((
                     "halve",
                     Launch::Direct(Dispatch {
-                        bind_group: bind_numbered(gpu, &k.halve, &[(0, &below.gauss[OCTAVE_LAYERS]), (1, &gauss[0]), (2, &params)]),
+                        bind_group: bind_resources(gpu, &k.halve, vec![(0, below.gauss[OCTAVE_LAYERS].binding()), (1, gauss[0].binding()), (2, params.as_entire_binding())]),
                         pipeline: k.halve.clone(),
                         workgroups: grid_of(w, h),
                     }),
@@ -509,7 +543,8 @@ impl GpuSift {
                     contrast: self.options.contrast_threshold as f32,
                     edge: EDGE_THRESHOLD as f32,
                     sigma: SIGMA as f32,
-                    _pad: [0; 2],
+                    layer_stride: (stride / 4) as u32,
+                    _pad: 0,
                 },
             );
             let mut extrema: Vec<(u32, &wgpu::Buffer)> = dog.iter().enumerate().map(|(i, b)| (i as u32, b)).collect();
@@ -527,7 +562,7 @@ impl GpuSift {
             detect.push((
                 "orientation",
                 Launch::Indirect {
-                    bind_group: bind_numbered(gpu, &k.orientation, &[(0, &gauss[1]), (1, &gauss[2]), (2, &gauss[3]), (3, &raw), (4, &counts), (5, &oriented), (6, &octave)]),
+                    bind_group: bind_numbered(gpu, &k.orientation, &[(0, &shared), (3, &raw), (4, &counts), (5, &oriented), (6, &octave)]),
                     pipeline: k.orientation.clone(),
                     grid: grid.clone(),
                     offset: 12 * o as u64,
@@ -541,7 +576,7 @@ impl GpuSift {
                         usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                         mapped_at_creation: false,
                     });
-                    let bind = bind_numbered(gpu, &k.describe, &[(0, &gauss[layer]), (1, &tasks), (2, &descriptors), (3, &params)]);
+                    let bind = bind_resources(gpu, &k.describe, vec![(0, gauss[layer].binding()), (1, tasks.as_entire_binding()), (2, descriptors.as_entire_binding()), (3, params.as_entire_binding())]);
                     DescribeLayer { params, bind }
                 })
                 .collect();
@@ -549,7 +584,7 @@ impl GpuSift {
             held.extend(dog);
             octaves.push(OctavePlan { width: w as u32, height: h as u32, gauss, describe });
         }
-        held.extend([tmp, unused_read, unused_write, raw]);
+        held.extend([tmp, unused_read.buffer, unused_write, raw]);
         Ok(Plan { width, height, doubled, capacity, input, octaves, counts, oriented, readback, tasks, descriptors, describe_readback, detect, _held: held })
     }
 

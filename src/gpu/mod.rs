@@ -215,7 +215,13 @@ pub fn bind_buffers(gpu: &Gpu, pipeline: &wgpu::ComputePipeline, buffers: &[&wgp
 /// A bind group of `(binding, buffer)` pairs, for kernels of one module
 /// that each use some of its bindings (numbers explicit).
 pub fn bind_numbered(gpu: &Gpu, pipeline: &wgpu::ComputePipeline, buffers: &[(u32, &wgpu::Buffer)]) -> wgpu::BindGroup {
-    let entries: Vec<wgpu::BindGroupEntry> = buffers.iter().map(|&(binding, b)| wgpu::BindGroupEntry { binding, resource: b.as_entire_binding() }).collect();
+    let resources: Vec<(u32, wgpu::BindingResource)> = buffers.iter().map(|&(binding, b)| (binding, b.as_entire_binding())).collect();
+    bind_resources(gpu, pipeline, resources)
+}
+
+/// [`bind_numbered`] with any binding resources: ranges of buffers, say.
+pub fn bind_resources(gpu: &Gpu, pipeline: &wgpu::ComputePipeline, resources: Vec<(u32, wgpu::BindingResource)>) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry> = resources.into_iter().map(|(binding, resource)| wgpu::BindGroupEntry { binding, resource }).collect();
     gpu.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &pipeline.get_bind_group_layout(0), entries: &entries })
 }
 
