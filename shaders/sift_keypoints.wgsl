@@ -14,24 +14,17 @@
 // sift_types.wgsl, OCTAVE_LAYERS (OpenCV's nOctaveLayers) and
 // IMAGE_WORKGROUP are prepended by the host.
 
-@group(0) @binding(0) var<storage, read> dog0: array<f32>;
-@group(0) @binding(1) var<storage, read> dog1: array<f32>;
-@group(0) @binding(2) var<storage, read> dog2: array<f32>;
-@group(0) @binding(3) var<storage, read> dog3: array<f32>;
-@group(0) @binding(4) var<storage, read> dog4: array<f32>;
+// The octave's DoG layers 0..OCTAVE_LAYERS + 1, octave.layer_stride apart:
+// one binding, so that a layer known only at run time (the refinement's)
+// is an offset, not a switch between bindings (llvmpipe ran every case's
+// per-lane loads).
+@group(0) @binding(0) var<storage, read> dog: array<f32>;
 @group(0) @binding(5) var<storage, read_write> raw_out: array<RawKeypoint>;
 @group(0) @binding(6) var<storage, read_write> counts: array<atomic<u32>>;
 @group(0) @binding(7) var<uniform> octave: Octave;
 
 fn dog_at(layer: i32, r: i32, c: i32) -> f32 {
-    let i = u32(r) * octave.width + u32(c);
-    switch layer {
-        case 0: { return dog0[i]; }
-        case 1: { return dog1[i]; }
-        case 2: { return dog2[i]; }
-        case 3: { return dog3[i]; }
-        default: { return dog4[i]; }
-    }
+    return dog[u32(layer) * octave.layer_stride + u32(r) * octave.width + u32(c)];
 }
 
 // The largest and smallest DoG value of the three pixels (r, c - 1..c + 1)
@@ -68,33 +61,20 @@ fn is_extremum(v: f32, below: vec2<f32>, own: vec2<f32>, above: vec2<f32>) -> bo
 
 // The 3 x 3 x 3 DoG values around (layer, r, c): index 9 * (layer offset
 // + 1) + 3 * (row offset + 1) + column offset + 1. The refinement moves
-// between layers, so its layer is not a literal; one switch here picks the
-// three bindings for all 27 reads. (A switch per read, as `dog_at` with a
-// variable layer gives, made SwiftShader's compiler run for minutes on
-// this kernel, until Chromium's GPU watchdog killed the GPU process.)
+// between layers, so its layer is not a literal: the layer below's offset
+// is computed once. (With a binding per layer, a switch per read made
+// SwiftShader's compiler run for minutes on this kernel, until Chromium's
+// GPU watchdog killed the GPU process.)
 fn cube_at(layer: i32, r: i32, c: i32) -> array<f32, 27> {
     var v: array<f32, 27>;
+    let below = u32(layer - 1) * octave.layer_stride;
     for (var dr = -1; dr <= 1; dr++) {
         for (var dc = -1; dc <= 1; dc++) {
-            let i = u32(r + dr) * octave.width + u32(c + dc);
+            let i = below + u32(r + dr) * octave.width + u32(c + dc);
             let k = 3 * (dr + 1) + dc + 1;
-            switch layer {
-                case 1: {
-                    v[k] = dog0[i];
-                    v[k + 9] = dog1[i];
-                    v[k + 18] = dog2[i];
-                }
-                case 2: {
-                    v[k] = dog1[i];
-                    v[k + 9] = dog2[i];
-                    v[k + 18] = dog3[i];
-                }
-                default: {
-                    v[k] = dog2[i];
-                    v[k + 9] = dog3[i];
-                    v[k + 18] = dog4[i];
-                }
-            }
+            v[k] = dog[i];
+            v[k + 9] = dog[i + octave.layer_stride];
+            v[k + 18] = dog[i + 2u * octave.layer_stride];
         }
     }
     return v;
@@ -224,9 +204,8 @@ fn extrema(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (c < IMG_BORDER || c >= i32(octave.width) - IMG_BORDER) {
         return;
     }
-    // Layers spelt out (OCTAVE_LAYERS is 3, checked by the host): with
-    // literal layers every `dog_at` resolves to one binding when the
-    // driver inlines, instead of a switch per read.
+    // Layers spelt out (OCTAVE_LAYERS is 3, checked by the host): each
+    // layer's window of extents is its own registers.
     //#unroll l 5
     var up{l} = row_extent({l}, r0 - 1, c);
     var mid{l} = row_extent({l}, r0, c);

@@ -31,7 +31,7 @@ struct Octave {
     contrast: f32,       // contrast threshold (OpenCV's contrastThreshold)
     edge: f32,           // edge threshold (OpenCV's edgeThreshold)
     sigma: f32,          // blur of each octave's base (1.6)
-    layer_stride: u32,   // f32s from one layer to the next in sift_orientation.wgsl's `gauss`
+    layer_stride: u32,   // f32s from one layer to the next in `gauss` (sift_orientation.wgsl) and `dog` (sift_keypoints.wgsl)
     _pad: u32,
 }
 

@@ -125,7 +125,8 @@ struct OctaveParams {
     contrast: f32,
     edge: f32,
     sigma: f32,
-    /// f32s from one layer to the next in the octave's `shared` buffer.
+    /// f32s from one layer to the next in the octave's buffers of
+    /// Gaussian layers 1..=OCTAVE_LAYERS and of DoG layers.
     layer_stride: u32,
     _pad: u32,
 }
@@ -229,12 +230,13 @@ struct OctavePlan {
     describe: Vec<DescribeLayer>,
 }
 
-/// A plane of f32s: a whole buffer, or one of the Gaussian layers
-/// 1..=OCTAVE_LAYERS that an octave keeps in one buffer, so that the
-/// orientation kernel reads the layer of each keypoint through one binding
-/// (three bindings meant a three-way switch per load, each case's per-lane
-/// loads run for every lane on llvmpipe). The blurs, the halving and the
-/// descriptors bind the layer's range.
+/// A plane of f32s: a whole buffer, or one layer of an octave's buffer of
+/// Gaussian layers 1..=OCTAVE_LAYERS or of its buffer of DoG layers, so
+/// that the orientation and extrema kernels read the layer of each
+/// keypoint through one binding, at an offset (a binding per layer meant
+/// a switch per load, and llvmpipe runs every case's per-lane loads for
+/// every lane). The blurs, the halving and the descriptors bind the
+/// layer's range.
 #[derive(Clone)]
 struct Layer {
     buffer: wgpu::Buffer,
@@ -432,7 +434,7 @@ impl GpuSift {
         let (bw, bh) = sizes[0];
         let tmp = gpu.storage("sift row pass", plane_bytes(bw, bh))?;
         // Bound where the base's column pass writes no DoG.
-        let (unused_read, unused_write) = (Layer::whole(&gpu.storage("sift unused", 16)?), gpu.storage("sift unused", 16)?);
+        let (unused_read, unused_write) = (Layer::whole(&gpu.storage("sift unused", 16)?), Layer::whole(&gpu.storage("sift unused", 16)?));
         let raw_total: u64 = capacity.raw.iter().map(|&c| c as u64).sum();
         let raw = gpu.storage("sift raw keypoints", raw_total * RAW_BYTES)?;
         let counts = gpu.storage("sift counts", 4 * (1 + sizes.len() as u64))?;
@@ -459,7 +461,7 @@ impl GpuSift {
         // Row pass then column pass: `to`, or with `dog` given as
         // (previous, dog, writes) what `writes` names of `to` and the DoG
         // against `previous`.
-        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &Layer, to: &Layer, w: usize, h: usize, kernel: &Blur, dog: Option<(&Layer, &wgpu::Buffer, u32)>| {
+        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &Layer, to: &Layer, w: usize, h: usize, kernel: &Blur, dog: Option<(&Layer, &Layer, u32)>| {
             let rows = plane_uniform(w, h, 0, COLUMN_GAUSSIAN);
             detect.push((
                 "blur rows",
@@ -471,7 +473,7 @@ impl GpuSift {
             ));
             let (previous, dog, writes) = dog.unwrap_or((&unused_read, &unused_write, COLUMN_GAUSSIAN));
             let columns = plane_uniform(w, h, 0, writes);
-            let bindings = vec![(0, tmp.as_entire_binding()), (1, to.binding()), (2, columns.as_entire_binding()), (4, previous.binding()), (5, dog.as_entire_binding())];
+            let bindings = vec![(0, tmp.as_entire_binding()), (1, to.binding()), (2, columns.as_entire_binding()), (4, previous.binding()), (5, dog.binding())];
             detect.push((
                 "blur columns, DoG",
                 Launch::Direct(Dispatch {
@@ -494,7 +496,8 @@ impl GpuSift {
                     _ => gpu.storage("sift gaussian", plane).map(|b| Layer::whole(&b)),
                 })
                 .collect::<Result<_>>()?;
-            let dog: Vec<wgpu::Buffer> = (0..layers - 1).map(|_| gpu.storage("sift dog", plane_bytes(w, h))).collect::<Result<_>>()?;
+            let dogs = gpu.storage("sift dog layers", stride * (layers - 1) as u64)?;
+            let dog: Vec<Layer> = (0..layers - 1).map(|i| Layer { buffer: dogs.clone(), offset: i as u64 * stride, bytes: plane }).collect();
             // The octave's base.
             if o == 0 {
                 let from = if doubled {
@@ -547,8 +550,7 @@ impl GpuSift {
                     _pad: 0,
                 },
             );
-            let mut extrema: Vec<(u32, &wgpu::Buffer)> = dog.iter().enumerate().map(|(i, b)| (i as u32, b)).collect();
-            extrema.extend([(5, &raw), (6, &counts), (7, &octave)]);
+            let extrema = [(0, &dogs), (5, &raw), (6, &counts), (7, &octave)];
             let extrema_grid = [(w as u32).div_ceil(IMAGE_WORKGROUP), (h as u32).div_ceil(EXTREMA_ROWS), 1];
             detect.push(("extrema", Launch::Direct(Dispatch { bind_group: bind_numbered(gpu, &k.extrema, &extrema), pipeline: k.extrema.clone(), workgroups: extrema_grid })));
             detect.push((
@@ -581,10 +583,10 @@ impl GpuSift {
                 })
                 .collect();
             raw_first += capacity.raw[o];
-            held.extend(dog);
+            held.push(dogs);
             octaves.push(OctavePlan { width: w as u32, height: h as u32, gauss, describe });
         }
-        held.extend([tmp, unused_read.buffer, unused_write, raw]);
+        held.extend([tmp, unused_read.buffer, unused_write.buffer, raw]);
         Ok(Plan { width, height, doubled, capacity, input, octaves, counts, oriented, readback, tasks, descriptors, describe_readback, detect, _held: held })
     }
 
