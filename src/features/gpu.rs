@@ -249,6 +249,11 @@ impl Layer {
         Layer { buffer: buffer.clone(), offset: 0, bytes: buffer.size() }
     }
 
+    /// Plane `i` of a buffer of planes of `bytes`, `stride` bytes apart.
+    fn nth(buffer: &wgpu::Buffer, i: usize, stride: u64, bytes: u64) -> Layer {
+        Layer { buffer: buffer.clone(), offset: i as u64 * stride, bytes }
+    }
+
     fn binding(&self) -> wgpu::BindingResource<'_> {
         wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: &self.buffer, offset: self.offset, size: std::num::NonZeroU64::new(self.bytes) })
     }
@@ -492,12 +497,12 @@ impl GpuSift {
             let shared = gpu.storage("sift gaussian layers 1-3", stride * OCTAVE_LAYERS as u64)?;
             let gauss: Vec<Layer> = (0..layers)
                 .map(|i| match i {
-                    1..=OCTAVE_LAYERS => Ok(Layer { buffer: shared.clone(), offset: (i - 1) as u64 * stride, bytes: plane }),
+                    1..=OCTAVE_LAYERS => Ok(Layer::nth(&shared, i - 1, stride, plane)),
                     _ => gpu.storage("sift gaussian", plane).map(|b| Layer::whole(&b)),
                 })
                 .collect::<Result<_>>()?;
             let dogs = gpu.storage("sift dog layers", stride * (layers - 1) as u64)?;
-            let dog: Vec<Layer> = (0..layers - 1).map(|i| Layer { buffer: dogs.clone(), offset: i as u64 * stride, bytes: plane }).collect();
+            let dog: Vec<Layer> = (0..layers - 1).map(|i| Layer::nth(&dogs, i, stride, plane)).collect();
             // The octave's base.
             if o == 0 {
                 let from = if doubled {
