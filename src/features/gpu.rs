@@ -223,7 +223,8 @@ impl Kernels {
 struct OctavePlan {
     width: u32,
     height: u32,
-    /// Gaussian layers 0..OCTAVE_LAYERS + 3.
+    /// Gaussian layers 0..OCTAVE_LAYERS + 2 (the top blur, layer
+    /// OCTAVE_LAYERS + 2, writes only its DoG).
     gauss: Vec<Layer>,
     /// The descriptor dispatch of each layer keypoints are found in
     /// (1..=OCTAVE_LAYERS), in that order.
@@ -438,7 +439,7 @@ impl GpuSift {
         let input = gpu.storage("sift input", plane_bytes(width, height))?;
         let (bw, bh) = sizes[0];
         let tmp = gpu.storage("sift row pass", plane_bytes(bw, bh))?;
-        // Bound where the base's column pass writes no DoG.
+        // Bound where a column pass writes no DoG (the base) or no layer (the top).
         let (unused_read, unused_write) = (Layer::whole(&gpu.storage("sift unused", 16)?), Layer::whole(&gpu.storage("sift unused", 16)?));
         let raw_total: u64 = capacity.raw.iter().map(|&c| c as u64).sum();
         let raw = gpu.storage("sift raw keypoints", raw_total * RAW_BYTES)?;
@@ -495,7 +496,7 @@ impl GpuSift {
             let plane = plane_bytes(w, h);
             let stride = plane.next_multiple_of(gpu.limits.min_storage_buffer_offset_alignment as u64);
             let shared = gpu.storage("sift gaussian layers 1-3", stride * OCTAVE_LAYERS as u64)?;
-            let gauss: Vec<Layer> = (0..layers)
+            let gauss: Vec<Layer> = (0..layers - 1)
                 .map(|i| match i {
                     1..=OCTAVE_LAYERS => Ok(Layer::nth(&shared, i - 1, stride, plane)),
                     _ => gpu.storage("sift gaussian", plane).map(|b| Layer::whole(&b)),
@@ -535,8 +536,10 @@ impl GpuSift {
                 ));
             }
             for i in 1..layers {
-                let writes = if i + 1 == layers { COLUMN_DOG } else { COLUMN_GAUSSIAN_AND_DOG };
-                blur(&mut detect, &gauss[i - 1], &gauss[i], w, h, blurs[i], Some((&gauss[i - 1], &dog[i - 1], writes)));
+                // The top layer is never read: its blur writes the DoG alone
+                // and binds the unused plane where the layer would go.
+                let (to, writes) = if i + 1 == layers { (&unused_write, COLUMN_DOG) } else { (&gauss[i], COLUMN_GAUSSIAN_AND_DOG) };
+                blur(&mut detect, &gauss[i - 1], to, w, h, blurs[i], Some((&gauss[i - 1], &dog[i - 1], writes)));
             }
             let octave = gpu.uniform(
                 "sift octave",
