@@ -7,36 +7,54 @@
 // `getGaussianKernel`'s taps.
 //
 // One module per blur: the host prepends its taps (`TAPS`, TAP_COUNT of
-// them, as f32 literals) and the tap loop is unrolled over them. Loaded
-// from a buffer in a loop, every tap was a per-lane load on llvmpipe and
-// the window's shifts real moves; literal, the shifts are register
-// renames and the taps immediates: both passes about a quarter faster
-// (device times on llvmpipe, 640x480; docs/performance.md), the planes
-// bit for bit the same.
+// them, as f32 literals) and the tap loops are unrolled over them, so the
+// taps are immediates (loaded from a buffer, every tap was a per-lane
+// load on llvmpipe).
 //
-// Invocations over x along a row, rows (or blocks of rows) over y.
-// sift_types.wgsl (`Plane`), IMAGE_WORKGROUP, BLUR_BLOCK, TAP_COUNT and
-// TAPS are prepended by the host.
+// The planes a blur reads are rgba32float textures of four pixels along a
+// row a texel, and what it writes for the next blur is such a texture
+// too; the layers the keypoint kernels read are written as vec4s to
+// buffers whose rows are as long (`row_texels` vec4s). Against one f32 a
+// storage access, on llvmpipe (640x480, 27 taps, a pass alone): a texel
+// fetch of four pixels costs no more than a storage load of one (which
+// llvmpipe runs lane by lane behind a bounds branch), and a vec4 or texel
+// store about a quarter of four f32 stores: each pass about 3x faster.
+//
+// The row pass has two entry points: `blur_rows` for the blocks whose
+// window lies inside the row, which read it as whole texels (their
+// alignment is a constant of the taps), and `blur_rows_border` for the
+// few blocks at either end, which reflect each pixel. In one kernel the
+// border's path cost every block its loads (llvmpipe runs both sides of a
+// branch). The column pass reads whole texels in either case (a row is
+// reflected as a whole).
+//
+// sift_types.wgsl (`Plane`), IMAGE_WORKGROUP, BLUR_BLOCK, BLOCK_TEXELS,
+// TAP_COUNT, TAPS, the window's constants and the COLUMN_WRITES_* bits
+// are prepended by the host.
 
-@group(0) @binding(0) var<storage, read> src: array<f32>;
-@group(0) @binding(1) var<storage, read_write> dst: array<f32>;
+@group(0) @binding(0) var src: texture_2d<f32>;
+// Rows: the row-blurred plane. Columns: the layer, for the next blur.
+@group(0) @binding(1) var dst: texture_storage_2d<rgba32float, write>;
 @group(0) @binding(2) var<uniform> plane: Plane;
-// Column pass only: the layer below (the DoG's subtrahend) and the DoG.
-// `previous` is only read, but declared read_write: layers 1..=3 share one
-// buffer (for sift_orientation.wgsl), so it and `dst` may be ranges of the
-// same buffer, and WebGPU lets a buffer be bound twice in a dispatch only
-// when neither binding is read-only beside a writable one.
-@group(0) @binding(4) var<storage, read_write> previous: array<f32>;
-@group(0) @binding(5) var<storage, read_write> dog: array<f32>;
+// Column pass only: the layer for the keypoint kernels, the layer below
+// (the DoG's subtrahend) and the DoG.
+@group(0) @binding(3) var<storage, read_write> layer: array<vec4<f32>>;
+@group(0) @binding(4) var previous: texture_2d<f32>;
+@group(0) @binding(5) var<storage, read_write> dog: array<vec4<f32>>;
+
+// A row block's window (RADIUS, ALIGN, WINDOW and WINDOW_TEXELS from the
+// host, src/features/gpu.rs's RowWindow): WINDOW pixels from RADIUS
+// before the block, the first ALIGN pixels into its first texel (blocks
+// start on texels), over WINDOW_TEXELS texels.
 
 // OpenCV's BORDER_REFLECT_101 (gfedcb|abcdefgh|gfedcba), for offsets of
 // less than one image size less a pixel, which the blurs' radii (at most
 // 13, on planes of at least 16 pixels) keep to for every sample an output
 // reads; samples beyond that (for a block's outputs past the end, which
 // are not written) are clamped. A 1-pixel side reflects to 0.
-fn reflect101(i: i32, n: i32) -> u32 {
+fn reflect101(i: i32, n: i32) -> i32 {
     if (n == 1) {
-        return 0u;
+        return 0;
     }
     var j = i;
     if (j < 0) {
@@ -45,97 +63,122 @@ fn reflect101(i: i32, n: i32) -> u32 {
     if (j >= n) {
         j = 2 * n - j - 2;
     }
-    return u32(clamp(j, 0, n - 1));
+    return clamp(j, 0, n - 1);
 }
 
-// BLUR_BLOCK (16, prepended by the host) outputs per invocation along the
-// blur's direction, from a sliding window held in four vec4s: each sample
-// is loaded once per block instead of once per tap and output, and the
-// border reflection is only paid by blocks that reach a border. llvmpipe
-// turns every load into one per lane, so a block of 16 (2r + 16 loads for
-// 16 outputs) against 8 (2r + 8 for 8) takes about a tenth off the whole
-// SIFT (measured on llvmpipe at 640x480; the same planes bit for bit).
-struct Block {
-    a: vec4<f32>,
-    b: vec4<f32>,
-    c: vec4<f32>,
-    d: vec4<f32>,
+// The index of an invocation in a line of them (`line_grid` in
+// src/features/gpu.rs: rows of workgroups of at most the dispatch limit).
+fn line_index(gid: vec3<u32>, groups: vec3<u32>) -> u32 {
+    return gid.y * groups.x * IMAGE_WORKGROUP + gid.x;
 }
 
-// Outputs p0..p0+15 of the line of n samples at base + i * stride.
-fn blur_block(base: u32, stride: u32, n: i32, p0: i32) -> Block {
-    let r = i32(TAP_COUNT / 2u);
-    let s = p0 - r;
-    let inside = s >= 0 && p0 + i32(BLUR_BLOCK) - 1 + r < n;
-    // The window before the first shift: (unused, x[s], ..., x[s + 14]).
-    var wa = vec4<f32>(0.0, sample(base, stride, n, s, inside), sample(base, stride, n, s + 1, inside), sample(base, stride, n, s + 2, inside));
-    var wb = vec4<f32>(sample(base, stride, n, s + 3, inside), sample(base, stride, n, s + 4, inside), sample(base, stride, n, s + 5, inside), sample(base, stride, n, s + 6, inside));
-    var wc = vec4<f32>(sample(base, stride, n, s + 7, inside), sample(base, stride, n, s + 8, inside), sample(base, stride, n, s + 9, inside), sample(base, stride, n, s + 10, inside));
-    var wd = vec4<f32>(sample(base, stride, n, s + 11, inside), sample(base, stride, n, s + 12, inside), sample(base, stride, n, s + 13, inside), sample(base, stride, n, s + 14, inside));
-    var oa = vec4<f32>(0.0);
-    var ob = vec4<f32>(0.0);
-    var oc = vec4<f32>(0.0);
-    var od = vec4<f32>(0.0);
-    // Tap k: the window is now x[s + k .. s + k + 15], and output j gets
-    // tap k of x[s + k + j]. Unrolled with literal taps, the window's
-    // shifts are register renames.
+// The row block's outputs as BLOCK_TEXELS texels, from its window of
+// pixels `v` (pixel x0 - RADIUS + m at v[ALIGN + m]). Each output sums its
+// taps in order, as the CPU's blur does.
+fn blur_row_window(v: array<f32, 4 * WINDOW_TEXELS>) -> array<vec4<f32>, BLOCK_TEXELS> {
+    var o: array<vec4<f32>, BLOCK_TEXELS>;
     //#unroll k TAP_COUNT
-    wa = vec4<f32>(wa.yzw, wb.x);
-    wb = vec4<f32>(wb.yzw, wc.x);
-    wc = vec4<f32>(wc.yzw, wd.x);
-    wd = vec4<f32>(wd.yzw, sample(base, stride, n, s + {k} + 15, inside));
-    oa += TAPS[{k}] * wa;
-    ob += TAPS[{k}] * wb;
-    oc += TAPS[{k}] * wc;
-    od += TAPS[{k}] * wd;
+    //#unroll q BLOCK_TEXELS
+    o[{q}] += TAPS[{k}] * vec4<f32>(v[ALIGN + 4u * {q}u + {k}u], v[ALIGN + 4u * {q}u + {k}u + 1u], v[ALIGN + 4u * {q}u + {k}u + 2u], v[ALIGN + 4u * {q}u + {k}u + 3u]);
     //#end
-    return Block(oa, ob, oc, od);
+    //#end
+    return o;
 }
 
-fn sample(base: u32, stride: u32, n: i32, i: i32, inside: bool) -> f32 {
-    let at = select(reflect101(i, n), u32(i), inside);
-    return src[base + at * stride];
-}
-
-fn block_value(o: Block, j: u32) -> f32 {
-    let q = j / 4u;
-    let v = select(select(o.c, o.d, q == 3u), select(o.a, o.b, q == 1u), q < 2u);
-    return v[j % 4u];
-}
-
-// One invocation per BLUR_BLOCK pixels of a row.
+// One invocation per inside block of BLUR_BLOCK pixels of a row (blocks
+// plane.interior_first .. plane.interior_end), those of every row in one
+// line of invocations, as for the border.
 @compute @workgroup_size(IMAGE_WORKGROUP, 1, 1)
-fn blur_rows(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let x0 = gid.x * BLUR_BLOCK;
-    let y = gid.y;
-    if (x0 >= plane.width || y >= plane.height) {
+fn blur_rows(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    let i = line_index(gid, groups);
+    let per_row = plane.interior_end - plane.interior_first;
+    if (i >= per_row * plane.height) {
         return;
     }
-    let row = y * plane.width;
-    let o = blur_block(row, 1u, i32(plane.width), i32(x0));
-    for (var j = 0u; j < BLUR_BLOCK && x0 + j < plane.width; j++) {
-        dst[row + x0 + j] = block_value(o, j);
+    let block = plane.interior_first + i % per_row;
+    let y = i32(i / per_row);
+    let first = i32(block * BLOCK_TEXELS) - i32((RADIUS + ALIGN) / 4u);
+    var v: array<f32, 4 * WINDOW_TEXELS>;
+    //#unroll t WINDOW_TEXELS
+    let t{t} = textureLoad(src, vec2<i32>(first + {t}, y), 0);
+    v[4 * {t}] = t{t}.x;
+    v[4 * {t} + 1] = t{t}.y;
+    v[4 * {t} + 2] = t{t}.z;
+    v[4 * {t} + 3] = t{t}.w;
+    //#end
+    let o = blur_row_window(v);
+    //#unroll q BLOCK_TEXELS
+    textureStore(dst, vec2<i32>(i32(block * BLOCK_TEXELS) + {q}, y), o[{q}]);
+    //#end
+}
+
+// One invocation per block of a row outside interior_first ..
+// interior_end, those of every row in one line of invocations (a
+// workgroup a row, for a few blocks each, cost more than the blocks: 42
+// against 7 ms a 640x480 image on llvmpipe):
+// each pixel of its window reflected at the row's ends.
+@compute @workgroup_size(IMAGE_WORKGROUP, 1, 1)
+fn blur_rows_border(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    let i = line_index(gid, groups);
+    let blocks = (plane.width + BLUR_BLOCK - 1u) / BLUR_BLOCK;
+    let per_row = plane.interior_first + blocks - plane.interior_end;
+    if (i >= per_row * plane.height) {
+        return;
+    }
+    let slot = i % per_row;
+    let block = select(slot, plane.interior_end + slot - plane.interior_first, slot >= plane.interior_first);
+    let y = i32(i / per_row);
+    let x0 = i32(block * BLUR_BLOCK);
+    let w = i32(plane.width);
+    var v: array<f32, 4 * WINDOW_TEXELS>;
+    //#unroll m WINDOW
+    let p{m} = reflect101(x0 - i32(RADIUS) + {m}, w);
+    v[ALIGN + {m}u] = textureLoad(src, vec2<i32>(p{m} / 4, y), 0)[p{m} % 4];
+    //#end
+    let o = blur_row_window(v);
+    for (var q = 0; q < i32(BLOCK_TEXELS) && x0 + 4 * q < w; q++) {
+        textureStore(dst, vec2<i32>(x0 / 4 + q, y), o[q]);
     }
 }
 
-// One invocation per BLUR_BLOCK pixels of a column (neighbouring
-// invocations read neighbouring pixels of a row).
+// One invocation per texel (four columns) and block of BLUR_BLOCK rows,
+// in one line of invocations (a row of texels is a fraction of a
+// workgroup in the upper octaves): the window's rows are whole texels,
+// reflected at the top and bottom.
 @compute @workgroup_size(IMAGE_WORKGROUP, 1, 1)
-fn blur_columns(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let x = gid.x;
-    let y0 = gid.y * BLUR_BLOCK;
-    if (x >= plane.width || y0 >= plane.height) {
+fn blur_columns(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    let i = line_index(gid, groups);
+    let texels = (plane.width + 3u) / 4u;
+    let blocks = (plane.height + BLUR_BLOCK - 1u) / BLUR_BLOCK;
+    if (i >= texels * blocks) {
         return;
     }
-    let o = blur_block(x, plane.width, i32(plane.height), i32(y0));
-    for (var j = 0u; j < BLUR_BLOCK && y0 + j < plane.height; j++) {
-        let i = (y0 + j) * plane.width + x;
-        let v = block_value(o, j);
-        if (plane.column_writes != COLUMN_DOG) {
-            dst[i] = v;
+    let tx = i32(i % texels);
+    let y0 = i32(i / texels * BLUR_BLOCK);
+    let h = i32(plane.height);
+    let s = y0 - i32(RADIUS);
+    let inside = s >= 0 && y0 + i32(WINDOW - RADIUS) <= h;
+    var v: array<vec4<f32>, WINDOW>;
+    //#unroll m WINDOW
+    v[{m}] = textureLoad(src, vec2<i32>(tx, select(reflect101(s + {m}, h), s + {m}, inside)), 0);
+    //#end
+    //#unroll j BLUR_BLOCK
+    if (y0 + {j} < h) {
+        var o = vec4<f32>(0.0);
+        //#unroll k TAP_COUNT
+        o += TAPS[{k}] * v[{j} + {k}];
+        //#end
+        let y = y0 + {j};
+        let at = u32(y) * texels + u32(tx);
+        if ((plane.column_writes & COLUMN_WRITES_TEXTURE) != 0u) {
+            textureStore(dst, vec2<i32>(tx, y), o);
         }
-        if (plane.column_writes != COLUMN_GAUSSIAN) {
-            dog[i] = v - previous[i];
+        if ((plane.column_writes & COLUMN_WRITES_LAYER) != 0u) {
+            layer[at] = o;
+        }
+        if ((plane.column_writes & COLUMN_WRITES_DOG) != 0u) {
+            dog[at] = o - textureLoad(previous, vec2<i32>(tx, y), 0);
         }
     }
+    //#end
 }

@@ -28,6 +28,10 @@ struct Describe {
     height: u32,
     first: u32,      // this layer's tasks
     count: u32,
+    row_stride: u32, // f32s from one row of `gauss` to the next (the width, rounded up to 4)
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<storage, read> gauss: array<f32>;
@@ -94,7 +98,7 @@ fn describe(@builtin(global_invocation_id) gid: vec3<u32>) {
     let rows = vec2<i32>(max(-radius, 1 - py), min(radius, h - 2 - py));
     let columns = vec2<i32>(max(-radius, 1 - px), min(radius, w - 2 - px));
     for (var i = rows.x; i <= rows.y; i++) {
-        let row = u32(py + i) * params.width;
+        let row = u32(py + i) * params.row_stride;
         let span = inside_span(f32(i), cos_t, sin_t, half, columns);
         for (var j = span.x; j <= span.y; j++) {
             let c_rot = f32(j) * cos_t - f32(i) * sin_t;
@@ -106,7 +110,7 @@ fn describe(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
             let at = row + u32(px + j);
             let dx = gauss[at + 1u] - gauss[at - 1u];
-            let dy = gauss[at - params.width] - gauss[at + params.width];
+            let dy = gauss[at - params.row_stride] - gauss[at + params.row_stride];
             let magnitude = sqrt(dx * dx + dy * dy) * exp((c_rot * c_rot + r_rot * r_rot) * exp_scale);
             var obin = (fast_atan2_deg(dy, dx) - t.angle) * bins_per_degree;
             let r0 = i32(floor(rbin));

@@ -24,7 +24,7 @@
 @group(0) @binding(7) var<uniform> octave: Octave;
 
 fn dog_at(layer: i32, r: i32, c: i32) -> f32 {
-    return dog[u32(layer) * octave.layer_stride + u32(r) * octave.width + u32(c)];
+    return dog[u32(layer) * octave.layer_stride + u32(r) * octave.row_stride + u32(c)];
 }
 
 // The largest and smallest DoG value of the three pixels (r, c - 1..c + 1)
@@ -70,7 +70,7 @@ fn cube_at(layer: i32, r: i32, c: i32) -> array<f32, 27> {
     let below = u32(layer - 1) * octave.layer_stride;
     for (var dr = -1; dr <= 1; dr++) {
         for (var dc = -1; dc <= 1; dc++) {
-            let i = below + u32(r + dr) * octave.width + u32(c + dc);
+            let i = below + u32(r + dr) * octave.row_stride + u32(c + dc);
             let k = 3 * (dr + 1) + dc + 1;
             v[k] = dog[i];
             v[k + 9] = dog[i + octave.layer_stride];

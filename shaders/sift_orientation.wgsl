@@ -39,7 +39,7 @@ fn orientation_grid() {
 }
 
 fn gauss_at(layer: i32, r: i32, c: i32) -> f32 {
-    return gauss[u32(layer - 1) * octave.layer_stride + u32(r) * octave.width + u32(c)];
+    return gauss[u32(layer - 1) * octave.layer_stride + u32(r) * octave.row_stride + u32(c)];
 }
 
 @compute @workgroup_size(KEYPOINT_WORKGROUP, 1, 1)

@@ -4,25 +4,38 @@
 // stride-2 subsample that starts each octave, as OpenCV's
 // `buildGaussianPyramid` makes them.
 //
-// Invocations over x along a row, rows over y. sift_types.wgsl (`Plane`)
-// and IMAGE_WORKGROUP are prepended by the host.
+// Both write the base as the blurs read it: an rgba32float texture of four
+// pixels along a row a texel (sift_blur.wgsl). Invocations over the
+// texels along a row, rows over y. sift_types.wgsl (`Plane`) and
+// IMAGE_WORKGROUP are prepended by the host.
 
 @group(0) @binding(0) var<storage, read> src: array<f32>;
-@group(0) @binding(1) var<storage, read_write> dst: array<f32>;
+@group(0) @binding(1) var dst: texture_storage_2d<rgba32float, write>;
 @group(0) @binding(2) var<uniform> plane: Plane;
+
+// Whether texel `tx` of a row is in the plane; its pixels past the row's
+// end (the last texel's, when the width is not a multiple of 4) repeat
+// the last pixel, and nothing reads them.
+fn texel_in_plane(tx: u32, y: u32) -> bool {
+    return 4u * tx < plane.width && y < plane.height;
+}
 
 // The next octave's base: every second pixel of the layer whose blur is
 // twice the base's (OpenCV: a nearest-neighbour resize to half size, which
 // for halving is exactly the even pixels). `plane` is the destination.
 @compute @workgroup_size(IMAGE_WORKGROUP, 1, 1)
 fn halve(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let x = gid.x;
     let y = gid.y;
-    if (x >= plane.width || y >= plane.height) {
+    if (!texel_in_plane(gid.x, y)) {
         return;
     }
     // The source is at least 2 * width wide.
-    dst[y * plane.width + x] = src[(2u * y) * plane.source_width + 2u * x];
+    var t: vec4<f32>;
+    for (var c = 0u; c < 4u; c++) {
+        let x = min(4u * gid.x + c, plane.width - 1u);
+        t[c] = src[(2u * y) * plane.source_stride + 2u * x];
+    }
+    textureStore(dst, vec2<u32>(gid.x, y), t);
 }
 
 // Bilinear 2x upsampling (OpenCV's INTER_LINEAR resize: the source
@@ -47,20 +60,23 @@ fn upsample_tap(d: u32, n: u32) -> vec2<f32> {
 
 @compute @workgroup_size(IMAGE_WORKGROUP, 1, 1)
 fn upsample(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let x = gid.x;
     let y = gid.y;
-    if (x >= plane.width || y >= plane.height) {
+    if (!texel_in_plane(gid.x, y)) {
         return;
     }
     let sw = plane.width / 2u;
     let sh = plane.height / 2u;
-    let tx = upsample_tap(x, sw);
     let ty = upsample_tap(y, sh);
-    let sx = u32(tx.x);
     let sy = u32(ty.x);
-    let sx1 = min(sx + 1u, sw - 1u);
     let sy1 = min(sy + 1u, sh - 1u);
-    let r0 = src[sy * sw + sx] * (1.0 - tx.y) + src[sy * sw + sx1] * tx.y;
-    let r1 = src[sy1 * sw + sx] * (1.0 - tx.y) + src[sy1 * sw + sx1] * tx.y;
-    dst[y * plane.width + x] = r0 * (1.0 - ty.y) + r1 * ty.y;
+    var t: vec4<f32>;
+    for (var c = 0u; c < 4u; c++) {
+        let tx = upsample_tap(min(4u * gid.x + c, plane.width - 1u), sw);
+        let sx = u32(tx.x);
+        let sx1 = min(sx + 1u, sw - 1u);
+        let r0 = src[sy * sw + sx] * (1.0 - tx.y) + src[sy * sw + sx1] * tx.y;
+        let r1 = src[sy1 * sw + sx] * (1.0 - tx.y) + src[sy1 * sw + sx1] * tx.y;
+        t[c] = r0 * (1.0 - ty.y) + r1 * ty.y;
+    }
+    textureStore(dst, vec2<u32>(gid.x, y), t);
 }

@@ -8,16 +8,18 @@
 struct Plane {
     width: u32,
     height: u32,
-    // Halving: the row length of the layer it samples.
-    source_width: u32,
-    // Blur column pass: COLUMN_GAUSSIAN writes the blurred layer,
-    // COLUMN_GAUSSIAN_AND_DOG `dog = blurred - previous` as well,
-    // COLUMN_DOG only the DoG (an octave's top layer; nothing reads it).
+    // Halving: f32s a row of the layer it samples (its buffer's rows).
+    source_stride: u32,
+    // Blur column pass: COLUMN_WRITES_* bits (the layer as a texture for
+    // the next blur, as a buffer for the keypoint kernels, the DoG).
     column_writes: u32,
+    // Blur row pass: the blocks of BLUR_BLOCK pixels whose window lies
+    // inside the row (sift_blur.wgsl's `blur_rows`; the rest are
+    // `blur_rows_border`'s).
+    interior_first: u32,
+    interior_end: u32,
     _pad0: u32,
     _pad1: u32,
-    _pad2: u32,
-    _pad3: u32,
 }
 
 struct Octave {
@@ -32,7 +34,7 @@ struct Octave {
     edge: f32,           // edge threshold (OpenCV's edgeThreshold)
     sigma: f32,          // blur of each octave's base (1.6)
     layer_stride: u32,   // f32s from one layer to the next in `gauss` (sift_orientation.wgsl) and `dog` (sift_keypoints.wgsl)
-    _pad: u32,
+    row_stride: u32,     // f32s from one row to the next in those buffers (the width, rounded up to 4)
 }
 
 struct RawKeypoint {

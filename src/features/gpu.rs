@@ -13,9 +13,12 @@
 //! Shaders: `sift_scale_space.wgsl`, `sift_blur.wgsl` (one module per
 //! set of taps), `sift_keypoints.wgsl`,
 //! `sift_orientation.wgsl`, `sift_descriptors.wgsl` (types shared in
-//! `sift_types.wgsl`). Every plane is a buffer of its own, so an image is
-//! limited by one plane (width x height f32) against the adapter's binding
-//! size, not by the pyramid.
+//! `sift_types.wgsl`). The blurs read and write the planes as rgba32float
+//! textures of four pixels a texel (on llvmpipe a texel fetch costs what
+//! a storage load of one f32 does), and write the layers and DoGs the
+//! keypoint kernels read to buffers with rows of whole texels. An image is
+//! thus limited by a plane's texture against the adapter's 2D texture size
+//! and by a plane's buffer against its binding size, not by the pyramid.
 //!
 //! The buffers and bind groups of one image size are kept (a [`Plan`]), so
 //! a stream of same-sized images (a map, a camera) pays for them once.
@@ -46,12 +49,13 @@ const PREFETCH: usize = 8192;
 
 const SIFT_TYPES: &str = include_str!("../../shaders/sift_types.wgsl");
 
-/// What a blur's column pass writes (`Plane::column_writes`): the Gaussian
-/// layer; the layer and its DoG against the layer below; or the DoG alone,
-/// for an octave's top layer, which nothing reads but its DoG.
-const COLUMN_GAUSSIAN: u32 = 0;
-const COLUMN_GAUSSIAN_AND_DOG: u32 = 1;
-const COLUMN_DOG: u32 = 2;
+/// What a blur's column pass writes (`Plane::column_writes`, bits): the
+/// layer as a texture for the next blur, the layer as a buffer for the
+/// keypoint kernels (layers 1..=OCTAVE_LAYERS), the DoG against the layer
+/// below (all but the base).
+const COLUMN_WRITES_TEXTURE: u32 = 1;
+const COLUMN_WRITES_LAYER: u32 = 2;
+const COLUMN_WRITES_DOG: u32 = 4;
 
 /// The constants every SIFT module is assembled with.
 fn shader_constants() -> [(&'static str, u32); 8] {
@@ -61,9 +65,9 @@ fn shader_constants() -> [(&'static str, u32); 8] {
         ("KEYPOINT_WORKGROUP", KEYPOINT_WORKGROUP),
         ("EXTREMA_ROWS", EXTREMA_ROWS),
         ("OCTAVE_LAYERS", OCTAVE_LAYERS as u32),
-        ("COLUMN_GAUSSIAN", COLUMN_GAUSSIAN),
-        ("COLUMN_GAUSSIAN_AND_DOG", COLUMN_GAUSSIAN_AND_DOG),
-        ("COLUMN_DOG", COLUMN_DOG),
+        ("COLUMN_WRITES_TEXTURE", COLUMN_WRITES_TEXTURE),
+        ("COLUMN_WRITES_LAYER", COLUMN_WRITES_LAYER),
+        ("COLUMN_WRITES_DOG", COLUMN_WRITES_DOG),
     ]
 }
 
@@ -94,11 +98,53 @@ pub fn blur_source(taps: &[f32]) -> String {
     // sift_blur.wgsl's reflection holds for radii under the smallest
     // plane's side (an octave under 16 pixels ends the pyramid).
     assert!(taps.len() % 2 == 1 && taps.len() / 2 < 16, "SIFT blur of {} taps", taps.len());
+    let window = RowWindow::of(taps.len());
     let mut constants = shader_constants().to_vec();
-    constants.push(("TAP_COUNT", taps.len() as u32));
+    constants.extend([
+        ("TAP_COUNT", taps.len() as u32),
+        ("RADIUS", window.radius),
+        ("ALIGN", window.align),
+        ("WINDOW", window.pixels),
+        ("WINDOW_TEXELS", window.texels),
+        ("BLOCK_TEXELS", BLUR_BLOCK / 4),
+    ]);
     let literals: Vec<String> = taps.iter().map(|t| format!("{t:?}f")).collect();
     let taps = format!("const TAPS = array<f32, {}>({});\n", taps.len(), literals.join(", "));
     crate::gpu::wgsl::assemble(&constants, &[SIFT_TYPES, &taps, include_str!("../../shaders/sift_blur.wgsl")])
+}
+
+/// The pixels a row block of the blur reads (sift_blur.wgsl): RADIUS
+/// before its BLUR_BLOCK outputs to RADIUS after. Blocks start on texels
+/// (BLUR_BLOCK is a multiple of 4), so the window's first pixel is
+/// `align` pixels into its first texel, whatever the block.
+struct RowWindow {
+    radius: u32,
+    align: u32,
+    pixels: u32,
+    /// Texels from the one holding the first pixel to the one holding the last.
+    texels: u32,
+}
+
+const _: () = assert!(BLUR_BLOCK % 4 == 0, "row blocks start on texels of four pixels");
+
+impl RowWindow {
+    fn of(taps: usize) -> RowWindow {
+        let radius = (taps / 2) as u32;
+        let align = (4 - radius % 4) % 4;
+        let pixels = BLUR_BLOCK + 2 * radius;
+        RowWindow { radius, align, pixels, texels: (align + pixels).div_ceil(4) }
+    }
+
+    /// The row blocks `blur_rows` takes: those whose window lies inside a
+    /// row of `width` pixels, texels included; the rest are
+    /// `blur_rows_border`'s.
+    fn interior_blocks(&self, width: usize) -> (u32, u32) {
+        let (radius, block) = (self.radius as usize, BLUR_BLOCK as usize);
+        let first = (radius + self.align as usize).div_ceil(block);
+        // Block b's last pixel read is b * block + block - 1 + radius.
+        let end = if width >= block + radius { (width - block - radius) / block + 1 } else { 0 };
+        (first as u32, end.max(first) as u32)
+    }
 }
 
 // Twins of the WGSL structs (same fields, same order).
@@ -107,9 +153,11 @@ pub fn blur_source(taps: &[f32]) -> String {
 struct PlaneParams {
     width: u32,
     height: u32,
-    source_width: u32,
+    source_stride: u32,
     column_writes: u32,
-    _pad: [u32; 4],
+    interior_first: u32,
+    interior_end: u32,
+    _pad: [u32; 2],
 }
 
 #[repr(C)]
@@ -128,7 +176,8 @@ struct OctaveParams {
     /// f32s from one layer to the next in the octave's buffers of
     /// Gaussian layers 1..=OCTAVE_LAYERS and of DoG layers.
     layer_stride: u32,
-    _pad: u32,
+    /// f32s from one row to the next in those buffers.
+    row_stride: u32,
 }
 
 #[repr(C)]
@@ -162,6 +211,8 @@ struct DescribeParams {
     height: u32,
     first: u32,
     count: u32,
+    row_stride: u32,
+    _pad: [u32; 3],
 }
 
 /// Bytes of one raw keypoint on the device (`RawKeypoint`: 8 words).
@@ -178,10 +229,12 @@ struct Kernels {
     describe: wgpu::ComputePipeline,
 }
 
-/// The two passes of one Gaussian blur, its taps in the code.
+/// The passes of one Gaussian blur, its taps in the code: the rows
+/// inside, the rows' ends, the columns.
 struct Blur {
     taps: Vec<f32>,
     rows: wgpu::ComputePipeline,
+    row_ends: wgpu::ComputePipeline,
     columns: wgpu::ComputePipeline,
 }
 
@@ -209,7 +262,12 @@ impl Kernels {
         for t in taps {
             if self.blurs.iter().all(|b| &b.taps != t) {
                 let module = gpu.shader("sift_blur.wgsl", &blur_source(t));
-                self.blurs.push(Blur { taps: t.clone(), rows: gpu.pipeline(&module, "blur_rows"), columns: gpu.pipeline(&module, "blur_columns") });
+                self.blurs.push(Blur {
+                    taps: t.clone(),
+                    rows: gpu.pipeline(&module, "blur_rows"),
+                    row_ends: gpu.pipeline(&module, "blur_rows_border"),
+                    columns: gpu.pipeline(&module, "blur_columns"),
+                });
             }
         }
     }
@@ -223,8 +281,11 @@ impl Kernels {
 struct OctavePlan {
     width: u32,
     height: u32,
-    /// Gaussian layers 0..OCTAVE_LAYERS + 2 (the top blur, layer
-    /// OCTAVE_LAYERS + 2, writes only its DoG).
+    /// f32s a row of its buffers.
+    row_stride: u32,
+    /// Gaussian layers 1..=OCTAVE_LAYERS as buffers, for the keypoint
+    /// kernels and the next octave's halving (the blurs read every layer
+    /// as a texture).
     gauss: Vec<Layer>,
     /// The descriptor dispatch of each layer keypoints are found in
     /// (1..=OCTAVE_LAYERS), in that order.
@@ -275,7 +336,7 @@ struct Plan {
     /// Whether octave 0 is the image upsampled 2x.
     doubled: bool,
     capacity: Capacity,
-    input: wgpu::Buffer,
+    input: Input,
     octaves: Vec<OctavePlan>,
     counts: wgpu::Buffer,
     oriented: wgpu::Buffer,
@@ -286,10 +347,76 @@ struct Plan {
     describe_readback: wgpu::Buffer,
     /// The detection's launches, each named for [`GpuSift::profile`].
     detect: Vec<(&'static str, Launch)>,
-    /// Buffers only the recorded launches read (the DoGs, the upper
-    /// layers): held here so that their life is the plan's.
+    /// Buffers and textures only the recorded launches read (the DoGs,
+    /// the layers as textures): held here so that their life is the plan's.
     _held: Vec<wgpu::Buffer>,
+    _textures: Vec<wgpu::Texture>,
 }
+
+/// Where the image goes: the texture the base blur reads, or, for an
+/// image upsampled first, the buffer the upsampling reads.
+enum Input {
+    Texture(wgpu::Texture),
+    Buffer(wgpu::Buffer),
+}
+
+impl Input {
+    fn upload(&self, gpu: &Gpu, pixels: &[f32], width: usize) {
+        match self {
+            Input::Buffer(buffer) => gpu.queue.write_buffer(buffer, 0, bytemuck::cast_slice(pixels)),
+            Input::Texture(texture) => {
+                let stride = row_stride(width);
+                let padded: Vec<f32>;
+                let rows = if stride == width {
+                    pixels
+                } else {
+                    // The last texel of a row repeats the row's last pixel
+                    // (nothing reads it).
+                    padded = pixels.chunks_exact(width).flat_map(|row| row.iter().copied().chain(std::iter::repeat_n(row[width - 1], stride - width))).collect();
+                    &padded
+                };
+                let layout = wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(4 * stride as u32), rows_per_image: None };
+                gpu.queue.write_texture(texture.as_image_copy(), bytemuck::cast_slice(rows), layout, texture.size());
+            }
+        }
+    }
+}
+
+/// The grid of a line of `invocations` (sift_blur.wgsl's `line_index`):
+/// workgroups of IMAGE_WORKGROUP along x, in rows of at most the dispatch
+/// limit (a small image's octaves are a fraction of a workgroup a row, so
+/// a workgroup a row left most of their lanes idle).
+fn line_grid(invocations: u32) -> [u32; 3] {
+    let groups = invocations.div_ceil(IMAGE_WORKGROUP);
+    let x = groups.clamp(1, crate::gpu::MAX_WORKGROUPS_PER_DIM);
+    [x, groups.div_ceil(x), 1]
+}
+
+/// f32s a row of a plane's buffer (and pixels a row of its texture): the
+/// width rounded up to whole texels of four, so that the blurs write vec4s.
+fn row_stride(width: usize) -> usize {
+    width.next_multiple_of(4)
+}
+
+/// A plane as the blurs read and write it: rgba32float, four pixels of a
+/// row a texel.
+fn plane_texture(gpu: &Gpu, label: &str, width: usize, height: usize) -> Result<wgpu::Texture> {
+    let (texels, limit) = (row_stride(width) / 4, gpu.limits.max_texture_dimension_2d as usize);
+    if texels > limit || height > limit {
+        return Err(Error::Invalid(format!("SIFT on a {width}x{height} plane: {} adapter allows 2D textures of {limit} texels a side, and a row takes {texels}", gpu.info.name)));
+    }
+    Ok(gpu.device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d { width: texels as u32, height: height as u32, depth_or_array_layers: 1 },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::Rgba32Float,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::STORAGE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    }))
+}
+
 
 /// Room for keypoints: raw ones per octave, and oriented ones of the image
 /// (every oriented keypoint can be described, so the descriptor lists have
@@ -396,7 +523,7 @@ impl GpuSift {
         let mut runs = 0;
         let oriented = loop {
             let plan = self.plan.as_ref().expect("a plan was just made");
-            self.gpu.queue.write_buffer(&plan.input, 0, bytemuck::cast_slice(pixels));
+            plan.input.upload(&self.gpu, pixels, width);
             let (counts, oriented) = self.run_detect(plan).await?;
             runs += 1;
             match grown(plan, &counts) {
@@ -435,12 +562,24 @@ impl GpuSift {
         let k = &self.kernels;
         let layers = OCTAVE_LAYERS + 3;
         let blurs: Vec<&Blur> = taps.iter().map(|t| k.blur(t)).collect();
-        let plane_bytes = |w: usize, h: usize| (w * h * 4) as u64;
-        let input = gpu.storage("sift input", plane_bytes(width, height))?;
+        // A plane's buffer: rows of whole texels (the blurs write vec4s).
+        let plane_bytes = |w: usize, h: usize| (row_stride(w) * h * 4) as u64;
         let (bw, bh) = sizes[0];
-        let tmp = gpu.storage("sift row pass", plane_bytes(bw, bh))?;
-        // Bound where a column pass writes no DoG (the base) or no layer (the top).
-        let (unused_read, unused_write) = (Layer::whole(&gpu.storage("sift unused", 16)?), Layer::whole(&gpu.storage("sift unused", 16)?));
+        let mut textures = Vec::new();
+        let mut texture = |label: &str, w: usize, h: usize| -> Result<wgpu::TextureView> {
+            let t = plane_texture(gpu, label, w, h)?;
+            let view = t.create_view(&wgpu::TextureViewDescriptor::default());
+            textures.push(t);
+            Ok(view)
+        };
+        let input = if doubled { Input::Buffer(gpu.storage("sift input", (width * height * 4) as u64)?) } else { Input::Texture(plane_texture(gpu, "sift input", width, height)?) };
+        // The row pass's output, which its column pass reads; the largest
+        // octave's size serves every octave.
+        let rows_out = texture("sift row pass", bw, bh)?;
+        // Bound where a column pass writes no layer buffer or DoG, reads no
+        // layer below, writes no texture (the top layer): two textures, as
+        // one may not be both read and written in a dispatch.
+        let (unused_buffer, unused_read, unused_write) = (Layer::whole(&gpu.storage("sift unused", 16)?), texture("sift unused", 4, 1)?, texture("sift unused", 4, 1)?);
         let raw_total: u64 = capacity.raw.iter().map(|&c| c as u64).sum();
         let raw = gpu.storage("sift raw keypoints", raw_total * RAW_BYTES)?;
         let counts = gpu.storage("sift counts", 4 * (1 + sizes.len() as u64))?;
@@ -458,35 +597,46 @@ impl GpuSift {
         let readback = gpu.readback_buffer(4 * (1 + sizes.len() as u64) + (self.prefetch as u64).min(capacity.oriented as u64) * RAW_BYTES + 16);
 
         let mut detect = Vec::new();
-        let grid_of = |w: usize, h: usize| [(w as u32).div_ceil(IMAGE_WORKGROUP), h as u32, 1];
-        let row_blocks = |w: usize, h: usize| [(w as u32).div_ceil(BLUR_BLOCK).div_ceil(IMAGE_WORKGROUP), h as u32, 1];
-        let column_blocks = |w: usize, h: usize| [(w as u32).div_ceil(IMAGE_WORKGROUP), (h as u32).div_ceil(BLUR_BLOCK), 1];
-        let plane_uniform = |w: usize, h: usize, source_width: u32, column_writes: u32| {
-            gpu.uniform("sift plane", &PlaneParams { width: w as u32, height: h as u32, source_width, column_writes, _pad: [0; 4] })
-        };
-        // Row pass then column pass: `to`, or with `dog` given as
-        // (previous, dog, writes) what `writes` names of `to` and the DoG
-        // against `previous`.
-        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &Layer, to: &Layer, w: usize, h: usize, kernel: &Blur, dog: Option<(&Layer, &Layer, u32)>| {
-            let rows = plane_uniform(w, h, 0, COLUMN_GAUSSIAN);
+        // Invocations over a row's texels, rows over y.
+        let texel_grid = |w: usize, h: usize| [(row_stride(w) as u32 / 4).div_ceil(IMAGE_WORKGROUP), h as u32, 1];
+        let column_blocks = |w: usize, h: usize| line_grid(row_stride(w) as u32 / 4 * (h as u32).div_ceil(BLUR_BLOCK));
+        let plane_uniform = |params: PlaneParams| gpu.uniform("sift plane", &params);
+        let plain = |w: usize, h: usize| PlaneParams { width: w as u32, height: h as u32, source_stride: 0, column_writes: 0, interior_first: 0, interior_end: 0, _pad: [0; 2] };
+        // Row pass then column pass from `from`: the layer as a texture
+        // (`to`), as a buffer (`layer`), and the DoG against the layer
+        // below (`dog`: that layer's texture and the DoG's buffer), each
+        // where given.
+        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &wgpu::TextureView, w: usize, h: usize, kernel: &Blur, to: Option<&wgpu::TextureView>, layer: Option<&Layer>, dog: Option<(&wgpu::TextureView, &Layer)>| {
+            let (first, end) = RowWindow::of(kernel.taps.len()).interior_blocks(w);
+            let blocks = (w as u32).div_ceil(BLUR_BLOCK);
+            let rows = plane_uniform(PlaneParams { interior_first: first, interior_end: end, ..plain(w, h) });
+            let row_bindings = || vec![(0, wgpu::BindingResource::TextureView(from)), (1, wgpu::BindingResource::TextureView(&rows_out)), (2, rows.as_entire_binding())];
             detect.push((
                 "blur rows",
+                Launch::Direct(Dispatch { bind_group: bind_resources(gpu, &kernel.rows, row_bindings()), pipeline: kernel.rows.clone(), workgroups: line_grid((end - first) * h as u32) }),
+            ));
+            detect.push((
+                "blur row ends",
                 Launch::Direct(Dispatch {
-                    bind_group: bind_resources(gpu, &kernel.rows, vec![(0, from.binding()), (1, tmp.as_entire_binding()), (2, rows.as_entire_binding())]),
-                    pipeline: kernel.rows.clone(),
-                    workgroups: row_blocks(w, h),
+                    bind_group: bind_resources(gpu, &kernel.row_ends, row_bindings()),
+                    pipeline: kernel.row_ends.clone(),
+                    workgroups: line_grid((first + blocks - end) * h as u32),
                 }),
             ));
-            let (previous, dog, writes) = dog.unwrap_or((&unused_read, &unused_write, COLUMN_GAUSSIAN));
-            let columns = plane_uniform(w, h, 0, writes);
-            let bindings = vec![(0, tmp.as_entire_binding()), (1, to.binding()), (2, columns.as_entire_binding()), (4, previous.binding()), (5, dog.binding())];
+            let writes = to.map_or(0, |_| COLUMN_WRITES_TEXTURE) | layer.map_or(0, |_| COLUMN_WRITES_LAYER) | dog.map_or(0, |_| COLUMN_WRITES_DOG);
+            let columns = plane_uniform(PlaneParams { column_writes: writes, ..plain(w, h) });
+            let (previous, dog) = dog.unwrap_or((&unused_read, &unused_buffer));
+            let bindings = vec![
+                (0, wgpu::BindingResource::TextureView(&rows_out)),
+                (1, wgpu::BindingResource::TextureView(to.unwrap_or(&unused_write))),
+                (2, columns.as_entire_binding()),
+                (3, layer.unwrap_or(&unused_buffer).binding()),
+                (4, wgpu::BindingResource::TextureView(previous)),
+                (5, dog.binding()),
+            ];
             detect.push((
                 "blur columns, DoG",
-                Launch::Direct(Dispatch {
-                    bind_group: bind_resources(gpu, &kernel.columns, bindings),
-                    pipeline: kernel.columns.clone(),
-                    workgroups: column_blocks(w, h),
-                }),
+                Launch::Direct(Dispatch { bind_group: bind_resources(gpu, &kernel.columns, bindings), pipeline: kernel.columns.clone(), workgroups: column_blocks(w, h) }),
             ));
         };
 
@@ -496,50 +646,36 @@ impl GpuSift {
             let plane = plane_bytes(w, h);
             let stride = plane.next_multiple_of(gpu.limits.min_storage_buffer_offset_alignment as u64);
             let shared = gpu.storage("sift gaussian layers 1-3", stride * OCTAVE_LAYERS as u64)?;
-            let gauss: Vec<Layer> = (0..layers - 1)
-                .map(|i| match i {
-                    1..=OCTAVE_LAYERS => Ok(Layer::nth(&shared, i - 1, stride, plane)),
-                    _ => gpu.storage("sift gaussian", plane).map(|b| Layer::whole(&b)),
-                })
-                .collect::<Result<_>>()?;
+            let gauss: Vec<Layer> = (0..OCTAVE_LAYERS).map(|i| Layer::nth(&shared, i, stride, plane)).collect();
+            // Layers 0..=OCTAVE_LAYERS + 1 as the blurs read them (the top
+            // one, OCTAVE_LAYERS + 2, is only a DoG).
+            let gauss_textures: Vec<wgpu::TextureView> = (0..layers - 1).map(|_| texture("sift gaussian", w, h)).collect::<Result<_>>()?;
             let dogs = gpu.storage("sift dog layers", stride * (layers - 1) as u64)?;
             let dog: Vec<Layer> = (0..layers - 1).map(|i| Layer::nth(&dogs, i, stride, plane)).collect();
             // The octave's base.
             if o == 0 {
-                let from = if doubled {
-                    let up = gpu.storage("sift upsampled", plane_bytes(w, h))?;
-                    let params = plane_uniform(w, h, 0, COLUMN_GAUSSIAN);
-                    detect.push((
-                        "upsample",
-                        Launch::Direct(Dispatch {
-                            bind_group: bind_numbered(gpu, &k.upsample, &[(0, &input), (1, &up), (2, &params)]),
-                            pipeline: k.upsample.clone(),
-                            workgroups: grid_of(w, h),
-                        }),
-                    ));
-                    held.push(up.clone());
-                    Layer::whole(&up)
-                } else {
-                    Layer::whole(&input)
+                let from = match &input {
+                    Input::Buffer(grey) => {
+                        let up = texture("sift upsampled", w, h)?;
+                        let params = plane_uniform(plain(w, h));
+                        let bindings = vec![(0, grey.as_entire_binding()), (1, wgpu::BindingResource::TextureView(&up)), (2, params.as_entire_binding())];
+                        detect.push(("upsample", Launch::Direct(Dispatch { bind_group: bind_resources(gpu, &k.upsample, bindings), pipeline: k.upsample.clone(), workgroups: texel_grid(w, h) })));
+                        up
+                    }
+                    Input::Texture(t) => t.create_view(&wgpu::TextureViewDescriptor::default()),
                 };
-                blur(&mut detect, &from, &gauss[0], w, h, blurs[0], None);
+                blur(&mut detect, &from, w, h, blurs[0], Some(&gauss_textures[0]), None, None);
             } else {
                 let below = &octaves[o - 1];
-                let params = plane_uniform(w, h, below.width, COLUMN_GAUSSIAN);
-                detect.push((
-                    "halve",
-                    Launch::Direct(Dispatch {
-                        bind_group: bind_resources(gpu, &k.halve, vec![(0, below.gauss[OCTAVE_LAYERS].binding()), (1, gauss[0].binding()), (2, params.as_entire_binding())]),
-                        pipeline: k.halve.clone(),
-                        workgroups: grid_of(w, h),
-                    }),
-                ));
+                let params = plane_uniform(PlaneParams { source_stride: below.row_stride, ..plain(w, h) });
+                let bindings = vec![(0, below.gauss[OCTAVE_LAYERS - 1].binding()), (1, wgpu::BindingResource::TextureView(&gauss_textures[0])), (2, params.as_entire_binding())];
+                detect.push(("halve", Launch::Direct(Dispatch { bind_group: bind_resources(gpu, &k.halve, bindings), pipeline: k.halve.clone(), workgroups: texel_grid(w, h) })));
             }
             for i in 1..layers {
-                // The top layer is never read: its blur writes the DoG alone
-                // and binds the unused plane where the layer would go.
-                let (to, writes) = if i + 1 == layers { (&unused_write, COLUMN_DOG) } else { (&gauss[i], COLUMN_GAUSSIAN_AND_DOG) };
-                blur(&mut detect, &gauss[i - 1], to, w, h, blurs[i], Some((&gauss[i - 1], &dog[i - 1], writes)));
+                // The top layer is never read: its blur writes the DoG alone.
+                let to = gauss_textures.get(i);
+                let layer = (1..=OCTAVE_LAYERS).contains(&i).then(|| &gauss[i - 1]);
+                blur(&mut detect, &gauss_textures[i - 1], w, h, blurs[i], to, layer, Some((&gauss_textures[i - 1], &dog[i - 1])));
             }
             let octave = gpu.uniform(
                 "sift octave",
@@ -555,7 +691,7 @@ impl GpuSift {
                     edge: EDGE_THRESHOLD as f32,
                     sigma: SIGMA as f32,
                     layer_stride: (stride / 4) as u32,
-                    _pad: 0,
+                    row_stride: row_stride(w) as u32,
                 },
             );
             let extrema = [(0, &dogs), (5, &raw), (6, &counts), (7, &octave)];
@@ -586,16 +722,16 @@ impl GpuSift {
                         usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                         mapped_at_creation: false,
                     });
-                    let bind = bind_resources(gpu, &k.describe, vec![(0, gauss[layer].binding()), (1, tasks.as_entire_binding()), (2, descriptors.as_entire_binding()), (3, params.as_entire_binding())]);
+                    let bind = bind_resources(gpu, &k.describe, vec![(0, gauss[layer - 1].binding()), (1, tasks.as_entire_binding()), (2, descriptors.as_entire_binding()), (3, params.as_entire_binding())]);
                     DescribeLayer { params, bind }
                 })
                 .collect();
             raw_first += capacity.raw[o];
             held.push(dogs);
-            octaves.push(OctavePlan { width: w as u32, height: h as u32, gauss, describe });
+            octaves.push(OctavePlan { width: w as u32, height: h as u32, row_stride: row_stride(w) as u32, gauss, describe });
         }
-        held.extend([tmp, unused_read.buffer, unused_write.buffer, raw]);
-        Ok(Plan { width, height, doubled, capacity, input, octaves, counts, oriented, readback, tasks, descriptors, describe_readback, detect, _held: held })
+        held.extend([unused_buffer.buffer, raw]);
+        Ok(Plan { width, height, doubled, capacity, input, octaves, counts, oriented, readback, tasks, descriptors, describe_readback, detect, _held: held, _textures: textures })
     }
 
     /// Runs the scale space, the extrema and the orientations; returns the
@@ -699,7 +835,7 @@ impl GpuSift {
         let layers = plan.octaves.iter().flat_map(|octave| octave.describe.iter().map(move |layer| (octave, layer)));
         let mut launches = Vec::new();
         for ((octave, layer), &(first, count)) in layers.zip(&ranges) {
-            let params = DescribeParams { width: octave.width, height: octave.height, first, count };
+            let params = DescribeParams { width: octave.width, height: octave.height, first, count, row_stride: octave.row_stride, _pad: [0; 3] };
             gpu.queue.write_buffer(&layer.params, 0, bytemuck::bytes_of(&params));
             if count > 0 {
                 launches.push(Launch::Direct(Dispatch { pipeline: self.kernels.describe.clone(), bind_group: layer.bind.clone(), workgroups: [count.div_ceil(KEYPOINT_WORKGROUP), 1, 1] }));
@@ -720,7 +856,7 @@ impl GpuSift {
         let Some(plan) = self.plan.as_ref().filter(|p| p.width == width && p.height == height) else {
             return Ok(Vec::new());
         };
-        self.gpu.queue.write_buffer(&plan.input, 0, bytemuck::cast_slice(pixels));
+        plan.input.upload(&self.gpu, pixels, width);
         let detect: Vec<(&'static str, &Launch)> = plan.detect.iter().map(|(name, launch)| (*name, launch)).collect();
         let mut times = profile(&self.gpu, &detect, |encoder| encoder.clear_buffer(&plan.counts, 0, None))?;
         // The timed run's keypoints, read back (not detected again).
