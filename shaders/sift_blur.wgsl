@@ -13,12 +13,13 @@
 //
 // The planes a blur reads are rgba32float textures of four pixels along a
 // row a texel, and what it writes for the next blur is such a texture
-// too; the layers the keypoint kernels read are written as vec4s to
-// buffers whose rows are as long (`row_texels` vec4s). Against one f32 a
-// storage access, on llvmpipe (640x480, 27 taps, a pass alone): a texel
-// fetch of four pixels costs no more than a storage load of one (which
-// llvmpipe runs lane by lane behind a bounds branch), and a vec4 or texel
-// store about a quarter of four f32 stores: each pass about 3x faster.
+// too, as are the DoGs (for sift_keypoints.wgsl); the layers the
+// orientation and descriptor kernels read are written as vec4s to
+// buffers whose rows are as long. On llvmpipe, one 27-tap pass over
+// 640x480 alone: a texel fetch of four pixels costs about what a storage
+// load of one f32 does (llvmpipe loads storage lane by lane), and four
+// f32 stores several times one vec4 or texel store; rows 6.1 -> 2.0 ms,
+// columns 6.4 -> 1.8 ms against one f32 a storage access.
 //
 // The row pass has two entry points: `blur_rows` for the blocks whose
 // window lies inside the row, which read it as whole texels (their
@@ -40,7 +41,7 @@
 // (the DoG's subtrahend) and the DoG.
 @group(0) @binding(3) var<storage, read_write> layer: array<vec4<f32>>;
 @group(0) @binding(4) var previous: texture_2d<f32>;
-@group(0) @binding(5) var<storage, read_write> dog: array<vec4<f32>>;
+@group(0) @binding(5) var dog: texture_storage_2d<rgba32float, write>;
 
 // A row block's window (RADIUS, ALIGN, WINDOW and WINDOW_TEXELS from the
 // host, src/features/gpu.rs's RowWindow): WINDOW pixels from RADIUS
@@ -177,7 +178,7 @@ fn blur_columns(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
             layer[at] = o;
         }
         if ((plane.column_writes & COLUMN_WRITES_DOG) != 0u) {
-            dog[at] = o - textureLoad(previous, vec2<i32>(tx, y), 0);
+            textureStore(dog, vec2<i32>(tx, y), o - textureLoad(previous, vec2<i32>(tx, y), 0));
         }
     }
     //#end

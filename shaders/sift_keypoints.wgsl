@@ -14,67 +14,76 @@
 // sift_types.wgsl, OCTAVE_LAYERS (OpenCV's nOctaveLayers) and
 // IMAGE_WORKGROUP are prepended by the host.
 
-// The octave's DoG layers 0..OCTAVE_LAYERS + 1, octave.layer_stride apart:
-// one binding, so that a layer known only at run time (the refinement's)
-// is an offset, not a switch between bindings (llvmpipe ran every case's
-// per-lane loads).
-@group(0) @binding(0) var<storage, read> dog: array<f32>;
+// The octave's DoG layers 0..OCTAVE_LAYERS + 1 as one array texture of
+// four pixels of a row a texel (sift_blur.wgsl writes them): the walk
+// below reads four pixels a fetch, and the refinement's layer, known only
+// at run time, is an index rather than a switch between bindings.
+@group(0) @binding(0) var dog: texture_2d_array<f32>;
 @group(0) @binding(5) var<storage, read_write> raw_out: array<RawKeypoint>;
 @group(0) @binding(6) var<storage, read_write> counts: array<atomic<u32>>;
 @group(0) @binding(7) var<uniform> octave: Octave;
 
 fn dog_at(layer: i32, r: i32, c: i32) -> f32 {
-    return dog[u32(layer) * octave.layer_stride + u32(r) * octave.row_stride + u32(c)];
+    return textureLoad(dog, vec2<i32>(c / 4, r), layer, 0)[c % 4];
 }
 
-// The largest and smallest DoG value of the three pixels (r, c - 1..c + 1)
-// of a layer, and the centre's value (the extremum test's candidate, so
-// that it is not loaded again); a row outside the plane reads its nearest
-// row (the extrema kernel slides over such a row without testing next to
-// it).
-fn row_extent(layer: i32, r: i32, c: i32) -> vec3<f32> {
+// The largest and smallest DoG values of the 1 x 3 neighbourhoods of the
+// four pixels of texel `tx` of row r of a layer, and the pixels' own
+// values (the extremum test's candidates, so that they are not loaded
+// again); a row outside the plane reads its nearest row, and a texel
+// outside the row its nearest texel (the walk slides over those without
+// testing next to them).
+struct RowExtent {
+    high: vec4<f32>,
+    low: vec4<f32>,
+    centre: vec4<f32>,
+}
+
+fn row_extent(layer: i32, r: i32, tx: i32) -> RowExtent {
     let row = clamp(r, 0, i32(octave.height) - 1);
-    let left = dog_at(layer, row, c - 1);
-    let centre = dog_at(layer, row, c);
-    let right = dog_at(layer, row, c + 1);
-    return vec3<f32>(max(max(left, centre), right), min(min(left, centre), right), centre);
+    let last = i32((octave.width + 3u) / 4u) - 1;
+    let before = textureLoad(dog, vec2<i32>(max(tx - 1, 0), row), layer, 0);
+    let centre = textureLoad(dog, vec2<i32>(tx, row), layer, 0);
+    let after = textureLoad(dog, vec2<i32>(min(tx + 1, last), row), layer, 0);
+    let left = vec4<f32>(before.w, centre.xyz);
+    let right = vec4<f32>(centre.yzw, after.x);
+    return RowExtent(max(max(left, centre), right), min(min(left, centre), right), centre);
 }
 
-// The extent of a 3 x 3 patch from its three rows' extents.
-fn patch_of(up: vec3<f32>, mid: vec3<f32>, down: vec3<f32>) -> vec2<f32> {
-    return vec2<f32>(max(max(up.x, mid.x), down.x), min(min(up.y, mid.y), down.y));
+// The extents of four 3 x 3 patches from their three rows' extents.
+struct Extent {
+    high: vec4<f32>,
+    low: vec4<f32>,
 }
 
-// OpenCV's test: a value over the threshold that is >= all 26 neighbours
-// (positive) or <= all of them (negative); ties count, the host's
-// duplicate removal collapses the copies a plateau gives. The value is in
-// its own patch, so ">= the patches' maximum" is ">= every neighbour".
-fn is_extremum(v: f32, below: vec2<f32>, own: vec2<f32>, above: vec2<f32>) -> bool {
-    if (!(abs(v) > octave.threshold)) {
-        return false;
-    }
-    if (v > 0.0) {
-        return v >= max(max(below.x, own.x), above.x);
-    }
-    return v <= min(min(below.y, own.y), above.y);
+fn patch_of(up: RowExtent, mid: RowExtent, down: RowExtent) -> Extent {
+    return Extent(max(max(up.high, mid.high), down.high), min(min(up.low, mid.low), down.low));
+}
+
+// OpenCV's test, for four pixels: a value over the threshold that is >=
+// all 26 neighbours (positive) or <= all of them (negative); ties count,
+// the host's duplicate removal collapses the copies a plateau gives. The
+// value is in its own patch, so ">= the patches' maximum" is ">= every
+// neighbour".
+fn extrema_of(v: vec4<f32>, below: Extent, own: Extent, above: Extent) -> vec4<bool> {
+    let over = abs(v) > vec4<f32>(octave.threshold);
+    let highest = v >= max(max(below.high, own.high), above.high);
+    let lowest = v <= min(min(below.low, own.low), above.low);
+    return over & select(lowest, highest, v > vec4<f32>(0.0));
 }
 
 // The 3 x 3 x 3 DoG values around (layer, r, c): index 9 * (layer offset
 // + 1) + 3 * (row offset + 1) + column offset + 1. The refinement moves
-// between layers, so its layer is not a literal: the layer below's offset
-// is computed once. (With a binding per layer, a switch per read made
-// SwiftShader's compiler run for minutes on this kernel, until Chromium's
-// GPU watchdog killed the GPU process.)
+// between layers, so its layer is not a literal. (With a binding per
+// layer, a switch per read made SwiftShader's compiler run for minutes on
+// this kernel, until Chromium's GPU watchdog killed the GPU process.)
 fn cube_at(layer: i32, r: i32, c: i32) -> array<f32, 27> {
     var v: array<f32, 27>;
-    let below = u32(layer - 1) * octave.layer_stride;
-    for (var dr = -1; dr <= 1; dr++) {
-        for (var dc = -1; dc <= 1; dc++) {
-            let i = below + u32(r + dr) * octave.row_stride + u32(c + dc);
-            let k = 3 * (dr + 1) + dc + 1;
-            v[k] = dog[i];
-            v[k + 9] = dog[i + octave.layer_stride];
-            v[k + 18] = dog[i + 2u * octave.layer_stride];
+    for (var ds = -1; ds <= 1; ds++) {
+        for (var dr = -1; dr <= 1; dr++) {
+            for (var dc = -1; dc <= 1; dc++) {
+                v[9 * (ds + 1) + 3 * (dr + 1) + dc + 1] = dog_at(layer + ds, r + dr, c + dc);
+            }
         }
     }
     return v;
@@ -188,34 +197,42 @@ fn inverse3(m: mat3x3<f32>, det: f32) -> mat3x3<f32> {
     return adj * (1.0 / det);
 }
 
-// One invocation per EXTREMA_ROWS pixels of a column, every extremum
-// layer of each: the 3 x 3 patches of the five DoG layers slide down the
-// column a row at a time, so a pixel reads the three new values of each
-// layer's next row (15 loads; its centres are among them) instead of five
-// whole patches (48). llvmpipe turns each load into one per lane (measured on
-// a 640x480 photo: 25 -> 22 ms for all octaves). The refinement runs
-// after the walk, once per extremum of the busiest lane: run per row, a
-// SIMD group took it whenever any of its 8 pixels of that row was one
-// (9 of those 22 ms; the whole SIFT 91-96 -> 83-85 ms after the change).
+// One invocation per texel (four columns) and EXTREMA_ROWS rows, every
+// extremum layer of each pixel: the 3 x 3 patches of the five DoG layers
+// slide down the columns a row at a time, so a row reads three texels of
+// each layer (15 fetches for four pixels; the centres are among them)
+// instead of five whole patches a pixel (48 loads). On llvmpipe a texel
+// fetch costs about what a storage load of one f32 does. The refinement
+// runs after the walk, once per extremum of the busiest lane: run per
+// row, a SIMD group took it whenever any of its pixels of that row was
+// one. The invocations run in one line (sift_blur.wgsl's `line_index`).
 @compute @workgroup_size(IMAGE_WORKGROUP, 1, 1)
-fn extrema(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let c = i32(gid.x);
-    let r0 = i32(gid.y * EXTREMA_ROWS);
-    if (c < IMG_BORDER || c >= i32(octave.width) - IMG_BORDER) {
+fn extrema(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    let texels = (octave.width + 3u) / 4u;
+    let i = gid.y * groups.x * IMAGE_WORKGROUP + gid.x;
+    if (i >= texels * ((octave.height + EXTREMA_ROWS - 1u) / EXTREMA_ROWS)) {
+        return;
+    }
+    let tx = i32(i % texels);
+    let r0 = i32(i / texels * EXTREMA_ROWS);
+    let c = 4 * tx + vec4<i32>(0, 1, 2, 3);
+    let tested = (c >= vec4<i32>(IMG_BORDER)) & (c < vec4<i32>(i32(octave.width) - IMG_BORDER));
+    if (!any(tested)) {
         return;
     }
     // Layers spelt out (OCTAVE_LAYERS is 3, checked by the host): each
     // layer's window of extents is its own registers.
     //#unroll l 5
-    var up{l} = row_extent({l}, r0 - 1, c);
-    var mid{l} = row_extent({l}, r0, c);
+    var up{l} = row_extent({l}, r0 - 1, tx);
+    var mid{l} = row_extent({l}, r0, tx);
     //#end
-    // Bit 4 i + layer: an extremum at row r0 + i of that layer.
-    var found = 0u;
+    // Bit 4 i + layer of found[j]: an extremum at row r0 + i of that
+    // layer in column c[j].
+    var found = vec4<u32>(0u);
     for (var i = 0; i < i32(EXTREMA_ROWS); i++) {
         let r = r0 + i;
         //#unroll l 5
-        let down{l} = row_extent({l}, r + 1, c);
+        let down{l} = row_extent({l}, r + 1, tx);
         let e{l} = patch_of(up{l}, mid{l}, down{l});
         up{l} = mid{l};
         mid{l} = down{l};
@@ -223,18 +240,22 @@ fn extrema(@builtin(global_invocation_id) gid: vec3<u32>) {
         if (r < IMG_BORDER || r >= i32(octave.height) - IMG_BORDER) {
             continue;
         }
-        let bits = 4u * u32(i);
+        let bits = vec4<u32>(4u * u32(i));
         // Row r's extents are `up` now; their centres are the candidates.
-        found |= select(0u, 2u << bits, is_extremum(up1.z, e0, e1, e2));
-        found |= select(0u, 4u << bits, is_extremum(up2.z, e1, e2, e3));
-        found |= select(0u, 8u << bits, is_extremum(up3.z, e2, e3, e4));
+        found |= select(vec4<u32>(0u), vec4<u32>(2u) << bits, tested & extrema_of(up1.centre, e0, e1, e2));
+        found |= select(vec4<u32>(0u), vec4<u32>(4u) << bits, tested & extrema_of(up2.centre, e1, e2, e3));
+        found |= select(vec4<u32>(0u), vec4<u32>(8u) << bits, tested & extrema_of(up3.centre, e2, e3, e4));
     }
     // One refinement in the program (it is long), entered once per extremum
     // after the walk: a SIMD group runs it as often as its busiest lane has
     // extrema, not once for every row where any lane has one.
-    while (found != 0u) {
-        let bit = firstTrailingBit(found);
-        found &= found - 1u;
-        refine_and_append(i32(bit % 4u), r0 + i32(bit / 4u), c);
+    // The four columns' extrema in one loop, so that it runs as often as
+    // the busiest lane has extrema in all of them.
+    while (any(found != vec4<u32>(0u))) {
+        let j = select(select(select(3, 2, found.z != 0u), 1, found.y != 0u), 0, found.x != 0u);
+        let bits = found[j];
+        found[j] = bits & (bits - 1u);
+        let bit = firstTrailingBit(bits);
+        refine_and_append(i32(bit % 4u), r0 + i32(bit / 4u), c[j]);
     }
 }

@@ -401,13 +401,18 @@ fn row_stride(width: usize) -> usize {
 /// A plane as the blurs read and write it: rgba32float, four pixels of a
 /// row a texel.
 fn plane_texture(gpu: &Gpu, label: &str, width: usize, height: usize) -> Result<wgpu::Texture> {
+    planes_texture(gpu, label, width, height, 1)
+}
+
+/// `layers` such planes in one array texture.
+fn planes_texture(gpu: &Gpu, label: &str, width: usize, height: usize, layers: usize) -> Result<wgpu::Texture> {
     let (texels, limit) = (row_stride(width) / 4, gpu.limits.max_texture_dimension_2d as usize);
     if texels > limit || height > limit {
         return Err(Error::Invalid(format!("SIFT on a {width}x{height} plane: {} adapter allows 2D textures of {limit} texels a side, and a row takes {texels}", gpu.info.name)));
     }
     Ok(gpu.device.create_texture(&wgpu::TextureDescriptor {
         label: Some(label),
-        size: wgpu::Extent3d { width: texels as u32, height: height as u32, depth_or_array_layers: 1 },
+        size: wgpu::Extent3d { width: texels as u32, height: height as u32, depth_or_array_layers: layers as u32 },
         mip_level_count: 1,
         sample_count: 1,
         dimension: wgpu::TextureDimension::D2,
@@ -604,9 +609,9 @@ impl GpuSift {
         let plain = |w: usize, h: usize| PlaneParams { width: w as u32, height: h as u32, source_stride: 0, column_writes: 0, interior_first: 0, interior_end: 0, _pad: [0; 2] };
         // Row pass then column pass from `from`: the layer as a texture
         // (`to`), as a buffer (`layer`), and the DoG against the layer
-        // below (`dog`: that layer's texture and the DoG's buffer), each
-        // where given.
-        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &wgpu::TextureView, w: usize, h: usize, kernel: &Blur, to: Option<&wgpu::TextureView>, layer: Option<&Layer>, dog: Option<(&wgpu::TextureView, &Layer)>| {
+        // below (`dog`: that layer's texture and the DoG's), each where
+        // given.
+        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &wgpu::TextureView, w: usize, h: usize, kernel: &Blur, to: Option<&wgpu::TextureView>, layer: Option<&Layer>, dog: Option<(&wgpu::TextureView, &wgpu::TextureView)>| {
             let (first, end) = RowWindow::of(kernel.taps.len()).interior_blocks(w);
             let blocks = (w as u32).div_ceil(BLUR_BLOCK);
             let rows = plane_uniform(PlaneParams { interior_first: first, interior_end: end, ..plain(w, h) });
@@ -625,14 +630,14 @@ impl GpuSift {
             ));
             let writes = to.map_or(0, |_| COLUMN_WRITES_TEXTURE) | layer.map_or(0, |_| COLUMN_WRITES_LAYER) | dog.map_or(0, |_| COLUMN_WRITES_DOG);
             let columns = plane_uniform(PlaneParams { column_writes: writes, ..plain(w, h) });
-            let (previous, dog) = dog.unwrap_or((&unused_read, &unused_buffer));
+            let (previous, dog) = dog.unwrap_or((&unused_read, &unused_write));
             let bindings = vec![
                 (0, wgpu::BindingResource::TextureView(&rows_out)),
                 (1, wgpu::BindingResource::TextureView(to.unwrap_or(&unused_write))),
                 (2, columns.as_entire_binding()),
                 (3, layer.unwrap_or(&unused_buffer).binding()),
                 (4, wgpu::BindingResource::TextureView(previous)),
-                (5, dog.binding()),
+                (5, wgpu::BindingResource::TextureView(dog)),
             ];
             detect.push((
                 "blur columns, DoG",
@@ -641,6 +646,7 @@ impl GpuSift {
         };
 
         let mut octaves: Vec<OctavePlan> = Vec::with_capacity(sizes.len());
+        let mut array_textures = Vec::new();
         let mut raw_first = 0u32;
         for (o, &(w, h)) in sizes.iter().enumerate() {
             let plane = plane_bytes(w, h);
@@ -650,8 +656,11 @@ impl GpuSift {
             // Layers 0..=OCTAVE_LAYERS + 1 as the blurs read them (the top
             // one, OCTAVE_LAYERS + 2, is only a DoG).
             let gauss_textures: Vec<wgpu::TextureView> = (0..layers - 1).map(|_| texture("sift gaussian", w, h)).collect::<Result<_>>()?;
-            let dogs = gpu.storage("sift dog layers", stride * (layers - 1) as u64)?;
-            let dog: Vec<Layer> = (0..layers - 1).map(|i| Layer::nth(&dogs, i, stride, plane)).collect();
+            let dogs = planes_texture(gpu, "sift dog layers", w, h, layers - 1)?;
+            let dog: Vec<wgpu::TextureView> = (0..layers as u32 - 1)
+                .map(|i| dogs.create_view(&wgpu::TextureViewDescriptor { dimension: Some(wgpu::TextureViewDimension::D2), base_array_layer: i, array_layer_count: Some(1), ..Default::default() }))
+                .collect();
+            let dog_layers = dogs.create_view(&wgpu::TextureViewDescriptor { dimension: Some(wgpu::TextureViewDimension::D2Array), ..Default::default() });
             // The octave's base.
             if o == 0 {
                 let from = match &input {
@@ -694,9 +703,9 @@ impl GpuSift {
                     row_stride: row_stride(w) as u32,
                 },
             );
-            let extrema = [(0, &dogs), (5, &raw), (6, &counts), (7, &octave)];
-            let extrema_grid = [(w as u32).div_ceil(IMAGE_WORKGROUP), (h as u32).div_ceil(EXTREMA_ROWS), 1];
-            detect.push(("extrema", Launch::Direct(Dispatch { bind_group: bind_numbered(gpu, &k.extrema, &extrema), pipeline: k.extrema.clone(), workgroups: extrema_grid })));
+            let extrema = vec![(0, wgpu::BindingResource::TextureView(&dog_layers)), (5, raw.as_entire_binding()), (6, counts.as_entire_binding()), (7, octave.as_entire_binding())];
+            let extrema_grid = line_grid(row_stride(w) as u32 / 4 * (h as u32).div_ceil(EXTREMA_ROWS));
+            detect.push(("extrema", Launch::Direct(Dispatch { bind_group: bind_resources(gpu, &k.extrema, extrema), pipeline: k.extrema.clone(), workgroups: extrema_grid })));
             detect.push((
                 "orientation grid",
                 Launch::Direct(Dispatch {
@@ -727,10 +736,11 @@ impl GpuSift {
                 })
                 .collect();
             raw_first += capacity.raw[o];
-            held.push(dogs);
+            array_textures.push(dogs);
             octaves.push(OctavePlan { width: w as u32, height: h as u32, row_stride: row_stride(w) as u32, gauss, describe });
         }
         held.extend([unused_buffer.buffer, raw]);
+        textures.extend(array_textures);
         Ok(Plan { width, height, doubled, capacity, input, octaves, counts, oriented, readback, tasks, descriptors, describe_readback, detect, _held: held, _textures: textures })
     }
 
