@@ -11,15 +11,13 @@
 // taps are immediates (loaded from a buffer, every tap was a per-lane
 // load on llvmpipe).
 //
-// The planes a blur reads are rgba32float textures of four pixels along a
-// row a texel, and what it writes for the next blur is such a texture
-// too, as are the DoGs (for sift_keypoints.wgsl); the layers the
-// orientation and descriptor kernels read are written as vec4s to
-// buffers whose rows are as long. On llvmpipe, one 27-tap pass over
-// 640x480 alone: a texel fetch of four pixels costs about what a storage
-// load of one f32 does (llvmpipe loads storage lane by lane), and four
-// f32 stores several times one vec4 or texel store; rows 6.1 -> 2.0 ms,
-// columns 6.4 -> 1.8 ms against one f32 a storage access.
+// Every plane of the scale space is an rgba32float texture of four pixels
+// along a row a texel: the blurs read and write them so, and the keypoint
+// kernels read the layers and DoGs they write. On llvmpipe (one 27-tap
+// pass over 640x480 alone) a texel fetch of four pixels costs about what
+// a storage load of one f32 does (llvmpipe loads storage lane by lane),
+// and four f32 stores several times one vec4 or texel store: rows 6.1 ->
+// 2.0 ms, columns 6.4 -> 1.8 ms against one f32 a storage access.
 //
 // The row pass has two entry points: `blur_rows` for the blocks whose
 // window lies inside the row, which read it as whole texels (their
@@ -37,9 +35,7 @@
 // Rows: the row-blurred plane. Columns: the layer, for the next blur.
 @group(0) @binding(1) var dst: texture_storage_2d<rgba32float, write>;
 @group(0) @binding(2) var<uniform> plane: Plane;
-// Column pass only: the layer for the keypoint kernels, the layer below
-// (the DoG's subtrahend) and the DoG.
-@group(0) @binding(3) var<storage, read_write> layer: array<vec4<f32>>;
+// Column pass only: the layer below (the DoG's subtrahend) and the DoG.
 @group(0) @binding(4) var previous: texture_2d<f32>;
 @group(0) @binding(5) var dog: texture_storage_2d<rgba32float, write>;
 
@@ -170,12 +166,8 @@ fn blur_columns(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
         o += TAPS[{k}] * v[{j} + {k}];
         //#end
         let y = y0 + {j};
-        let at = u32(y) * texels + u32(tx);
-        if ((plane.column_writes & COLUMN_WRITES_TEXTURE) != 0u) {
-            textureStore(dst, vec2<i32>(tx, y), o);
-        }
         if ((plane.column_writes & COLUMN_WRITES_LAYER) != 0u) {
-            layer[at] = o;
+            textureStore(dst, vec2<i32>(tx, y), o);
         }
         if ((plane.column_writes & COLUMN_WRITES_DOG) != 0u) {
             textureStore(dog, vec2<i32>(tx, y), o - textureLoad(previous, vec2<i32>(tx, y), 0));

@@ -28,13 +28,10 @@ struct Describe {
     height: u32,
     first: u32,      // this layer's tasks
     count: u32,
-    row_stride: u32, // f32s from one row of `gauss` to the next (the width, rounded up to 4)
-    _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
-@group(0) @binding(0) var<storage, read> gauss: array<f32>;
+// The layer, four pixels of a row a texel (sift_blur.wgsl writes it).
+@group(0) @binding(0) var gauss: texture_2d<f32>;
 @group(0) @binding(1) var<storage, read> tasks: array<Task>;
 @group(0) @binding(2) var<storage, read_write> descriptors: array<u32>;
 @group(0) @binding(3) var<uniform> params: Describe;
@@ -74,6 +71,10 @@ fn axis_span(slope: f32, offset: f32) -> vec2<f32> {
     return vec2<f32>(min(a, b), max(a, b));
 }
 
+fn gauss_at(r: i32, c: i32) -> f32 {
+    return textureLoad(gauss, vec2<i32>(c / 4, r), 0)[c % 4];
+}
+
 @compute @workgroup_size(KEYPOINT_WORKGROUP, 1, 1)
 fn describe(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (gid.x >= params.count) {
@@ -98,7 +99,7 @@ fn describe(@builtin(global_invocation_id) gid: vec3<u32>) {
     let rows = vec2<i32>(max(-radius, 1 - py), min(radius, h - 2 - py));
     let columns = vec2<i32>(max(-radius, 1 - px), min(radius, w - 2 - px));
     for (var i = rows.x; i <= rows.y; i++) {
-        let row = u32(py + i) * params.row_stride;
+        let y = py + i;
         let span = inside_span(f32(i), cos_t, sin_t, half, columns);
         for (var j = span.x; j <= span.y; j++) {
             let c_rot = f32(j) * cos_t - f32(i) * sin_t;
@@ -108,9 +109,9 @@ fn describe(@builtin(global_invocation_id) gid: vec3<u32>) {
             if (!(rbin > -1.0 && rbin < f32(D) && cbin > -1.0 && cbin < f32(D))) {
                 continue;
             }
-            let at = row + u32(px + j);
-            let dx = gauss[at + 1u] - gauss[at - 1u];
-            let dy = gauss[at - params.row_stride] - gauss[at + params.row_stride];
+            let x = px + j;
+            let dx = gauss_at(y, x + 1) - gauss_at(y, x - 1);
+            let dy = gauss_at(y - 1, x) - gauss_at(y + 1, x);
             let magnitude = sqrt(dx * dx + dy * dy) * exp((c_rot * c_rot + r_rot * r_rot) * exp_scale);
             var obin = (fast_atan2_deg(dy, dx) - t.angle) * bins_per_degree;
             let r0 = i32(floor(rbin));

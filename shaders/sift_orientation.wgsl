@@ -14,10 +14,12 @@
 // sift_types.wgsl, OCTAVE_LAYERS and KEYPOINT_WORKGROUP are prepended by
 // the host.
 
-// The octave's Gaussian layers 1..=OCTAVE_LAYERS, octave.layer_stride
-// apart: one binding, so a keypoint's layer is an offset, not a switch
-// between bindings (llvmpipe ran every case's per-lane loads).
-@group(0) @binding(0) var<storage, read> gauss: array<f32>;
+// The octave's Gaussian layers 1..=OCTAVE_LAYERS as one array texture of
+// four pixels of a row a texel (sift_blur.wgsl writes them): one binding,
+// so a keypoint's layer is an index, not a switch between bindings
+// (llvmpipe ran every case's per-lane loads), and a pixel is a texel
+// fetch, which on llvmpipe costs less than a storage load.
+@group(0) @binding(0) var gauss: texture_2d_array<f32>;
 @group(0) @binding(3) var<storage, read> raw: array<RawKeypoint>;
 @group(0) @binding(4) var<storage, read_write> counts: array<atomic<u32>>;
 @group(0) @binding(5) var<storage, read_write> oriented: array<OrientedKeypoint>;
@@ -39,7 +41,7 @@ fn orientation_grid() {
 }
 
 fn gauss_at(layer: i32, r: i32, c: i32) -> f32 {
-    return gauss[u32(layer - 1) * octave.layer_stride + u32(r) * octave.row_stride + u32(c)];
+    return textureLoad(gauss, vec2<i32>(c / 4, r), layer - 1, 0)[c % 4];
 }
 
 @compute @workgroup_size(KEYPOINT_WORKGROUP, 1, 1)

@@ -9,7 +9,9 @@
 // texels along a row, rows over y. sift_types.wgsl (`Plane`) and
 // IMAGE_WORKGROUP are prepended by the host.
 
-@group(0) @binding(0) var<storage, read> src: array<f32>;
+// Upsampling: the grey image. Halving: the layer it samples.
+@group(0) @binding(0) var<storage, read> grey: array<f32>;
+@group(0) @binding(3) var layer: texture_2d<f32>;
 @group(0) @binding(1) var dst: texture_storage_2d<rgba32float, write>;
 @group(0) @binding(2) var<uniform> plane: Plane;
 
@@ -29,13 +31,13 @@ fn halve(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (!texel_in_plane(gid.x, y)) {
         return;
     }
-    // The source is at least 2 * width wide.
-    var t: vec4<f32>;
-    for (var c = 0u; c < 4u; c++) {
-        let x = min(4u * gid.x + c, plane.width - 1u);
-        t[c] = src[(2u * y) * plane.source_stride + 2u * x];
-    }
-    textureStore(dst, vec2<u32>(gid.x, y), t);
+    // The source is at least 2 * width wide: pixels 8 tx .. 8 tx + 7 of
+    // its row 2 y are its texels 2 tx and 2 tx + 1 (the second is past
+    // the row only for pixels past this row's end).
+    let last = i32(textureDimensions(layer).x) - 1;
+    let a = textureLoad(layer, vec2<i32>(i32(2u * gid.x), i32(2u * y)), 0);
+    let b = textureLoad(layer, vec2<i32>(min(i32(2u * gid.x + 1u), last), i32(2u * y)), 0);
+    textureStore(dst, vec2<u32>(gid.x, y), vec4<f32>(a.x, a.z, b.x, b.z));
 }
 
 // Bilinear 2x upsampling (OpenCV's INTER_LINEAR resize: the source
@@ -74,8 +76,8 @@ fn upsample(@builtin(global_invocation_id) gid: vec3<u32>) {
         let tx = upsample_tap(min(4u * gid.x + c, plane.width - 1u), sw);
         let sx = u32(tx.x);
         let sx1 = min(sx + 1u, sw - 1u);
-        let r0 = src[sy * sw + sx] * (1.0 - tx.y) + src[sy * sw + sx1] * tx.y;
-        let r1 = src[sy1 * sw + sx] * (1.0 - tx.y) + src[sy1 * sw + sx1] * tx.y;
+        let r0 = grey[sy * sw + sx] * (1.0 - tx.y) + grey[sy * sw + sx1] * tx.y;
+        let r1 = grey[sy1 * sw + sx] * (1.0 - tx.y) + grey[sy1 * sw + sx1] * tx.y;
         t[c] = r0 * (1.0 - ty.y) + r1 * ty.y;
     }
     textureStore(dst, vec2<u32>(gid.x, y), t);

@@ -8,10 +8,8 @@
 struct Plane {
     width: u32,
     height: u32,
-    // Halving: f32s a row of the layer it samples (its buffer's rows).
-    source_stride: u32,
-    // Blur column pass: COLUMN_WRITES_* bits (the layer as a texture for
-    // the next blur, as a buffer for the keypoint kernels, the DoG).
+    // Blur column pass: COLUMN_WRITES_* bits (the layer, for the next blur
+    // and the keypoint kernels; the DoG).
     column_writes: u32,
     // Blur row pass: the blocks of BLUR_BLOCK pixels whose window lies
     // inside the row (sift_blur.wgsl's `blur_rows`; the rest are
@@ -20,6 +18,7 @@ struct Plane {
     interior_end: u32,
     _pad0: u32,
     _pad1: u32,
+    _pad2: u32,
 }
 
 struct Octave {
@@ -33,8 +32,8 @@ struct Octave {
     contrast: f32,       // contrast threshold (OpenCV's contrastThreshold)
     edge: f32,           // edge threshold (OpenCV's edgeThreshold)
     sigma: f32,          // blur of each octave's base (1.6)
-    layer_stride: u32,   // f32s from one layer to the next in `gauss` (sift_orientation.wgsl) and `dog` (sift_keypoints.wgsl)
-    row_stride: u32,     // f32s from one row to the next in those buffers (the width, rounded up to 4)
+    _pad0: u32,
+    _pad1: u32,
 }
 
 struct RawKeypoint {

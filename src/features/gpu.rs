@@ -13,12 +13,12 @@
 //! Shaders: `sift_scale_space.wgsl`, `sift_blur.wgsl` (one module per
 //! set of taps), `sift_keypoints.wgsl`,
 //! `sift_orientation.wgsl`, `sift_descriptors.wgsl` (types shared in
-//! `sift_types.wgsl`). The blurs read and write the planes as rgba32float
-//! textures of four pixels a texel (on llvmpipe a texel fetch costs what
-//! a storage load of one f32 does), and write the layers and DoGs the
-//! keypoint kernels read to buffers with rows of whole texels. An image is
-//! thus limited by a plane's texture against the adapter's 2D texture size
-//! and by a plane's buffer against its binding size, not by the pyramid.
+//! `sift_types.wgsl`). Every plane (the layers, the DoGs) is an
+//! rgba32float texture of four pixels of a row a texel, an octave's
+//! layers and its DoGs each one array texture: on llvmpipe a texel fetch
+//! of four pixels costs what a storage load of one f32 does, and a texel
+//! store a fraction of four f32 stores. An image is thus limited by a
+//! plane against the adapter's 2D texture size, not by the pyramid.
 //!
 //! The buffers and bind groups of one image size are kept (a [`Plan`]), so
 //! a stream of same-sized images (a map, a camera) pays for them once.
@@ -50,22 +50,19 @@ const PREFETCH: usize = 8192;
 const SIFT_TYPES: &str = include_str!("../../shaders/sift_types.wgsl");
 
 /// What a blur's column pass writes (`Plane::column_writes`, bits): the
-/// layer as a texture for the next blur, the layer as a buffer for the
-/// keypoint kernels (layers 1..=OCTAVE_LAYERS), the DoG against the layer
-/// below (all but the base).
-const COLUMN_WRITES_TEXTURE: u32 = 1;
-const COLUMN_WRITES_LAYER: u32 = 2;
-const COLUMN_WRITES_DOG: u32 = 4;
+/// layer (all but the top one, which nothing reads but its DoG), the DoG
+/// against the layer below (all but the base).
+const COLUMN_WRITES_LAYER: u32 = 1;
+const COLUMN_WRITES_DOG: u32 = 2;
 
 /// The constants every SIFT module is assembled with.
-fn shader_constants() -> [(&'static str, u32); 8] {
+fn shader_constants() -> [(&'static str, u32); 7] {
     [
         ("IMAGE_WORKGROUP", IMAGE_WORKGROUP),
         ("BLUR_BLOCK", BLUR_BLOCK),
         ("KEYPOINT_WORKGROUP", KEYPOINT_WORKGROUP),
         ("EXTREMA_ROWS", EXTREMA_ROWS),
         ("OCTAVE_LAYERS", OCTAVE_LAYERS as u32),
-        ("COLUMN_WRITES_TEXTURE", COLUMN_WRITES_TEXTURE),
         ("COLUMN_WRITES_LAYER", COLUMN_WRITES_LAYER),
         ("COLUMN_WRITES_DOG", COLUMN_WRITES_DOG),
     ]
@@ -153,11 +150,10 @@ impl RowWindow {
 struct PlaneParams {
     width: u32,
     height: u32,
-    source_stride: u32,
     column_writes: u32,
     interior_first: u32,
     interior_end: u32,
-    _pad: [u32; 2],
+    _pad: [u32; 3],
 }
 
 #[repr(C)]
@@ -173,11 +169,7 @@ struct OctaveParams {
     contrast: f32,
     edge: f32,
     sigma: f32,
-    /// f32s from one layer to the next in the octave's buffers of
-    /// Gaussian layers 1..=OCTAVE_LAYERS and of DoG layers.
-    layer_stride: u32,
-    /// f32s from one row to the next in those buffers.
-    row_stride: u32,
+    _pad: [u32; 2],
 }
 
 #[repr(C)]
@@ -211,8 +203,6 @@ struct DescribeParams {
     height: u32,
     first: u32,
     count: u32,
-    row_stride: u32,
-    _pad: [u32; 3],
 }
 
 /// Bytes of one raw keypoint on the device (`RawKeypoint`: 8 words).
@@ -281,44 +271,13 @@ impl Kernels {
 struct OctavePlan {
     width: u32,
     height: u32,
-    /// f32s a row of its buffers.
-    row_stride: u32,
-    /// Gaussian layers 1..=OCTAVE_LAYERS as buffers, for the keypoint
-    /// kernels and the next octave's halving (the blurs read every layer
-    /// as a texture).
-    gauss: Vec<Layer>,
+    /// Gaussian layers 0..=OCTAVE_LAYERS + 1 as the kernels read them, one
+    /// plane each (the top blur, layer OCTAVE_LAYERS + 2, writes only its
+    /// DoG).
+    gauss: Vec<wgpu::TextureView>,
     /// The descriptor dispatch of each layer keypoints are found in
     /// (1..=OCTAVE_LAYERS), in that order.
     describe: Vec<DescribeLayer>,
-}
-
-/// A plane of f32s: a whole buffer, or one layer of an octave's buffer of
-/// Gaussian layers 1..=OCTAVE_LAYERS or of its buffer of DoG layers, so
-/// that the orientation and extrema kernels read the layer of each
-/// keypoint through one binding, at an offset (a binding per layer meant
-/// a switch per load, and llvmpipe runs every case's per-lane loads for
-/// every lane). The blurs, the halving and the descriptors bind the
-/// layer's range.
-#[derive(Clone)]
-struct Layer {
-    buffer: wgpu::Buffer,
-    offset: u64,
-    bytes: u64,
-}
-
-impl Layer {
-    fn whole(buffer: &wgpu::Buffer) -> Layer {
-        Layer { buffer: buffer.clone(), offset: 0, bytes: buffer.size() }
-    }
-
-    /// Plane `i` of a buffer of planes of `bytes`, `stride` bytes apart.
-    fn nth(buffer: &wgpu::Buffer, i: usize, stride: u64, bytes: u64) -> Layer {
-        Layer { buffer: buffer.clone(), offset: i as u64 * stride, bytes }
-    }
-
-    fn binding(&self) -> wgpu::BindingResource<'_> {
-        wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: &self.buffer, offset: self.offset, size: std::num::NonZeroU64::new(self.bytes) })
-    }
 }
 
 /// One Gaussian layer's descriptor dispatch: `params` holds its range of
@@ -347,8 +306,8 @@ struct Plan {
     describe_readback: wgpu::Buffer,
     /// The detection's launches, each named for [`GpuSift::profile`].
     detect: Vec<(&'static str, Launch)>,
-    /// Buffers and textures only the recorded launches read (the DoGs,
-    /// the layers as textures): held here so that their life is the plan's.
+    /// Buffers and textures only the recorded launches read (the layers,
+    /// the DoGs): held here so that their life is the plan's.
     _held: Vec<wgpu::Buffer>,
     _textures: Vec<wgpu::Texture>,
 }
@@ -365,7 +324,7 @@ impl Input {
         match self {
             Input::Buffer(buffer) => gpu.queue.write_buffer(buffer, 0, bytemuck::cast_slice(pixels)),
             Input::Texture(texture) => {
-                let stride = row_stride(width);
+                let stride = 4 * texels(width);
                 let padded: Vec<f32>;
                 let rows = if stride == width {
                     pixels
@@ -392,10 +351,9 @@ fn line_grid(invocations: u32) -> [u32; 3] {
     [x, groups.div_ceil(x), 1]
 }
 
-/// f32s a row of a plane's buffer (and pixels a row of its texture): the
-/// width rounded up to whole texels of four, so that the blurs write vec4s.
-fn row_stride(width: usize) -> usize {
-    width.next_multiple_of(4)
+/// Texels of a row of a plane: four pixels each.
+fn texels(width: usize) -> usize {
+    width.div_ceil(4)
 }
 
 /// A plane as the blurs read and write it: rgba32float, four pixels of a
@@ -406,7 +364,7 @@ fn plane_texture(gpu: &Gpu, label: &str, width: usize, height: usize) -> Result<
 
 /// `layers` such planes in one array texture.
 fn planes_texture(gpu: &Gpu, label: &str, width: usize, height: usize, layers: usize) -> Result<wgpu::Texture> {
-    let (texels, limit) = (row_stride(width) / 4, gpu.limits.max_texture_dimension_2d as usize);
+    let (texels, limit) = (texels(width), gpu.limits.max_texture_dimension_2d as usize);
     if texels > limit || height > limit {
         return Err(Error::Invalid(format!("SIFT on a {width}x{height} plane: {} adapter allows 2D textures of {limit} texels a side, and a row takes {texels}", gpu.info.name)));
     }
@@ -567,8 +525,6 @@ impl GpuSift {
         let k = &self.kernels;
         let layers = OCTAVE_LAYERS + 3;
         let blurs: Vec<&Blur> = taps.iter().map(|t| k.blur(t)).collect();
-        // A plane's buffer: rows of whole texels (the blurs write vec4s).
-        let plane_bytes = |w: usize, h: usize| (row_stride(w) * h * 4) as u64;
         let (bw, bh) = sizes[0];
         let mut textures = Vec::new();
         let mut texture = |label: &str, w: usize, h: usize| -> Result<wgpu::TextureView> {
@@ -581,10 +537,10 @@ impl GpuSift {
         // The row pass's output, which its column pass reads; the largest
         // octave's size serves every octave.
         let rows_out = texture("sift row pass", bw, bh)?;
-        // Bound where a column pass writes no layer buffer or DoG, reads no
-        // layer below, writes no texture (the top layer): two textures, as
-        // one may not be both read and written in a dispatch.
-        let (unused_buffer, unused_read, unused_write) = (Layer::whole(&gpu.storage("sift unused", 16)?), texture("sift unused", 4, 1)?, texture("sift unused", 4, 1)?);
+        // Bound where a column pass reads no layer below and writes no DoG
+        // (the base), or writes no layer (the top one): two, as a texture
+        // may not be both read and written in a dispatch.
+        let (unused_read, unused_write) = (texture("sift unused", 4, 1)?, texture("sift unused", 4, 1)?);
         let raw_total: u64 = capacity.raw.iter().map(|&c| c as u64).sum();
         let raw = gpu.storage("sift raw keypoints", raw_total * RAW_BYTES)?;
         let counts = gpu.storage("sift counts", 4 * (1 + sizes.len() as u64))?;
@@ -603,15 +559,14 @@ impl GpuSift {
 
         let mut detect = Vec::new();
         // Invocations over a row's texels, rows over y.
-        let texel_grid = |w: usize, h: usize| [(row_stride(w) as u32 / 4).div_ceil(IMAGE_WORKGROUP), h as u32, 1];
-        let column_blocks = |w: usize, h: usize| line_grid(row_stride(w) as u32 / 4 * (h as u32).div_ceil(BLUR_BLOCK));
+        let texel_grid = |w: usize, h: usize| [(texels(w) as u32).div_ceil(IMAGE_WORKGROUP), h as u32, 1];
+        let column_blocks = |w: usize, h: usize| line_grid(texels(w) as u32 * (h as u32).div_ceil(BLUR_BLOCK));
         let plane_uniform = |params: PlaneParams| gpu.uniform("sift plane", &params);
-        let plain = |w: usize, h: usize| PlaneParams { width: w as u32, height: h as u32, source_stride: 0, column_writes: 0, interior_first: 0, interior_end: 0, _pad: [0; 2] };
-        // Row pass then column pass from `from`: the layer as a texture
-        // (`to`), as a buffer (`layer`), and the DoG against the layer
-        // below (`dog`: that layer's texture and the DoG's), each where
-        // given.
-        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &wgpu::TextureView, w: usize, h: usize, kernel: &Blur, to: Option<&wgpu::TextureView>, layer: Option<&Layer>, dog: Option<(&wgpu::TextureView, &wgpu::TextureView)>| {
+        let plain = |w: usize, h: usize| PlaneParams { width: w as u32, height: h as u32, column_writes: 0, interior_first: 0, interior_end: 0, _pad: [0; 3] };
+        // Row pass then column pass from `from`: the layer (`to`) and the
+        // DoG against the layer below (`dog`: that layer and the DoG's
+        // plane), each where given.
+        let blur = |detect: &mut Vec<(&'static str, Launch)>, from: &wgpu::TextureView, w: usize, h: usize, kernel: &Blur, to: Option<&wgpu::TextureView>, dog: Option<(&wgpu::TextureView, &wgpu::TextureView)>| {
             let (first, end) = RowWindow::of(kernel.taps.len()).interior_blocks(w);
             let blocks = (w as u32).div_ceil(BLUR_BLOCK);
             let rows = plane_uniform(PlaneParams { interior_first: first, interior_end: end, ..plain(w, h) });
@@ -628,14 +583,13 @@ impl GpuSift {
                     workgroups: line_grid((first + blocks - end) * h as u32),
                 }),
             ));
-            let writes = to.map_or(0, |_| COLUMN_WRITES_TEXTURE) | layer.map_or(0, |_| COLUMN_WRITES_LAYER) | dog.map_or(0, |_| COLUMN_WRITES_DOG);
+            let writes = to.map_or(0, |_| COLUMN_WRITES_LAYER) | dog.map_or(0, |_| COLUMN_WRITES_DOG);
             let columns = plane_uniform(PlaneParams { column_writes: writes, ..plain(w, h) });
             let (previous, dog) = dog.unwrap_or((&unused_read, &unused_write));
             let bindings = vec![
                 (0, wgpu::BindingResource::TextureView(&rows_out)),
                 (1, wgpu::BindingResource::TextureView(to.unwrap_or(&unused_write))),
                 (2, columns.as_entire_binding()),
-                (3, layer.unwrap_or(&unused_buffer).binding()),
                 (4, wgpu::BindingResource::TextureView(previous)),
                 (5, wgpu::BindingResource::TextureView(dog)),
             ];
@@ -647,19 +601,27 @@ impl GpuSift {
 
         let mut octaves: Vec<OctavePlan> = Vec::with_capacity(sizes.len());
         let mut array_textures = Vec::new();
+        // One view of each layer of an array texture.
+        let layer_views = |t: &wgpu::Texture| -> Vec<wgpu::TextureView> {
+            (0..t.depth_or_array_layers())
+                .map(|i| t.create_view(&wgpu::TextureViewDescriptor { dimension: Some(wgpu::TextureViewDimension::D2), base_array_layer: i, array_layer_count: Some(1), ..Default::default() }))
+                .collect()
+        };
         let mut raw_first = 0u32;
         for (o, &(w, h)) in sizes.iter().enumerate() {
-            let plane = plane_bytes(w, h);
-            let stride = plane.next_multiple_of(gpu.limits.min_storage_buffer_offset_alignment as u64);
-            let shared = gpu.storage("sift gaussian layers 1-3", stride * OCTAVE_LAYERS as u64)?;
-            let gauss: Vec<Layer> = (0..OCTAVE_LAYERS).map(|i| Layer::nth(&shared, i, stride, plane)).collect();
-            // Layers 0..=OCTAVE_LAYERS + 1 as the blurs read them (the top
-            // one, OCTAVE_LAYERS + 2, is only a DoG).
-            let gauss_textures: Vec<wgpu::TextureView> = (0..layers - 1).map(|_| texture("sift gaussian", w, h)).collect::<Result<_>>()?;
+            // Layers 0..=OCTAVE_LAYERS + 1 (the top one, OCTAVE_LAYERS + 2,
+            // is only a DoG) and the DoGs, each an array texture: the
+            // orientations and the extrema read a keypoint's layer by index.
+            let gauss_layers = planes_texture(gpu, "sift gaussian layers", w, h, layers - 1)?;
+            let gauss = layer_views(&gauss_layers);
+            let extremum_layers = gauss_layers.create_view(&wgpu::TextureViewDescriptor {
+                dimension: Some(wgpu::TextureViewDimension::D2Array),
+                base_array_layer: 1,
+                array_layer_count: Some(OCTAVE_LAYERS as u32),
+                ..Default::default()
+            });
             let dogs = planes_texture(gpu, "sift dog layers", w, h, layers - 1)?;
-            let dog: Vec<wgpu::TextureView> = (0..layers as u32 - 1)
-                .map(|i| dogs.create_view(&wgpu::TextureViewDescriptor { dimension: Some(wgpu::TextureViewDimension::D2), base_array_layer: i, array_layer_count: Some(1), ..Default::default() }))
-                .collect();
+            let dog = layer_views(&dogs);
             let dog_layers = dogs.create_view(&wgpu::TextureViewDescriptor { dimension: Some(wgpu::TextureViewDimension::D2Array), ..Default::default() });
             // The octave's base.
             if o == 0 {
@@ -673,18 +635,16 @@ impl GpuSift {
                     }
                     Input::Texture(t) => t.create_view(&wgpu::TextureViewDescriptor::default()),
                 };
-                blur(&mut detect, &from, w, h, blurs[0], Some(&gauss_textures[0]), None, None);
+                blur(&mut detect, &from, w, h, blurs[0], Some(&gauss[0]), None);
             } else {
                 let below = &octaves[o - 1];
-                let params = plane_uniform(PlaneParams { source_stride: below.row_stride, ..plain(w, h) });
-                let bindings = vec![(0, below.gauss[OCTAVE_LAYERS - 1].binding()), (1, wgpu::BindingResource::TextureView(&gauss_textures[0])), (2, params.as_entire_binding())];
+                let params = plane_uniform(plain(w, h));
+                let bindings = vec![(3, wgpu::BindingResource::TextureView(&below.gauss[OCTAVE_LAYERS])), (1, wgpu::BindingResource::TextureView(&gauss[0])), (2, params.as_entire_binding())];
                 detect.push(("halve", Launch::Direct(Dispatch { bind_group: bind_resources(gpu, &k.halve, bindings), pipeline: k.halve.clone(), workgroups: texel_grid(w, h) })));
             }
             for i in 1..layers {
                 // The top layer is never read: its blur writes the DoG alone.
-                let to = gauss_textures.get(i);
-                let layer = (1..=OCTAVE_LAYERS).contains(&i).then(|| &gauss[i - 1]);
-                blur(&mut detect, &gauss_textures[i - 1], w, h, blurs[i], to, layer, Some((&gauss_textures[i - 1], &dog[i - 1])));
+                blur(&mut detect, &gauss[i - 1], w, h, blurs[i], gauss.get(i), Some((&gauss[i - 1], &dog[i - 1])));
             }
             let octave = gpu.uniform(
                 "sift octave",
@@ -699,12 +659,11 @@ impl GpuSift {
                     contrast: self.options.contrast_threshold as f32,
                     edge: EDGE_THRESHOLD as f32,
                     sigma: SIGMA as f32,
-                    layer_stride: (stride / 4) as u32,
-                    row_stride: row_stride(w) as u32,
+                    _pad: [0; 2],
                 },
             );
             let extrema = vec![(0, wgpu::BindingResource::TextureView(&dog_layers)), (5, raw.as_entire_binding()), (6, counts.as_entire_binding()), (7, octave.as_entire_binding())];
-            let extrema_grid = line_grid(row_stride(w) as u32 / 4 * (h as u32).div_ceil(EXTREMA_ROWS));
+            let extrema_grid = line_grid(texels(w) as u32 * (h as u32).div_ceil(EXTREMA_ROWS));
             detect.push(("extrema", Launch::Direct(Dispatch { bind_group: bind_resources(gpu, &k.extrema, extrema), pipeline: k.extrema.clone(), workgroups: extrema_grid })));
             detect.push((
                 "orientation grid",
@@ -717,7 +676,17 @@ impl GpuSift {
             detect.push((
                 "orientation",
                 Launch::Indirect {
-                    bind_group: bind_numbered(gpu, &k.orientation, &[(0, &shared), (3, &raw), (4, &counts), (5, &oriented), (6, &octave)]),
+                    bind_group: bind_resources(
+                        gpu,
+                        &k.orientation,
+                        vec![
+                            (0, wgpu::BindingResource::TextureView(&extremum_layers)),
+                            (3, raw.as_entire_binding()),
+                            (4, counts.as_entire_binding()),
+                            (5, oriented.as_entire_binding()),
+                            (6, octave.as_entire_binding()),
+                        ],
+                    ),
                     pipeline: k.orientation.clone(),
                     grid: grid.clone(),
                     offset: 12 * o as u64,
@@ -731,15 +700,15 @@ impl GpuSift {
                         usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                         mapped_at_creation: false,
                     });
-                    let bind = bind_resources(gpu, &k.describe, vec![(0, gauss[layer - 1].binding()), (1, tasks.as_entire_binding()), (2, descriptors.as_entire_binding()), (3, params.as_entire_binding())]);
+                    let bind = bind_resources(gpu, &k.describe, vec![(0, wgpu::BindingResource::TextureView(&gauss[layer])), (1, tasks.as_entire_binding()), (2, descriptors.as_entire_binding()), (3, params.as_entire_binding())]);
                     DescribeLayer { params, bind }
                 })
                 .collect();
             raw_first += capacity.raw[o];
-            array_textures.push(dogs);
-            octaves.push(OctavePlan { width: w as u32, height: h as u32, row_stride: row_stride(w) as u32, gauss, describe });
+            array_textures.extend([gauss_layers, dogs]);
+            octaves.push(OctavePlan { width: w as u32, height: h as u32, gauss, describe });
         }
-        held.extend([unused_buffer.buffer, raw]);
+        held.push(raw);
         textures.extend(array_textures);
         Ok(Plan { width, height, doubled, capacity, input, octaves, counts, oriented, readback, tasks, descriptors, describe_readback, detect, _held: held, _textures: textures })
     }
@@ -845,7 +814,7 @@ impl GpuSift {
         let layers = plan.octaves.iter().flat_map(|octave| octave.describe.iter().map(move |layer| (octave, layer)));
         let mut launches = Vec::new();
         for ((octave, layer), &(first, count)) in layers.zip(&ranges) {
-            let params = DescribeParams { width: octave.width, height: octave.height, first, count, row_stride: octave.row_stride, _pad: [0; 3] };
+            let params = DescribeParams { width: octave.width, height: octave.height, first, count };
             gpu.queue.write_buffer(&layer.params, 0, bytemuck::bytes_of(&params));
             if count > 0 {
                 launches.push(Launch::Direct(Dispatch { pipeline: self.kernels.describe.clone(), bind_group: layer.bind.clone(), workgroups: [count.div_ceil(KEYPOINT_WORKGROUP), 1, 1] }));
