@@ -897,6 +897,41 @@ mod tests {
         assert_eq!(octave_sizes(15, 300, false), []);
     }
 
+    /// The row pass's split (sift_blur.wgsl): every block of every row is
+    /// taken by exactly one entry point, the border's invocations map to
+    /// the blocks outside the inside run as the kernel maps them, and an
+    /// inside block reads only texels of the row and pixels inside it.
+    #[test]
+    fn row_blocks_split_into_inside_and_ends() {
+        let block = BLUR_BLOCK as i64;
+        for sigma in blur_sigmas(false).into_iter().chain(blur_sigmas(true)) {
+            let window = RowWindow::of(gaussian_size(sigma));
+            let (radius, align) = (window.radius as i64, window.align as i64);
+            for width in 1..=700usize {
+                let (first, end) = window.interior_blocks(width);
+                let blocks = (width as u32).div_ceil(BLUR_BLOCK);
+                let mut taken = vec![0; blocks as usize];
+                for b in first..end {
+                    taken[b as usize] += 1;
+                    let x0 = b as i64 * block;
+                    let first_texel = 4 * b as i64 - (radius + align) / 4;
+                    let last_texel = first_texel + window.texels as i64 - 1;
+                    assert!(first_texel >= 0 && last_texel < texels(width) as i64, "{width} px, {} taps: block {b} reads texels {first_texel}..={last_texel}", 2 * radius + 1);
+                    assert!(x0 - radius >= 0 && x0 + block - 1 + radius < width as i64, "{width} px: block {b}'s window leaves the row");
+                }
+                for slot in 0..first + blocks - end {
+                    let b = if slot >= first { end + slot - first } else { slot };
+                    taken[b as usize] += 1;
+                }
+                assert!(taken.iter().all(|&n| n == 1), "{width} px, {} taps: blocks taken {taken:?}", 2 * radius + 1);
+                // Blocks a whole window from both ends are inside.
+                if width >= 64 {
+                    assert!(first <= 1 && end as i64 >= (width as i64 - block - radius) / block, "{width} px: inside {first}..{end}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn gaussian_taps_are_opencvs() {
         // getGaussianKernel(13, 1.52, CV_32F)'s size and symmetry, unit sum.
