@@ -63,12 +63,6 @@ fn reflect101(i: i32, n: i32) -> i32 {
     return clamp(j, 0, n - 1);
 }
 
-// The index of an invocation in a line of them (`line_grid` in
-// src/features/gpu.rs: rows of workgroups of at most the dispatch limit).
-fn line_index(gid: vec3<u32>, groups: vec3<u32>) -> u32 {
-    return gid.y * groups.x * IMAGE_WORKGROUP + gid.x;
-}
-
 // The row block's outputs as BLOCK_TEXELS texels, from its window of
 // pixels `v` (pixel x0 - RADIUS + m at v[ALIGN + m]). Each output sums its
 // taps in order, as the CPU's blur does.
@@ -145,7 +139,7 @@ fn blur_rows_border(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
 @compute @workgroup_size(IMAGE_WORKGROUP, 1, 1)
 fn blur_columns(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
     let i = line_index(gid, groups);
-    let texels = (plane.width + 3u) / 4u;
+    let texels = row_texels(plane.width);
     let blocks = (plane.height + BLUR_BLOCK - 1u) / BLUR_BLOCK;
     if (i >= texels * blocks) {
         return;

@@ -41,7 +41,7 @@ struct RowExtent {
 
 fn row_extent(layer: i32, r: i32, tx: i32) -> RowExtent {
     let row = clamp(r, 0, i32(octave.height) - 1);
-    let last = i32((octave.width + 3u) / 4u) - 1;
+    let last = i32(row_texels(octave.width)) - 1;
     let before = textureLoad(dog, vec2<i32>(max(tx - 1, 0), row), layer, 0);
     let centre = textureLoad(dog, vec2<i32>(tx, row), layer, 0);
     let after = textureLoad(dog, vec2<i32>(min(tx + 1, last), row), layer, 0);
@@ -205,16 +205,16 @@ fn inverse3(m: mat3x3<f32>, det: f32) -> mat3x3<f32> {
 // fetch costs about what a storage load of one f32 does. The refinement
 // runs after the walk, once per extremum of the busiest lane: run per
 // row, a SIMD group took it whenever any of its pixels of that row was
-// one. The invocations run in one line (sift_blur.wgsl's `line_index`).
+// one. The invocations run in one line (`line_index`).
 @compute @workgroup_size(IMAGE_WORKGROUP, 1, 1)
 fn extrema(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
-    let texels = (octave.width + 3u) / 4u;
-    let i = gid.y * groups.x * IMAGE_WORKGROUP + gid.x;
-    if (i >= texels * ((octave.height + EXTREMA_ROWS - 1u) / EXTREMA_ROWS)) {
+    let texels = row_texels(octave.width);
+    let invocation = line_index(gid, groups);
+    if (invocation >= texels * ((octave.height + EXTREMA_ROWS - 1u) / EXTREMA_ROWS)) {
         return;
     }
-    let tx = i32(i % texels);
-    let r0 = i32(i / texels * EXTREMA_ROWS);
+    let tx = i32(invocation % texels);
+    let r0 = i32(invocation / texels * EXTREMA_ROWS);
     let c = 4 * tx + vec4<i32>(0, 1, 2, 3);
     let tested = (c >= vec4<i32>(IMG_BORDER)) & (c < vec4<i32>(i32(octave.width) - IMG_BORDER));
     if (!any(tested)) {

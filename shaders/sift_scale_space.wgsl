@@ -15,9 +15,9 @@
 @group(0) @binding(1) var dst: texture_storage_2d<rgba32float, write>;
 @group(0) @binding(2) var<uniform> plane: Plane;
 
-// Whether texel `tx` of a row is in the plane; its pixels past the row's
-// end (the last texel's, when the width is not a multiple of 4) repeat
-// the last pixel, and nothing reads them.
+// Whether texel `tx` of a row is in the plane. Its pixels past the row's
+// end (the last texel's, when the width is not a multiple of 4) are
+// whatever the kernel computes there; nothing reads them.
 fn texel_in_plane(tx: u32, y: u32) -> bool {
     return 4u * tx < plane.width && y < plane.height;
 }

@@ -21,6 +21,18 @@ struct Plane {
     _pad2: u32,
 }
 
+// Texels of a row of `width` pixels (four pixels a texel).
+fn row_texels(width: u32) -> u32 {
+    return (width + 3u) / 4u;
+}
+
+// The index of an invocation in a line of them (`line_grid` in
+// src/features/gpu.rs: rows of workgroups of at most the dispatch limit).
+// IMAGE_WORKGROUP is prepended by the host.
+fn line_index(gid: vec3<u32>, groups: vec3<u32>) -> u32 {
+    return gid.y * groups.x * IMAGE_WORKGROUP + gid.x;
+}
+
 struct Octave {
     width: u32,
     height: u32,

@@ -341,7 +341,7 @@ impl Input {
     }
 }
 
-/// The grid of a line of `invocations` (sift_blur.wgsl's `line_index`):
+/// The grid of a line of `invocations` (sift_types.wgsl's `line_index`):
 /// workgroups of IMAGE_WORKGROUP along x, in rows of at most the dispatch
 /// limit (a small image's octaves are a fraction of a workgroup a row, so
 /// a workgroup a row left most of their lanes idle).
@@ -379,7 +379,6 @@ fn planes_texture(gpu: &Gpu, label: &str, width: usize, height: usize, layers: u
         view_formats: &[],
     }))
 }
-
 
 /// Room for keypoints: raw ones per octave, and oriented ones of the image
 /// (every oriented keypoint can be described, so the descriptor lists have
@@ -554,7 +553,6 @@ impl GpuSift {
         let tasks = gpu.storage("sift descriptor tasks", capacity.oriented as u64 * std::mem::size_of::<Task>() as u64)?;
         let descriptors = gpu.storage("sift descriptors", capacity.oriented as u64 * DESCRIPTOR_LEN as u64)?;
         let describe_readback = gpu.readback_buffer(descriptors.size().next_multiple_of(16));
-        let mut held = Vec::new();
         let readback = gpu.readback_buffer(4 * (1 + sizes.len() as u64) + (self.prefetch as u64).min(capacity.oriented as u64) * RAW_BYTES + 16);
 
         let mut detect = Vec::new();
@@ -614,7 +612,7 @@ impl GpuSift {
             // orientations and the extrema read a keypoint's layer by index.
             let gauss_layers = planes_texture(gpu, "sift gaussian layers", w, h, layers - 1)?;
             let gauss = layer_views(&gauss_layers);
-            let extremum_layers = gauss_layers.create_view(&wgpu::TextureViewDescriptor {
+            let keypoint_layers = gauss_layers.create_view(&wgpu::TextureViewDescriptor {
                 dimension: Some(wgpu::TextureViewDimension::D2Array),
                 base_array_layer: 1,
                 array_layer_count: Some(OCTAVE_LAYERS as u32),
@@ -680,7 +678,7 @@ impl GpuSift {
                         gpu,
                         &k.orientation,
                         vec![
-                            (0, wgpu::BindingResource::TextureView(&extremum_layers)),
+                            (0, wgpu::BindingResource::TextureView(&keypoint_layers)),
                             (3, raw.as_entire_binding()),
                             (4, counts.as_entire_binding()),
                             (5, oriented.as_entire_binding()),
@@ -708,9 +706,8 @@ impl GpuSift {
             array_textures.extend([gauss_layers, dogs]);
             octaves.push(OctavePlan { width: w as u32, height: h as u32, gauss, describe });
         }
-        held.push(raw);
         textures.extend(array_textures);
-        Ok(Plan { width, height, doubled, capacity, input, octaves, counts, oriented, readback, tasks, descriptors, describe_readback, detect, _held: held, _textures: textures })
+        Ok(Plan { width, height, doubled, capacity, input, octaves, counts, oriented, readback, tasks, descriptors, describe_readback, detect, _held: vec![raw], _textures: textures })
     }
 
     /// Runs the scale space, the extrema and the orientations; returns the
