@@ -23,7 +23,8 @@
 // the lanes, so the more A rows a B row is scored against once gathered,
 // the better; the accumulators of PASS_ROWS B rows x LANE_ROWS A rows stay
 // in registers, and the block's SUBGROUP_WIDTH B rows take
-// SUBGROUP_WIDTH / PASS_ROWS passes, each gathering its words again.
+// SUBGROUP_WIDTH / PASS_ROWS passes, each gathering its words again
+// (from texels since: see set_texels, and PASS_ROWS in src/matching/mod.rs).
 // Measured on llvmpipe (LLVM 15, 256 bits, AVX2; 5 pairs of 1024 x 1024,
 // one run, the variants alternating): the packed kernel with 2 rows a
 // lane 118 ms; f32 with 2 rows 87 ms, 4 rows 61-68 ms, 8 rows 61-64 ms
@@ -31,9 +32,25 @@
 // the CPU, rows offered in increasing order (ties to the lower index).
 // Rows past B's end are loaded clamped and never offered.
 
+// The sets' descriptors again (not the mutual check's slots), as texels of
+// four packed words, TEXTURE_ROW_DESCRIPTORS descriptors to a texture row,
+// DESCRIPTOR_TEXELS texels each: where B rows are gathered, a different
+// row per lane. llvmpipe gathers a storage word lane by lane, a scalar
+// load each, and a texel fetch of four words costs about as much (measured
+// on the SIFT blurs: docs/performance.md), so a B row takes 8 fetches
+// where it took 32 loads. A rows (slots among them) stay in the buffer:
+// they are loaded once per task.
+@group(0) @binding(12) var set_texels: texture_2d<u32>;
+
 // A packed word of four descriptor bytes as four exact f32s.
 fn word_f32(w: u32) -> vec4<f32> {
     return vec4<f32>(unpack4xU8(descriptors[w]));
+}
+
+// Texel `q` of descriptor `row` of the sets.
+fn set_texel(row: u32, q: u32) -> vec4<u32> {
+    let at = vec2<u32>((row % TEXTURE_ROW_DESCRIPTORS) * DESCRIPTOR_TEXELS + q, row / TEXTURE_ROW_DESCRIPTORS);
+    return textureLoad(set_texels, at, 0);
 }
 
 // acc + dot(a, b), as four fused multiply-adds (exact here: see above).
@@ -60,7 +77,7 @@ fn nearest_two_subgroup(
     //#unroll r LANE_ROWS
     let row{r} = a_row(task, lane + {r}u * SUBGROUP_WIDTH) * D4;
     //#unroll j D4
-    let a{r}_{j} = word_f32(row{r} + {j}u);
+    let a{r}_{j/4}_{j%4} = word_f32(row{r} + {j}u); // word j%4 of texel j/4
     //#end
     // The running two best of each row, as plain variables: llvmpipe
     // keeps a struct passed through a function in memory (measured 2x
@@ -70,7 +87,7 @@ fn nearest_two_subgroup(
     var index{r} = NO_INDEX;
     //#end
     for (var start = 0u; start < task.b_rows; start += SUBGROUP_WIDTH) {
-        let own = (task.b_first + min(start + lane, task.b_rows - 1u)) * D4;
+        let own = task.b_first + min(start + lane, task.b_rows - 1u);
         let rows = min(SUBGROUP_WIDTH, task.b_rows - start);
         //#unroll h PASSES
         {
@@ -79,14 +96,19 @@ fn nearest_two_subgroup(
             var s{k}_{r} = 0.0;
             //#end
             //#end
-            //#unroll j D4
+            //#unroll q DESCRIPTOR_TEXELS
             {
-                let b = word_f32(own + {j}u);
-                //#unroll k PASS_ROWS
-                let x{k} = subgroupBroadcast(b, {h}u * PASS_ROWS + {k}u);
-                //#unroll r LANE_ROWS
-                s{k}_{r} = fma4(a{r}_{j}, x{k}, s{k}_{r});
-                //#end
+                let texel = set_texel(own, {q}u);
+                //#unroll w 4
+                {
+                    let b = vec4<f32>(unpack4xU8(texel[{w}]));
+                    //#unroll k PASS_ROWS
+                    let x{k} = subgroupBroadcast(b, {h}u * PASS_ROWS + {k}u);
+                    //#unroll r LANE_ROWS
+                    s{k}_{r} = fma4(a{r}_{q}_{w}, x{k}, s{k}_{r});
+                    //#end
+                    //#end
+                }
                 //#end
             }
             //#end

@@ -17,7 +17,7 @@
 use crate::error::{Error, Result};
 use crate::features::{Features, DESCRIPTOR_LEN};
 use crate::gpu::conv::SUBGROUP_WIDTH;
-use crate::gpu::{bind_buffers, bind_numbered, split_blocks, submit, submit_launches, Dispatch, Gpu, Launch};
+use crate::gpu::{bind_numbered, bind_resources, split_blocks, submit, submit_launches, Dispatch, Gpu, Launch};
 use std::sync::Arc;
 
 /// u32 words per descriptor; the kernel holds a row in 8 vec4<u32> registers.
@@ -38,9 +38,20 @@ const ROW_GROUP: usize = 256;
 /// this many rows of every lane (the measured choice: see the shader).
 const LANE_ROWS: usize = 4;
 /// B rows of the subgroup kernel's block scored per pass: LANE_ROWS x
-/// PASS_ROWS accumulators in registers (16: AVX2's register count).
-const PASS_ROWS: usize = 4;
+/// PASS_ROWS accumulators in registers. 2, measured against 4 with the
+/// B rows fetched as texels (5 pairs of 1024 x 1024 on llvmpipe, AVX2, the
+/// variants alternating): 31-35 ms against 36-43; 8 x 2 39-47, 8 x 1
+/// 49-54, 4 x 1 38. With the rows a cheap fetch, a pass gathering them
+/// again costs less than the accumulators AVX2's 16 registers cannot hold.
+const PASS_ROWS: usize = 2;
 const _: () = assert!((SUBGROUP_WIDTH as usize).is_multiple_of(PASS_ROWS), "a block of SUBGROUP_WIDTH B rows takes whole passes");
+/// Texels (four packed words) per descriptor in the subgroup kernel's
+/// texture of the sets.
+const DESCRIPTOR_TEXELS: usize = D4 / 4;
+/// Descriptors per row of that texture: 2048 texels, a quarter of the
+/// 8192 a side every WebGPU adapter allows, so that a row never needs
+/// the adapter's own limit; a chunk's rows are checked against it.
+const TEXTURE_ROW_DESCRIPTORS: usize = 256;
 /// The score of a descriptor with itself, 255^2 (a unit vector quantised
 /// to bytes); the WGSL reads it as a u32.
 const FULL_SCORE_U32: u32 = 255 * 255;
@@ -64,6 +75,8 @@ pub fn shader_source(subgroups: bool) -> String {
         ("LANE_ROWS", LANE_ROWS as u32),
         ("PASS_ROWS", PASS_ROWS as u32),
         ("PASSES", SUBGROUP_WIDTH / PASS_ROWS as u32),
+        ("DESCRIPTOR_TEXELS", DESCRIPTOR_TEXELS as u32),
+        ("TEXTURE_ROW_DESCRIPTORS", TEXTURE_ROW_DESCRIPTORS as u32),
         ("MAX_WORKGROUPS_PER_DIM", crate::gpu::MAX_WORKGROUPS_PER_DIM),
     ];
     let tiled = include_str!("../../shaders/match.wgsl");
@@ -214,6 +227,9 @@ pub struct Matcher {
 /// A batch's descriptors on the device and its forward tasks.
 struct Batch {
     descriptors: wgpu::Buffer,
+    /// The sets' descriptors as the subgroup kernel gathers B rows (see
+    /// shaders/match_subgroup.wgsl); None for the tiled kernel.
+    set_texels: Option<wgpu::TextureView>,
     /// Descriptor rows of the sets; the mutual check's slots follow.
     set_rows: usize,
     tasks: Vec<Task>,
@@ -273,13 +289,26 @@ impl Matcher {
     /// candidate image leaves are few) instead of all of it.
     pub async fn match_pairs_async(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
         check_pairs(sets, pairs)?;
-        let limit = self.gpu.limits.max_storage_buffer_binding_size.min(self.gpu.limits.max_buffer_size);
-        self.match_pairs_within(sets, pairs, options, limit).await
+        self.match_pairs_within(sets, pairs, options, u64::MAX).await
+    }
+
+    /// Bytes of descriptors (sets and the mutual check's slots) one
+    /// submission holds: one storage binding, and for the subgroup kernel
+    /// as many sets' rows as its texture's rows hold (counting the slots
+    /// too, which only errs on the safe side).
+    fn submission_bytes(&self) -> u64 {
+        let limits = &self.gpu.limits;
+        let binding = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        match self.kernel() {
+            MatchKernel::Tiled => binding,
+            MatchKernel::Subgroup => binding.min(limits.max_texture_dimension_2d as u64 * (TEXTURE_ROW_DESCRIPTORS * DESCRIPTOR_LEN) as u64),
+        }
     }
 
     /// [`Matcher::match_pairs_async`] with `limit` bytes of descriptors to
     /// a submission (the adapter's binding limit there; smaller in tests).
     async fn match_pairs_within(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions, limit: u64) -> Result<Vec<Matches>> {
+        let limit = limit.min(self.submission_bytes());
         let chunks = fitting_chunks(sets, pairs, options.mutual, limit);
         if chunks.len() == 1 {
             return self.match_in_one_submission(sets, pairs, options).await;
@@ -366,15 +395,67 @@ impl Matcher {
         // cost llvmpipe 3-4 ms a round of 10 pairs).
         let descriptors = self.gpu.storage("match descriptors", ((set_rows + slots) * D4 * 4) as u64)?;
         self.gpu.queue.write_buffer(&descriptors, 0, bytemuck::cast_slice(&words));
-        Ok(Batch { descriptors, set_rows, tasks, outputs, slots })
+        let set_texels = (self.kernel() == MatchKernel::Subgroup).then(|| self.set_texture(&words)).transpose()?;
+        Ok(Batch { descriptors, set_texels, set_rows, tasks, outputs, slots })
+    }
+
+    /// The sets' descriptor words (`upload`'s) as the subgroup kernel's
+    /// texture: TEXTURE_ROW_DESCRIPTORS descriptors a row, the last row
+    /// partly written (its tail is never read).
+    fn set_texture(&self, words: &[u32]) -> Result<wgpu::TextureView> {
+        let rows = words.len() / D4;
+        let height = rows.div_ceil(TEXTURE_ROW_DESCRIPTORS).max(1);
+        let limit = self.gpu.limits.max_texture_dimension_2d as usize;
+        if height > limit {
+            return Err(Error::Invalid(format!("matching {rows} descriptors at once: the {} adapter's textures hold {} a side", self.gpu.info.name, limit * TEXTURE_ROW_DESCRIPTORS)));
+        }
+        let width = (TEXTURE_ROW_DESCRIPTORS * DESCRIPTOR_TEXELS) as u32;
+        let texture = self.gpu.device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("match set texels"),
+            size: wgpu::Extent3d { width, height: height as u32, depth_or_array_layers: 1 },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::Rgba32Uint,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            view_formats: &[],
+        });
+        // The whole rows in one write, then the last row's descriptors.
+        let whole_rows = rows / TEXTURE_ROW_DESCRIPTORS;
+        let row_words = TEXTURE_ROW_DESCRIPTORS * D4;
+        let write = |first_row: usize, texture_rows: usize, descriptors: usize| {
+            let start = first_row * row_words;
+            let data = &words[start..start + (texture_rows - 1) * row_words + descriptors * D4];
+            let texels = (descriptors * DESCRIPTOR_TEXELS) as u32;
+            let layout = wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some((row_words * 4) as u32), rows_per_image: None };
+            let origin = wgpu::Origin3d { x: 0, y: first_row as u32, z: 0 };
+            let copy = wgpu::TexelCopyTextureInfo { texture: &texture, mip_level: 0, origin, aspect: wgpu::TextureAspect::All };
+            self.gpu.queue.write_texture(copy, bytemuck::cast_slice(data), layout, wgpu::Extent3d { width: texels, height: texture_rows as u32, depth_or_array_layers: 1 });
+        };
+        if whole_rows > 0 {
+            write(0, whole_rows, TEXTURE_ROW_DESCRIPTORS);
+        }
+        if rows % TEXTURE_ROW_DESCRIPTORS > 0 {
+            write(whole_rows, 1, rows % TEXTURE_ROW_DESCRIPTORS);
+        }
+        Ok(texture.create_view(&Default::default()))
     }
 
     /// The forward kernel over `tasks` of a batch, writing `nearest`.
     fn forward(&self, batch: &Batch, tasks: usize, task_buffer: &wgpu::Buffer, nearest: &wgpu::Buffer, params: &wgpu::Buffer) -> Dispatch {
         let (y, z) = split_blocks(tasks as u32);
         let (_, pipeline) = self.active();
+        let mut resources = vec![
+            (0, batch.descriptors.as_entire_binding()),
+            (1, task_buffer.as_entire_binding()),
+            (2, nearest.as_entire_binding()),
+            (3, params.as_entire_binding()),
+        ];
+        if let Some(texels) = &batch.set_texels {
+            resources.push((12, wgpu::BindingResource::TextureView(texels)));
+        }
         Dispatch {
-            bind_group: bind_buffers(&self.gpu, pipeline, &[&batch.descriptors, task_buffer, nearest, params]),
+            bind_group: bind_resources(&self.gpu, pipeline, resources),
             pipeline: pipeline.clone(),
             workgroups: [1, y, z],
         }
