@@ -407,7 +407,10 @@ impl Matcher {
         let height = rows.div_ceil(TEXTURE_ROW_DESCRIPTORS).max(1);
         let limit = self.gpu.limits.max_texture_dimension_2d as usize;
         if height > limit {
-            return Err(Error::Invalid(format!("matching {rows} descriptors at once: the {} adapter's textures hold {} a side", self.gpu.info.name, limit * TEXTURE_ROW_DESCRIPTORS)));
+            return Err(Error::Invalid(format!(
+                "matching {rows} descriptors at once: the {} adapter's 2D textures hold {limit} rows of {TEXTURE_ROW_DESCRIPTORS} descriptors",
+                self.gpu.info.name
+            )));
         }
         let width = (TEXTURE_ROW_DESCRIPTORS * DESCRIPTOR_TEXELS) as u32;
         let texture = self.gpu.device.create_texture(&wgpu::TextureDescriptor {
