@@ -42,9 +42,14 @@
 // they are loaded once per task.
 @group(0) @binding(12) var set_texels: texture_2d<u32>;
 
-// A packed word of four descriptor bytes as four exact f32s.
+// Four packed descriptor bytes as four exact f32s.
+fn bytes_f32(word: u32) -> vec4<f32> {
+    return vec4<f32>(unpack4xU8(word));
+}
+
+// Word `w` of the descriptor buffer, so.
 fn word_f32(w: u32) -> vec4<f32> {
-    return vec4<f32>(unpack4xU8(descriptors[w]));
+    return bytes_f32(descriptors[w]);
 }
 
 // Texel `q` of descriptor `row` of the sets.
@@ -101,7 +106,7 @@ fn nearest_two_subgroup(
                 let texel = set_texel(own, {q}u);
                 //#unroll w 4
                 {
-                    let b = vec4<f32>(unpack4xU8(texel[{w}]));
+                    let b = bytes_f32(texel[{w}]);
                     //#unroll k PASS_ROWS
                     let x{k} = subgroupBroadcast(b, {h}u * PASS_ROWS + {k}u);
                     //#unroll r LANE_ROWS

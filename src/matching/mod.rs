@@ -305,8 +305,9 @@ impl Matcher {
         }
     }
 
-    /// [`Matcher::match_pairs_async`] with `limit` bytes of descriptors to
-    /// a submission (the adapter's binding limit there; smaller in tests).
+    /// [`Matcher::match_pairs_async`] with at most `limit` bytes of
+    /// descriptors to a submission (unbounded there; smaller in tests),
+    /// and never more than the adapter holds ([`Matcher::submission_bytes`]).
     async fn match_pairs_within(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions, limit: u64) -> Result<Vec<Matches>> {
         let limit = limit.min(self.submission_bytes());
         let chunks = fitting_chunks(sets, pairs, options.mutual, limit);
