@@ -70,6 +70,68 @@ pub fn build_map(
     Ok(map)
 }
 
+/// A new map of `images` (as [`build_map`]) and their local features (as
+/// [`extract_features`] on that map), computed side by side: the encoder
+/// on `gpu`, SIFT on [`Gpu::beside`] devices, each image decoded by both.
+/// On a CPU adapter that fills each side's idle cores with the other's
+/// work (measured: docs/performance.md). `features` is `Err` where one
+/// image's features fail (no intrinsics, a camera that does not fit it);
+/// the map is still whole. An image the encoder cannot read is the
+/// encoder's to report or fail on; the features leave it out.
+#[cfg(not(target_arch = "wasm32"))]
+#[allow(clippy::too_many_arguments)]
+pub fn build_map_beside_features(
+    gpu: Arc<Gpu>,
+    model: &Model,
+    preprocess: Preprocess,
+    images: &[PosedImage],
+    root: &Path,
+    batch: usize,
+    on_bad: OnBadImage<'_>,
+    camera: Option<Camera>,
+    options: FeatureOptions,
+    encoded: &mut dyn FnMut(usize, usize),
+    extracted: &mut (dyn FnMut(usize, usize) + Send),
+) -> Result<MapAndFeatures> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let sift_gpu = gpu.beside()?;
+    // Set once the encoder fails: the features of images after it are not needed.
+    let encoder_failed = AtomicBool::new(false);
+    let todo: Vec<(&PosedImage, PathBuf)> = images.iter().map(|i| (i, stored_path(&i.path, root))).collect();
+    let job = |extractor: &mut Extractor, (image, stored): &(&PosedImage, PathBuf)| -> Result<Option<FeatureRecord>> {
+        if encoder_failed.load(Ordering::Relaxed) {
+            return Ok(None);
+        }
+        match crate::nn::preprocess::load(&image.path) {
+            Ok(rgb) => features_of(extractor, image, &rgb, stored, camera).map(Some),
+            Err(_) => Ok(None),
+        }
+    };
+    let (map, features) = std::thread::scope(|scope| {
+        let sift = scope.spawn(|| {
+            crate::par::ordered_pool(&todo, crate::features::CONCURRENT_IMAGES, |w| Ok(Extractor::for_worker(options, &sift_gpu, w)), job, extracted)
+        });
+        let map = build_map(gpu.clone(), model, preprocess, images, root, batch, on_bad, encoded);
+        if map.is_err() {
+            encoder_failed.store(true, Ordering::Relaxed);
+        }
+        (map, sift.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+    });
+    let map = map?;
+    // Each side reads the files itself: one changed during the build may
+    // be read by one and not the other, and the features stay the map's.
+    let in_map: HashSet<&Path> = map.entries.iter().map(|e| e.path.as_path()).collect();
+    let features = features.map(|all| all.into_iter().flatten().filter(|r| in_map.contains(r.path.as_path())).collect());
+    Ok(MapAndFeatures { map, features })
+}
+
+/// What [`build_map_beside_features`] made.
+pub struct MapAndFeatures {
+    pub map: Map,
+    /// The map images' feature records, in the map's order of images.
+    pub features: Result<Vec<FeatureRecord>>,
+}
+
 /// Per scene: (name, images), in order of first appearance.
 pub fn scene_counts(map: &Map) -> Vec<(String, usize)> {
     map.scenes().into_iter().map(|s| {
@@ -98,24 +160,26 @@ pub fn extract_features(
         .filter(|(_, stored)| in_map.contains(stored.as_path()) && !have(stored))
         .collect();
     let job = |extractor: &mut Extractor, (image, stored): &(&PosedImage, PathBuf)| {
-        let camera = camera.or(image.camera).ok_or_else(|| {
-            Error::Invalid(format!(
-                "{}: the dataset gives no camera intrinsics for it; pass --intrinsics fx,fy,cx,cy (or 7scenes), or --no-features",
-                image.path.display()
-            ))
-        })?;
-        features_of(extractor, &image.path, stored, &camera)
+        let rgb = crate::nn::preprocess::load(&image.path)?;
+        features_of(extractor, image, &rgb, stored, camera)
     };
     crate::par::ordered_pool(&todo, crate::features::CONCURRENT_IMAGES, |w| Ok(Extractor::for_worker(options, gpu, w)), job, progress)
 }
 
 /// One image's record: SIFT on its grey image, keypoints undistorted.
-fn features_of(extractor: &mut Extractor, path: &Path, stored: &Path, camera: &Camera) -> Result<FeatureRecord> {
-    let rgb = crate::nn::preprocess::load(path)?;
+/// `camera` where given, else the dataset's.
+fn features_of(extractor: &mut Extractor, image: &PosedImage, rgb: &crate::nn::preprocess::Rgb8, stored: &Path, camera: Option<Camera>) -> Result<FeatureRecord> {
+    let path = &image.path;
+    let camera = camera.or(image.camera).ok_or_else(|| {
+        Error::Invalid(format!(
+            "{}: the dataset gives no camera intrinsics for it; pass --intrinsics fx,fy,cx,cy (or 7scenes), or --no-features",
+            path.display()
+        ))
+    })?;
     let k = camera
         .for_image(rgb.width as u32, rgb.height as u32)
         .map_err(|reason| Error::Image { path: path.to_path_buf(), reason })?;
-    let mut features = extractor.extract(&Gray::from_rgb(&rgb))?;
+    let mut features = extractor.extract(&Gray::from_rgb(rgb))?;
     features.keypoints = camera.undistort_points(&k, &features.keypoints).iter().map(|p| [p[0] as f32, p[1] as f32]).collect();
     Ok(FeatureRecord { path: stored.to_path_buf(), camera: k, features })
 }
@@ -151,14 +215,27 @@ pub fn add_map_features(
     keep: bool,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<MapFeatures> {
-    if camera.is_none() && images.iter().all(|i| i.camera.is_none()) {
+    if !has_intrinsics(camera, images) {
         return Ok(MapFeatures::NoIntrinsics);
     }
     let path = feature_file::path_for_map(map_path);
     let existing = if keep && path.is_file() { Some(FeatureFile::open(&path)?) } else { None };
     let have = |p: &Path| existing.as_ref().is_some_and(|f| f.contains(p));
     let fresh = extract_features(gpu, map, images, &dataset_root(dataset), camera, options, &have, progress)?;
-    feature_file::write(&path, existing.as_ref().map(|_| path.as_path()), &fresh)?;
+    write_features(&path, existing.as_ref().map(|_| path.as_path()), &fresh)
+}
+
+/// Whether local features can be computed: `camera` is given or some
+/// image has the dataset's intrinsics (an image without any is then an
+/// error naming it).
+pub fn has_intrinsics(camera: Option<Camera>, images: &[PosedImage]) -> bool {
+    camera.is_some() || images.iter().any(|i| i.camera.is_some())
+}
+
+/// Writes `fresh` (after the records of `keep`, a feature file) to `path`
+/// atomically.
+pub fn write_features(path: &Path, keep: Option<&Path>, fresh: &[FeatureRecord]) -> Result<MapFeatures> {
+    feature_file::write(path, keep, fresh)?;
     let keypoints = fresh.iter().map(|r| r.features.len()).sum();
-    Ok(MapFeatures::Written { path, images: fresh.len(), keypoints })
+    Ok(MapFeatures::Written { path: path.to_path_buf(), images: fresh.len(), keypoints })
 }

@@ -197,3 +197,54 @@ fn query_features_beside_the_submission_change_nothing() {
     assert!(verified >= queries.len(), "{verified} verified pairs over {} frames: the comparison would prove little", queries.len());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `map build`'s one pass, the encoder beside SIFT, makes what the two
+/// passes one after the other make, to the byte; an image neither can
+/// read is left out of both (or fails the build), and an image without
+/// intrinsics fails the features by name while the map stays whole.
+#[test]
+fn the_map_built_beside_its_features_is_the_two_passes_map() {
+    use pairloc::batch::OnBadImage;
+    use pairloc::mapping::{build_map, build_map_beside_features, extract_features};
+    let dir = temp_dir("geometric-map-beside");
+    let options = SynthOptions { rooms: 1, frames: 12, width: 320, height: 240, train_sequences: 1, test_sequences: 1, ..Default::default() };
+    generate(&gpu(), &dir, &options, |_, _| {}).unwrap();
+    let model = pairloc::nn::model::Model::load(concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors")).unwrap();
+    let prep = model.preprocess_or(None, None);
+    let mut images = seven_scenes::read(&dir, Split::Train).unwrap();
+    assert!(images.len() >= 6 && images.iter().all(|i| i.camera.is_some()));
+    let beside = |images: &[pairloc::data::poses::PosedImage], on_bad| {
+        build_map_beside_features(gpu(), &model, prep, images, &dir, 4, on_bad, None, Default::default(), &mut |_, _| {}, &mut |_, _| {})
+    };
+
+    let one_pass = beside(&images, OnBadImage::Fail).unwrap();
+    let map = build_map(gpu(), &model, prep, &images, &dir, 4, OnBadImage::Fail, &mut |_, _| {}).unwrap();
+    let records = extract_features(&gpu(), &map, &images, &dir, None, Default::default(), &|_| false, &mut |_, _| {}).unwrap();
+    assert_eq!(one_pass.map, map);
+    assert_eq!(one_pass.features.unwrap(), records);
+    assert!(records.iter().all(|r| !r.features.keypoints.is_empty()), "renders with texture: the comparison covers keypoints");
+
+    // One image unreadable: skipped (and reported once, by the encoder) from both, or the build's error.
+    let bad = images[2].path.clone();
+    std::fs::write(&bad, b"not a png").unwrap();
+    let reported = std::cell::RefCell::new(Vec::new());
+    let mut report = |p: &Path, _: &pairloc::Error| reported.borrow_mut().push(p.to_path_buf());
+    let skipped = beside(&images, OnBadImage::Skip(&mut report)).unwrap();
+    assert_eq!(*reported.borrow(), std::slice::from_ref(&bad));
+    let names = |paths: Vec<&Path>| paths.into_iter().map(Path::to_path_buf).collect::<Vec<_>>();
+    let kept = names(skipped.map.entries.iter().map(|e| e.path.as_path()).collect());
+    assert_eq!(kept.len(), images.len() - 1);
+    assert_eq!(names(skipped.features.unwrap().iter().map(|r| r.path.as_path()).collect()), kept);
+    let failed = beside(&images, OnBadImage::Fail).err().expect("an unreadable image fails the build");
+    assert!(failed.to_string().contains(bad.file_name().unwrap().to_str().unwrap()), "{failed}");
+
+    // No intrinsics for one image: the features' error names it; the map is whole.
+    std::fs::copy(&images[0].path, &bad).unwrap();
+    let lacking = images[4].path.clone();
+    images[4].camera = None;
+    let built = beside(&images, OnBadImage::Fail).unwrap();
+    assert_eq!(built.map.entries.len(), images.len());
+    let e = built.features.expect_err("an image without intrinsics fails the features");
+    assert!(e.to_string().contains(s(&lacking)) && e.to_string().contains("--intrinsics"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -155,12 +155,20 @@ pub fn follow(bar: &indicatif::ProgressBar) -> impl FnMut(usize, usize) + '_ {
 }
 
 pub fn progress_bar(len: usize) -> indicatif::ProgressBar {
+    styled_bar(len, "{bar:40} {pos}/{len} images, {per_sec}, ETA {eta}")
+}
+
+/// A [`progress_bar`] with a name in front, for steps that run side by side.
+pub fn labelled_progress_bar(len: usize, label: &'static str) -> indicatif::ProgressBar {
+    styled_bar(len, "{prefix:9} {bar:40} {pos}/{len} images, {per_sec}, ETA {eta}").with_prefix(label)
+}
+
+fn styled_bar(len: usize, template: &str) -> indicatif::ProgressBar {
     if !std::io::stderr().is_terminal() {
         return indicatif::ProgressBar::hidden();
     }
     let bar = indicatif::ProgressBar::new(len as u64);
-    let style = indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} images, {per_sec}, ETA {eta}")
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+    let style = indicatif::ProgressStyle::with_template(template).unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
     bar.set_style(style);
     bar
 }

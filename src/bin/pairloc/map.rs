@@ -10,7 +10,7 @@ use pairloc::data::poses::PosedImage;
 use pairloc::features::FeatureOptions;
 use pairloc::gpu::Gpu;
 use pairloc::geometry::camera::Camera;
-use pairloc::mapping::{add_images, add_map_features, build_map, dataset_root, scene_counts, MapFeatures};
+use pairloc::mapping::{add_images, add_map_features, build_map, build_map_beside_features, dataset_root, has_intrinsics, scene_counts, write_features, MapFeatures};
 use pairloc::nn::model::Model;
 use pairloc::nn::resnet::Engine;
 use pairloc::{Error, Result};
@@ -119,15 +119,43 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
             let mut report = |path: &Path, e: &Error| eprintln!("skipped {}: {e}", path.display());
             let on_bad = if a.data.skip_bad { OnBadImage::Skip(&mut report) } else { OnBadImage::Fail };
             let gpu = a.data.device.open()?;
-            eprintln!("encoding {} images...", images.len());
-            let bar = crate::localize::progress_bar(images.len());
-            let map = build_map(gpu.clone(), &model, prep, &images, &dataset_root(&a.data.dataset), a.data.batch, on_bad, &mut |done, _| bar.set_position(done as u64))?;
-            bar.finish_and_clear();
-            map.write(&a.out)?;
-            eprintln!("wrote {} ({} images)", a.out.display(), map.entries.len());
-            if !a.features.no_features {
-                add_features(&gpu, &map, &a.out, &images, &a.data.dataset, camera, &a.features, false)?;
+            let root = dataset_root(&a.data.dataset);
+            if a.features.no_features || !has_intrinsics(camera, &images) {
+                eprintln!("encoding {} images...", images.len());
+                let bar = crate::localize::progress_bar(images.len());
+                let map = build_map(gpu.clone(), &model, prep, &images, &root, a.data.batch, on_bad, &mut |done, _| bar.set_position(done as u64))?;
+                bar.finish_and_clear();
+                map.write(&a.out)?;
+                eprintln!("wrote {} ({} images)", a.out.display(), map.entries.len());
+                if !a.features.no_features {
+                    report_features(MapFeatures::NoIntrinsics, &a.data.dataset, &a.out);
+                }
+                return Ok(());
             }
+            eprintln!("encoding {} images and their local features...", images.len());
+            let bars = indicatif::MultiProgress::new();
+            let encode_bar = bars.add(crate::localize::labelled_progress_bar(images.len(), "encoding"));
+            let sift_bar = bars.add(crate::localize::labelled_progress_bar(images.len(), "features"));
+            let mut extracted = crate::localize::follow(&sift_bar);
+            let built = build_map_beside_features(
+                gpu,
+                &model,
+                prep,
+                &images,
+                &root,
+                a.data.batch,
+                on_bad,
+                camera,
+                a.features.options(),
+                &mut |done, _| encode_bar.set_position(done as u64),
+                &mut extracted,
+            )?;
+            encode_bar.finish_and_clear();
+            sift_bar.finish_and_clear();
+            built.map.write(&a.out)?;
+            eprintln!("wrote {} ({} images)", a.out.display(), built.map.entries.len());
+            let done = write_features(&feature_file::path_for_map(&a.out), None, &built.features?)?;
+            report_features(done, &a.data.dataset, &a.out);
             Ok(())
         }
         MapCommand::Add(a) => {
@@ -151,17 +179,26 @@ impl FeatureArgs {
     fn camera(&self) -> Result<Option<Camera>> {
         self.intrinsics.as_deref().map(Camera::parse_arg).transpose()
     }
+
+    fn options(&self) -> FeatureOptions {
+        FeatureOptions { max_keypoints: self.max_keypoints, backend: self.sift.backend, ..FeatureOptions::default() }
+    }
 }
 
 /// Computes the features the map's feature file lacks and rewrites it
 /// (atomically; with `keep`, its records are kept).
 #[allow(clippy::too_many_arguments)]
 fn add_features(gpu: &Arc<Gpu>, map: &Map, map_path: &Path, images: &[PosedImage], dataset: &Path, camera: Option<Camera>, args: &FeatureArgs, keep: bool) -> Result<()> {
-    let options = FeatureOptions { max_keypoints: args.max_keypoints, backend: args.sift.backend, ..FeatureOptions::default() };
     let bar = crate::localize::progress_bar(0);
     let mut progress = crate::localize::follow(&bar);
-    let done = add_map_features(gpu, map, map_path, images, dataset, camera, options, keep, &mut progress)?;
+    let done = add_map_features(gpu, map, map_path, images, dataset, camera, args.options(), keep, &mut progress)?;
     bar.finish_and_clear();
+    report_features(done, dataset, map_path);
+    Ok(())
+}
+
+/// What became of the map's local features, in a line.
+fn report_features(done: MapFeatures, dataset: &Path, map_path: &Path) {
     match done {
         MapFeatures::NoIntrinsics => eprintln!(
             "no local features: {} gives no camera intrinsics, so {} serves learned relative poses only; \
@@ -173,7 +210,6 @@ fn add_features(gpu: &Arc<Gpu>, map: &Map, map_path: &Path, images: &[PosedImage
             eprintln!("wrote features of {images} images to {} ({:.0} keypoints per image)", path.display(), keypoints as f64 / images.max(1) as f64)
         }
     }
-    Ok(())
 }
 
 impl DatasetArgs {
