@@ -168,6 +168,17 @@ fn blank_tiny_and_odd_images_give_no_or_valid_keypoints() {
     }
     let wrong = Gray { width: 10, height: 10, pixels: vec![0.0; 99] };
     assert!(extractor.detect(&wrong).is_err());
+    // Taller than the adapter's textures: an error naming the size and the
+    // limit, and the extractor still serves the next image.
+    // A row is four pixels a texel; an image under upsample_below is doubled first.
+    let limit = gpu.limits.max_texture_dimension_2d as usize;
+    for (w, h) in [(8, limit + 1), (4 * limit + 4, 640), (2 * limit + 2, 16)] {
+        let large = Gray { width: w, height: h, pixels: vec![128.0; w * h] };
+        let e = extractor.detect(&large).expect_err("a plane past the adapter's texture side");
+        assert!(e.to_string().contains(&format!("{w}x{h} image")) && e.to_string().contains(&format!("{limit} texels a side")), "{e}");
+    }
+    let noise = Gray { width: 64, height: 48, pixels: (0..64 * 48).map(|_| (rng.uniform() * 255.0) as f32).collect() };
+    assert_inside(&extractor.detect(&noise).unwrap(), 64, 48);
 }
 
 /// `pairloc features` writes what the library finds, in the documented

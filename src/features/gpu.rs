@@ -478,6 +478,17 @@ impl GpuSift {
         if sizes.is_empty() {
             return Ok(Sift { width: width as u32, height: height as u32, ..Sift::default() });
         }
+        // The first octave is the largest plane: said in the image's terms,
+        // before any plane is made.
+        let ((w0, h0), limit) = (sizes[0], self.gpu.limits.max_texture_dimension_2d as usize);
+        if texels(w0) > limit || h0 > limit {
+            let upsampled = if doubled { " (upsampled 2x: its short side is under upsample_below)" } else { "" };
+            return Err(Error::Invalid(format!(
+                "SIFT on a {width}x{height} image: its first octave is {w0}x{h0}{upsampled}, {} texels by {h0}, and {} allows 2D textures of {limit} texels a side",
+                texels(w0),
+                self.gpu.info.name
+            )));
+        }
         if !self.plan.as_ref().is_some_and(|p| p.width == width && p.height == height) {
             self.plan = None;
             self.plan = Some(self.build_plan(width, height, doubled, &sizes, Capacity::for_sizes(&sizes))?);
