@@ -18,7 +18,7 @@ use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 /// A path as the map stores it: relative to `root` where it lies inside it.
-fn stored_path(path: &Path, root: &Path) -> PathBuf {
+pub fn stored_path(path: &Path, root: &Path) -> PathBuf {
     path.strip_prefix(root).map(Path::to_path_buf).unwrap_or_else(|_| path.to_path_buf())
 }
 

@@ -14,7 +14,7 @@ use pairloc::eval::{evaluate, solve_table, stage_line, table, Report};
 use pairloc::features::FeatureOptions;
 use pairloc::gpu::Gpu;
 use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode};
-use pairloc::mapping::{build_map, extract_features};
+use pairloc::mapping::{build_map, build_map_beside_features, stored_path};
 use pairloc::nn::model::Model;
 use pairloc::synth::{generate, SynthOptions};
 use pairloc::{Error, Result};
@@ -130,11 +130,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let train: Vec<PosedImage> = seven_scenes::read(&building, Split::Train)?;
     let test = seven_scenes::read(&building, Split::Test)?;
     eprintln!("mapping {} training frames, localizing {} test frames on {}", train.len(), test.len(), gpu.info.name);
-    let bar = crate::localize::progress_bar(train.len());
-    let map = build_map(gpu.clone(), &model, prep, &train, &building, 8, OnBadImage::Fail, &mut |done, _| bar.set_position(done as u64))?;
-    bar.finish_and_clear();
     let sift = FeatureOptions { backend: args.sift.backend, ..FeatureOptions::default() };
-    let features = cached_features(&gpu, &map, &train, &building, sift)?;
+    let (map, features) = map_and_features(&gpu, &model, prep, &train, &building, sift)?;
     let mut options = LocalizerOptions::default();
     options.geometry.candidates = crate::checked_candidates(args.candidates)?;
     options.geometry.features = sift;
@@ -163,21 +160,28 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     write_outputs(args, &building, &reports)
 }
 
-/// The map's features, computed once per feature settings and kept in the cache.
-fn cached_features(gpu: &Arc<Gpu>, map: &Map, train: &[PosedImage], building: &Path, o: FeatureOptions) -> Result<FeatureFile> {
+/// The map of the training frames, and their features, which are computed
+/// once per feature settings and kept in the cache: where they are not
+/// there yet, beside the encoding (one pass, as `map build`).
+fn map_and_features(gpu: &Arc<Gpu>, model: &Model, prep: pairloc::nn::preprocess::Preprocess, train: &[PosedImage], building: &Path, o: FeatureOptions) -> Result<(Map, FeatureFile)> {
     let path = building.join(format!("demo-stride{MAP_STRIDE}-sift-{}-{}-c{}-u{}.features", o.backend.resolve().name(), o.max_keypoints, o.contrast_threshold, o.upsample_below));
-    if path.is_file() {
-        let file = FeatureFile::open(&path)?;
-        if map.entries.iter().all(|e| file.contains(&e.path)) {
-            return Ok(file);
-        }
+    let cached = if path.is_file() { Some(FeatureFile::open(&path)?) } else { None };
+    if let Some(file) = cached.filter(|f| train.iter().all(|i| f.contains(&stored_path(&i.path, building)))) {
+        let bar = crate::localize::progress_bar(train.len());
+        let map = build_map(gpu.clone(), model, prep, train, building, 8, OnBadImage::Fail, &mut |done, _| bar.set_position(done as u64))?;
+        bar.finish_and_clear();
+        return Ok((map, file));
     }
-    eprintln!("local features of the {} map images (once)...", map.entries.len());
-    let bar = crate::localize::progress_bar(0);
-    let records = extract_features(gpu, map, train, building, None, o, &|_| false, &mut crate::localize::follow(&bar))?;
-    bar.finish_and_clear();
-    feature_file::write(&path, None, &records)?;
-    FeatureFile::open(&path)
+    eprintln!("and the local features of the {} map images (once)...", train.len());
+    let bars = indicatif::MultiProgress::new();
+    let encode_bar = bars.add(crate::localize::labelled_progress_bar(train.len(), "encoding"));
+    let sift_bar = bars.add(crate::localize::labelled_progress_bar(train.len(), "features"));
+    let mut extracted = crate::localize::follow(&sift_bar);
+    let built = build_map_beside_features(gpu.clone(), model, prep, train, building, 8, OnBadImage::Fail, None, o, &mut |done, _| encode_bar.set_position(done as u64), &mut extracted)?;
+    encode_bar.finish_and_clear();
+    sift_bar.finish_and_clear();
+    feature_file::write(&path, None, &built.features?)?;
+    Ok((built.map, FeatureFile::open(&path)?))
 }
 
 fn write_outputs(args: &DemoArgs, building: &Path, reports: &[Report]) -> Result<()> {
