@@ -190,6 +190,23 @@ pub fn dataset_root(dataset: &Path) -> PathBuf {
     if dataset.is_dir() { dataset.to_path_buf() } else { dataset.parent().map(Path::to_path_buf).unwrap_or_default() }
 }
 
+/// Writes `map` to `path` as a new map (atomically), replacing any map
+/// there and the local features beside it: that feature file describes the
+/// images of the map replaced, which may have had the same paths and other
+/// pixels (every 7-Scenes-like capture has a `seq-01/frame-000000`), and a
+/// localizer would take it up and verify against them. Returns the feature
+/// file removed, if there was one, so that the caller can say so; the
+/// new map's features, where it has any, are written after.
+pub fn write_new_map(map: &Map, path: &Path) -> Result<Option<PathBuf>> {
+    map.write(path)?;
+    let features = feature_file::path_for_map(path);
+    match std::fs::remove_file(&features) {
+        Ok(()) => Ok(Some(features)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(Error::io(&features, e)),
+    }
+}
+
 /// What [`add_map_features`] did.
 #[derive(Clone, Debug, PartialEq)]
 pub enum MapFeatures {

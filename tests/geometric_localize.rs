@@ -144,6 +144,15 @@ fn a_map_without_features_serves_learned_poses_until_map_add_gives_it_features()
     let (ok, _, err) = run(&["localize", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&queries), "--out", s(&out)]);
     assert!(ok, "{err}");
     assert!(std::fs::read_to_string(&out).unwrap().lines().nth(1).unwrap().contains(",hybrid,"));
+    // A map built anew in its place takes the features of the map it
+    // replaces away (they may be of other pixels under the same paths):
+    // learned is the default again.
+    let (ok, _, err) = run(&["map", "build", "--no-features", "--weights", WEIGHTS, "--dataset", s(&data), "--out", s(&map)]);
+    assert!(ok && err.contains("removed") && err.contains("m.features"), "{err}");
+    assert!(!dir.join("m.features").exists());
+    let (ok, _, err) = run(&["localize", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&queries), "--out", s(&out)]);
+    assert!(ok, "{err}");
+    assert!(std::fs::read_to_string(&out).unwrap().lines().nth(1).unwrap().contains(",learned,"));
     // A dataset without intrinsics: the map is built, without features, and says so.
     std::fs::remove_file(data.join("intrinsics.txt")).unwrap();
     let (ok, _, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", s(&data), "--out", s(&dir.join("n.map"))]);

@@ -115,7 +115,8 @@ def embed(weights, images, adapter=None, batch=8, resize=None, crop=None):
 def build_map(weights, dataset, out, split="train", intrinsics=None, features=True, max_keypoints=1024, sift="auto", adapter=None):
     """`pairloc map build`: encodes a dataset's `split` into the map `out`
     and, with features (and intrinsics from the dataset or `intrinsics`),
-    their SIFT features beside it (`out` with extension .features).
+    their SIFT features beside it (`out` with extension .features). A map
+    already at `out` is replaced, and its features go with it.
 
     dataset: a 7-Scenes root or scene, a Cambridge folder or dataset_*.txt,
     a COLMAP images.txt or a CSV (as the CLI). sift: "auto", "gpu" or

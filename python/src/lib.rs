@@ -177,7 +177,7 @@ fn map_images(
     sift: &str,
     adapter: Option<&str>,
 ) -> pairloc::Result<(usize, usize, usize)> {
-    use pairloc::mapping::{add_images, add_map_features, dataset_root, MapFeatures};
+    use pairloc::mapping::{add_images, add_map_features, dataset_root, write_new_map, MapFeatures};
     let camera = intrinsics.map(Camera::parse_arg).transpose()?;
     let backend = pairloc::features::Backend::parse(sift).ok_or_else(|| pairloc::Error::Invalid(format!("sift must be auto, gpu or cpu, not {sift:?}")))?;
     let images = dataset_images(dataset, split)?;
@@ -192,7 +192,11 @@ fn map_images(
     };
     let mut engine = pairloc::nn::resnet::Engine::new(gpu.clone(), &model.backbone)?;
     let added = add_images(&mut map, &mut engine, &images, &dataset_root(dataset), 8, OnBadImage::Fail, &mut |_, _| {})?;
-    map.write(out)?;
+    if extend {
+        map.write(out)?;
+    } else {
+        write_new_map(&map, out)?; // and the features of the map it replaces are gone
+    }
     let mut described = 0;
     if features {
         let options = pairloc::features::FeatureOptions { max_keypoints, backend, ..Default::default() };

@@ -228,6 +228,11 @@ def test_build_and_add_to_map_as_the_cli(built, tmp_path):
     assert grown["added"] > 0 and grown["images"] == made["images"] + grown["added"] and grown["with_features"] == grown["added"]
     again = pairloc.add_to_map(MODEL, DATASET, ours, split="test", intrinsics="7scenes")
     assert again == {"added": 0, "images": grown["images"], "with_features": 0}
+    # A map built anew in its place takes the old one's features away (they
+    # may be of other pixels under the same paths).
+    rebuilt = pairloc.build_map(MODEL, DATASET, ours, features=False)
+    assert rebuilt == {"added": made["images"], "images": made["images"], "with_features": 0}
+    assert not ours.with_suffix(".features").exists()
     with pytest.raises(ValueError):
         pairloc.add_to_map("synthetic:resnet18", DATASET, ours)
     with pytest.raises(ValueError, match="split"):

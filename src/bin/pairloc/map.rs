@@ -10,7 +10,7 @@ use pairloc::data::poses::PosedImage;
 use pairloc::features::FeatureOptions;
 use pairloc::gpu::Gpu;
 use pairloc::geometry::camera::Camera;
-use pairloc::mapping::{add_images, add_map_features, build_map, build_map_beside_features, dataset_root, has_intrinsics, scene_counts, write_features, MapFeatures};
+use pairloc::mapping::{add_images, add_map_features, build_map, build_map_beside_features, dataset_root, has_intrinsics, scene_counts, write_features, write_new_map, MapFeatures};
 use pairloc::nn::model::Model;
 use pairloc::nn::resnet::Engine;
 use pairloc::{Error, Result};
@@ -125,8 +125,9 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
                 let bar = crate::localize::progress_bar(images.len());
                 let map = build_map(gpu.clone(), &model, prep, &images, &root, a.data.batch, on_bad, &mut |done, _| bar.set_position(done as u64))?;
                 bar.finish_and_clear();
-                map.write(&a.out)?;
+                let stale = write_new_map(&map, &a.out)?;
                 eprintln!("wrote {} ({} images)", a.out.display(), map.entries.len());
+                report_stale_features(stale.as_deref());
                 if !a.features.no_features {
                     report_features(MapFeatures::NoIntrinsics, &a.data.dataset, &a.out);
                 }
@@ -152,9 +153,10 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
             )?;
             encode_bar.finish_and_clear();
             sift_bar.finish_and_clear();
-            built.map.write(&a.out)?;
+            let stale = write_new_map(&built.map, &a.out)?;
             eprintln!("wrote {} ({} images)", a.out.display(), built.map.entries.len());
-            let done = write_features(&feature_file::path_for_map(&a.out), None, &built.features?)?;
+            let records = built.features.inspect_err(|_| report_stale_features(stale.as_deref()))?;
+            let done = write_features(&feature_file::path_for_map(&a.out), None, &records)?;
             report_features(done, &a.data.dataset, &a.out);
             Ok(())
         }
@@ -195,6 +197,14 @@ fn add_features(gpu: &Arc<Gpu>, map: &Map, map_path: &Path, images: &[PosedImage
     bar.finish_and_clear();
     report_features(done, dataset, map_path);
     Ok(())
+}
+
+/// Says that the features of the map a build replaced are gone (where
+/// the build writes none in their place).
+fn report_stale_features(removed: Option<&Path>) {
+    if let Some(path) = removed {
+        eprintln!("removed {}: the local features of the map this one replaces", path.display());
+    }
 }
 
 /// What became of the map's local features, in a line.
