@@ -201,16 +201,12 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     if test.len() < wanted {
         return Err(Error::Invalid(format!("the bench room's test walk has {} frames: --warmup + --iters may be at most that, not {wanted}", test.len())));
     }
-    eprintln!("mapping its {} frames, then their local features...", train.len());
-    let bar = crate::localize::progress_bar(train.len());
-    let map = pairloc::mapping::build_map(gpu.clone(), model, model.preprocess_or(None, None), &train, dir, 8, OnBadImage::Fail, &mut |done, _| bar.set_position(done as u64))?;
-    bar.finish_and_clear();
+    eprintln!("mapping its {} frames and their local features...", train.len());
     let sift = FeatureOptions { backend: args.sift.backend, ..FeatureOptions::default() };
-    let bar = crate::localize::progress_bar(0);
-    let records = pairloc::mapping::extract_features(gpu, &map, &train, dir, None, sift, &|_| false, &mut crate::localize::follow(&bar))?;
-    bar.finish_and_clear();
+    let built = crate::map::map_and_features_with_bars(gpu.clone(), model, model.preprocess_or(None, None), &train, dir, 8, OnBadImage::Fail, None, sift)?;
+    let map = built.map;
     let features_path = dir.join("bench.features");
-    feature_file::write(&features_path, None, &records)?;
+    feature_file::write(&features_path, None, &built.features?)?;
     let mut options = LocalizerOptions { relpose: Some(mode), ..LocalizerOptions::default() };
     options.geometry.features = sift;
     options.geometry.twoview.solver = args.two_view.solver;

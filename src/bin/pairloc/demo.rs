@@ -14,7 +14,7 @@ use pairloc::eval::{evaluate, solve_table, stage_line, table, Report};
 use pairloc::features::FeatureOptions;
 use pairloc::gpu::Gpu;
 use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode};
-use pairloc::mapping::{build_map, build_map_beside_features, stored_path};
+use pairloc::mapping::{build_map, stored_path};
 use pairloc::nn::model::Model;
 use pairloc::synth::{generate, SynthOptions};
 use pairloc::{Error, Result};
@@ -173,13 +173,7 @@ fn map_and_features(gpu: &Arc<Gpu>, model: &Model, prep: pairloc::nn::preprocess
         return Ok((map, file));
     }
     eprintln!("and the local features of the {} map images (once)...", train.len());
-    let bars = indicatif::MultiProgress::new();
-    let encode_bar = bars.add(crate::localize::labelled_progress_bar(train.len(), "encoding"));
-    let sift_bar = bars.add(crate::localize::labelled_progress_bar(train.len(), "features"));
-    let mut extracted = crate::localize::follow(&sift_bar);
-    let built = build_map_beside_features(gpu.clone(), model, prep, train, building, 8, OnBadImage::Fail, None, o, &mut |done, _| encode_bar.set_position(done as u64), &mut extracted)?;
-    encode_bar.finish_and_clear();
-    sift_bar.finish_and_clear();
+    let built = crate::map::map_and_features_with_bars(gpu.clone(), model, prep, train, building, 8, OnBadImage::Fail, None, o)?;
     feature_file::write(&path, None, &built.features?)?;
     Ok((built.map, FeatureFile::open(&path)?))
 }

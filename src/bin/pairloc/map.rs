@@ -10,7 +10,8 @@ use pairloc::data::poses::PosedImage;
 use pairloc::features::FeatureOptions;
 use pairloc::gpu::Gpu;
 use pairloc::geometry::camera::Camera;
-use pairloc::mapping::{add_images, add_map_features, build_map, build_map_beside_features, dataset_root, has_intrinsics, scene_counts, write_features, write_new_map, MapFeatures};
+use pairloc::mapping::{add_images, add_map_features, build_map, build_map_beside_features, dataset_root, has_intrinsics, scene_counts, write_features, write_new_map, MapAndFeatures, MapFeatures};
+use pairloc::nn::preprocess::Preprocess;
 use pairloc::nn::model::Model;
 use pairloc::nn::resnet::Engine;
 use pairloc::{Error, Result};
@@ -134,25 +135,7 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
                 return Ok(());
             }
             eprintln!("encoding {} images and their local features...", images.len());
-            let bars = indicatif::MultiProgress::new();
-            let encode_bar = bars.add(crate::localize::labelled_progress_bar(images.len(), "encoding"));
-            let sift_bar = bars.add(crate::localize::labelled_progress_bar(images.len(), "features"));
-            let mut extracted = crate::localize::follow(&sift_bar);
-            let built = build_map_beside_features(
-                gpu,
-                &model,
-                prep,
-                &images,
-                &root,
-                a.data.batch,
-                on_bad,
-                camera,
-                a.features.options(),
-                &mut |done, _| encode_bar.set_position(done as u64),
-                &mut extracted,
-            )?;
-            encode_bar.finish_and_clear();
-            sift_bar.finish_and_clear();
+            let built = map_and_features_with_bars(gpu, &model, prep, &images, &root, a.data.batch, on_bad, camera, a.features.options())?;
             let stale = write_new_map(&built.map, &a.out)?;
             eprintln!("wrote {} ({} images)", a.out.display(), built.map.entries.len());
             let records = built.features.inspect_err(|_| report_stale_features(stale.as_deref()))?;
@@ -175,6 +158,31 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
         }
         MapCommand::Info { map } => info(map),
     }
+}
+
+/// [`build_map_beside_features`] with a progress bar for each side
+/// (`encoding`, `features`): `map build`'s pass, and the demo's and the
+/// bench's where they map.
+#[allow(clippy::too_many_arguments)]
+pub fn map_and_features_with_bars(
+    gpu: Arc<Gpu>,
+    model: &Model,
+    prep: Preprocess,
+    images: &[PosedImage],
+    root: &Path,
+    batch: usize,
+    on_bad: OnBadImage<'_>,
+    camera: Option<Camera>,
+    options: FeatureOptions,
+) -> Result<MapAndFeatures> {
+    let bars = indicatif::MultiProgress::new();
+    let encode_bar = bars.add(crate::localize::labelled_progress_bar(images.len(), "encoding"));
+    let sift_bar = bars.add(crate::localize::labelled_progress_bar(images.len(), "features"));
+    let mut extracted = crate::localize::follow(&sift_bar);
+    let built = build_map_beside_features(gpu, model, prep, images, root, batch, on_bad, camera, options, &mut |done, _| encode_bar.set_position(done as u64), &mut extracted);
+    encode_bar.finish_and_clear();
+    sift_bar.finish_and_clear();
+    built
 }
 
 impl FeatureArgs {
