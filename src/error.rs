@@ -45,6 +45,13 @@ pub enum Error {
     #[error("{path}:{line}: {reason}")]
     Parse { path: PathBuf, line: usize, reason: String },
 
+    /// One frame cannot be localized or described, for a reason of its
+    /// own (its size: no camera for it, or too large for the adapter's
+    /// textures); the other frames of a batch can, so batch commands skip
+    /// it and name its file.
+    #[error("{0}")]
+    Frame(String),
+
     #[error("{0}")]
     Invalid(String),
 }
@@ -54,6 +61,14 @@ pub type Result<T> = std::result::Result<T, Error>;
 impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io { path: path.into(), source }
+    }
+    /// A frame's own error ([`Error::Frame`]) as the error of the image
+    /// file it came from, which names it; any other error as it is.
+    pub fn of_image(self, path: &std::path::Path) -> Self {
+        match self {
+            Error::Frame(reason) => Error::Image { path: path.to_path_buf(), reason },
+            other => other,
+        }
     }
     pub(crate) fn parse(path: impl Into<PathBuf>, line: usize, reason: impl Into<String>) -> Self {
         Error::Parse { path: path.into(), line, reason: reason.into() }

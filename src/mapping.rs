@@ -179,7 +179,7 @@ fn features_of(extractor: &mut Extractor, image: &PosedImage, rgb: &crate::nn::p
     let k = camera
         .for_image(rgb.width as u32, rgb.height as u32)
         .map_err(|reason| Error::Image { path: path.to_path_buf(), reason })?;
-    let mut features = extractor.extract(&Gray::from_rgb(rgb))?;
+    let mut features = extractor.extract(&Gray::from_rgb(rgb)).map_err(|e| e.of_image(path))?;
     features.keypoints = camera.undistort_points(&k, &features.keypoints).iter().map(|p| [p[0] as f32, p[1] as f32]).collect();
     Ok(FeatureRecord { path: stored.to_path_buf(), camera: k, features })
 }

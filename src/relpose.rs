@@ -235,16 +235,16 @@ impl Verifier {
     fn query_camera(&self, gray: &Gray) -> Result<(Camera, Intrinsics)> {
         let (w, h) = (gray.width as u32, gray.height as u32);
         if let Some(camera) = self.options.query_camera {
-            let k = camera.for_image(w, h).map_err(|why| Error::Invalid(format!("--intrinsics: {why}")))?;
+            let k = camera.for_image(w, h).map_err(|why| Error::Frame(format!("--intrinsics: {why}")))?;
             return Ok((camera, k));
         }
         let at_size = self.file.cameras_at(w, h);
         match at_size.as_slice() {
             [k] => Ok((Camera::pinhole(*k, Some((w, h))), *k)),
-            [] => Err(Error::Invalid(format!(
+            [] => Err(Error::Frame(format!(
                 "a {w}x{h} query, and the map holds no camera at that size: pass the query camera (--intrinsics fx,fy,cx,cy or 7scenes)"
             ))),
-            many => Err(Error::Invalid(format!(
+            many => Err(Error::Frame(format!(
                 "a {w}x{h} query, and the map holds {} cameras at that size: pass the query camera (--intrinsics fx,fy,cx,cy)",
                 many.len()
             ))),

@@ -109,6 +109,20 @@ fn geometric_localization_end_to_end() {
     let (ok, _, err) = run(&["localize", "--relpose", "geometric", "--intrinsics", "525,525,319.5,239.5,640,360", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&queries), "--out", s(&dir.join("x.csv"))]);
     assert!(!ok && err.contains("640x480") && err.contains("640x360"), "{err}");
 
+    // A photo of a size the map holds no camera for, among others: it is
+    // skipped and named, the others of its batch are localized.
+    let mixed = dir.join("mixed");
+    std::fs::create_dir_all(&mixed).unwrap();
+    let frame = image::open(queries.join("frame-000000.color.png")).unwrap();
+    frame.save(mixed.join("a.png")).unwrap();
+    frame.crop_imm(0, 0, 600, 400).save(mixed.join("b.png")).unwrap();
+    frame.save(mixed.join("c.png")).unwrap();
+    let out = dir.join("mixed.csv");
+    let (ok, _, err) = run(&["localize", "--relpose", "geometric", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&mixed), "--out", s(&out)]);
+    assert!(ok && err.contains("skipped") && err.contains("b.png") && err.contains("600x400") && err.contains("localized 2 images, skipped 1"), "{err}");
+    let rows: Vec<String> = std::fs::read_to_string(&out).unwrap().lines().skip(1).map(|l| l.split(',').next().unwrap().to_string()).collect();
+    assert_eq!(rows, [s(&mixed.join("a.png")), s(&mixed.join("c.png"))]);
+
     // A photo with no texture: no features, a stated fallback (the best
     // retrieved image's pose, source "retrieval"), not an error.
     let flat = dir.join("flat");

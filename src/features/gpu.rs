@@ -483,7 +483,7 @@ impl GpuSift {
         let ((w0, h0), limit) = (sizes[0], self.gpu.limits.max_texture_dimension_2d as usize);
         if texels(w0) > limit || h0 > limit {
             let upsampled = if doubled { " (upsampled 2x: its short side is under upsample_below)" } else { "" };
-            return Err(Error::Invalid(format!(
+            return Err(Error::Frame(format!(
                 "SIFT on a {width}x{height} image: its first octave is {w0}x{h0}{upsampled}, {} texels by {h0}, and {} allows 2D textures of {limit} texels a side",
                 texels(w0),
                 self.gpu.info.name

@@ -295,7 +295,7 @@ fn detect_cpu(workspace: &mut SiftWorkspace, options: &FeatureOptions, image: &G
     let short_side = image.width.min(image.height);
     let first = if short_side < options.upsample_below { FirstOctave::Double } else { FirstOctave::Native };
     let found = sift_detect_and_compute(workspace, &image.pixels, image.width, image.height, &config, first, usize::MAX, false)
-        .map_err(|e| Error::Invalid(format!("SIFT on a {}x{} image: {e}", image.width, image.height)))?;
+        .map_err(|e| Error::Frame(format!("SIFT on a {}x{} image: {e}", image.width, image.height)))?;
     let mut descriptors = Vec::with_capacity(found.len() * DESCRIPTOR_LEN);
     for d in found.descriptors.chunks_exact(DESCRIPTOR_LEN) {
         descriptors.extend(root_sift_u8(d));

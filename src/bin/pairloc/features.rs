@@ -43,7 +43,7 @@ pub fn run(args: &FeaturesArgs) -> Result<()> {
     // Each image's files are written as it finishes; a failing image stops
     // the ones after it, as one after another would.
     let job = |extractor: &mut Extractor, path: &PathBuf| {
-        let sift = extractor.detect(&Gray::from_rgb(&pairloc::nn::preprocess::load(path)?))?;
+        let sift = extractor.detect(&Gray::from_rgb(&pairloc::nn::preprocess::load(path)?)).map_err(|e| e.of_image(path))?;
         let written = write(&args.out, path, &sift)?;
         bar.suspend(|| eprintln!("{}: {} keypoints -> {}", path.display(), sift.keypoints.len(), written.display()));
         Ok(())

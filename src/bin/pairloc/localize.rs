@@ -4,7 +4,8 @@ use crate::{DeviceArgs, FusionArgs, RelPoseArgs};
 use clap::Args;
 use pairloc::batch::{for_each_batch, OnBadImage, Prepare};
 use pairloc::data::results::{complete_records, format_record, ResultFormat};
-use pairloc::localizer::Localizer;
+use pairloc::features::Gray;
+use pairloc::localizer::{Localization, Localizer};
 use pairloc::{Error, Result};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -99,29 +100,65 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
     let bar = progress_bar(todo.len());
     let index_of: std::collections::HashMap<&Path, usize> = todo.iter().map(|(i, p)| (p.as_path(), *i)).collect();
     let paths: Vec<PathBuf> = todo.iter().map(|(_, p)| p.clone()).collect();
-    let (mut written, mut skipped) = (0usize, 0usize);
-    let mut report = |p: &Path, e: &Error| {
-        skipped += 1;
+    let (mut written, skipped) = (0usize, std::cell::Cell::new(0usize));
+    let skip = |p: &Path, e: &Error| {
+        skipped.set(skipped.get() + 1);
         bar.suspend(|| eprintln!("skipped {}: {e}", p.display()));
     };
+    let mut report = skip;
     let prepare = if localizer.needs_gray() { Prepare::TensorAndGray } else { Prepare::Tensor };
     for_each_batch(&paths, localizer.preprocess(), prepare, args.batch, OnBadImage::Skip(&mut report), &stop, |tensors, batch, grays| {
-        let results = localizer.localize_frames(tensors, grays, batch.len())?;
+        let results = localize_batch(&mut localizer, tensors, grays, batch, &skip)?;
         let mut text = String::new();
-        for (path, loc) in batch.iter().zip(&results) {
+        for (path, loc) in &results {
             let name = path.display().to_string();
             let record = localizer.record(loc, index_of[path.as_path()], &name);
             text.push_str(&format_record(format, &record));
         }
         file.write_all(text.as_bytes()).and_then(|_| file.flush()).map_err(|e| Error::io(&args.out, e))?;
-        written += batch.len();
+        written += results.len();
         bar.inc(batch.len() as u64);
         Ok(())
     })?;
     bar.finish_and_clear();
     let interrupted = if stop.load(Ordering::Relaxed) { " (interrupted: run again with --resume)" } else { "" };
-    eprintln!("localized {written} images, skipped {skipped}, {} already done{interrupted}", done.len());
+    eprintln!("localized {written} images, skipped {}, {} already done{interrupted}", skipped.get(), done.len());
+    if written == 0 && skipped.get() > 0 {
+        // Every image skipped is a run that failed (a wrong --intrinsics,
+        // a folder of unreadable files), whatever each one's reason.
+        return Err(Error::Invalid(format!("no image localized: all {} were skipped (each named above)", skipped.get())));
+    }
     Ok(())
+}
+
+/// Localizes a batch of frames. Where that fails for one frame's own reason
+/// ([`Error::Frame`]: no camera at its size, too large for SIFT), it goes
+/// again one frame at a time, so that only such frames are skipped (`skip`
+/// names each file and why) and the others are localized; any other error
+/// ends the run.
+fn localize_batch<'p>(localizer: &mut Localizer, tensors: &[f32], grays: &[Gray], batch: &'p [PathBuf], skip: &dyn Fn(&Path, &Error)) -> Result<Vec<(&'p PathBuf, Localization)>> {
+    match localizer.localize_frames(tensors, grays, batch.len()) {
+        Ok(results) => Ok(batch.iter().zip(results).collect()),
+        Err(Error::Frame(_)) if batch.len() > 1 => {
+            let floats = tensors.len() / batch.len();
+            let mut done = Vec::with_capacity(batch.len());
+            for (i, path) in batch.iter().enumerate() {
+                // Grey images come only in the geometric modes.
+                let gray = grays.get(i..i + 1).unwrap_or(&[]);
+                match localizer.localize_frames(&tensors[i * floats..(i + 1) * floats], gray, 1) {
+                    Ok(one) => done.extend(one.into_iter().map(|l| (path, l))),
+                    Err(e @ Error::Frame(_)) => skip(path, &e),
+                    Err(e) => return Err(e),
+                }
+            }
+            Ok(done)
+        }
+        Err(e @ Error::Frame(_)) => {
+            skip(&batch[0], &e);
+            Ok(Vec::new())
+        }
+        Err(e) => Err(e),
+    }
 }
 
 /// Opens the output for appending after its whole records (`--resume`), or
