@@ -123,10 +123,12 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
     bar.finish_and_clear();
     let interrupted = if stop.load(Ordering::Relaxed) { " (interrupted: run again with --resume)" } else { "" };
     eprintln!("localized {written} images, skipped {}, {} already done{interrupted}", skipped.get(), done.len());
-    if written == 0 && skipped.get() > 0 {
-        // Every image skipped is a run that failed (a wrong --intrinsics,
-        // a folder of unreadable files), whatever each one's reason.
-        return Err(Error::Invalid(format!("no image localized: all {} were skipped (each named above)", skipped.get())));
+    if written == 0 && done.is_empty() && skipped.get() > 0 {
+        // Every image skipped, and none from before, is a run that failed
+        // (a wrong --intrinsics, a folder of unreadable files), whatever
+        // each one's reason. (A resumed run whose last images were all bad
+        // has its results.)
+        return Err(Error::Invalid(format!("no image localized: {} skipped, each named above", skipped.get())));
     }
     Ok(())
 }
