@@ -504,6 +504,35 @@ impl Localizer {
         crate::gpu::block_on(self.localize_frames_async(tensors, grays, n))
     }
 
+    /// [`Localizer::localize_frames`], where a frame that cannot be
+    /// localized for its own reason ([`Error::Frame`]: a size the map holds
+    /// no camera for, too large for SIFT on the adapter) is that frame's
+    /// error and the others are localized: a batch that fails so goes again
+    /// one frame at a time (such frames are rare; the batch is the fast
+    /// path). Any other error is the whole batch's. What batch jobs call
+    /// (`pairloc localize`, Python's and Ray's), so that one odd photo
+    /// costs one record, not its batch or the job.
+    pub fn localize_frames_each(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> Result<Vec<Result<Localization>>> {
+        match self.localize_frames(tensors, grays, n) {
+            Ok(all) => return Ok(all.into_iter().map(Ok).collect()),
+            Err(e @ Error::Frame(_)) if n == 1 => return Ok(vec![Err(e)]),
+            Err(Error::Frame(_)) => {}
+            Err(e) => return Err(e),
+        }
+        let floats = tensors.len() / n; // localize_frames checked the length
+        let mut each = Vec::with_capacity(n);
+        for i in 0..n {
+            // Grey images come only in the geometric modes.
+            let gray = grays.get(i..i + 1).unwrap_or(&[]);
+            match self.localize_frames(&tensors[i * floats..(i + 1) * floats], gray, 1) {
+                Ok(one) => each.extend(one.into_iter().map(Ok)),
+                Err(e @ Error::Frame(_)) => each.push(Err(e)),
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(each)
+    }
+
     /// [`Localizer::localize_frames`], awaiting the device (see
     /// [`Localizer::localize_async`]).
     pub async fn localize_frames_async(&mut self, tensors: &[f32], grays: &[Gray], n: usize) -> Result<Vec<Localization>> {

@@ -111,11 +111,15 @@ impl Localizer {
             let stop = std::sync::atomic::AtomicBool::new(false);
             let preprocess = engine.preprocess();
             for_each_batch(&paths, preprocess, prepare, batch.max(1), OnBadImage::Skip(&mut report), &stop, |tensors, batch_paths, grays| {
-                let found = engine.localize_frames(tensors, grays, batch_paths.len())?;
-                for (path, loc) in batch_paths.iter().zip(&found) {
+                // A frame that cannot be localized for its own reason is
+                // that record's error (named), not the batch's.
+                let found = engine.localize_frames_each(tensors, grays, batch_paths.len())?;
+                for (path, result) in batch_paths.iter().zip(found) {
                     let i = position[path.as_path()];
-                    let name = path.display().to_string();
-                    out[i].0 = format_record(ResultFormat::Jsonl, &engine.record(loc, first_index + i, &name));
+                    match result {
+                        Ok(loc) => out[i].0 = format_record(ResultFormat::Jsonl, &engine.record(&loc, first_index + i, &path.display().to_string())),
+                        Err(e) => out[i].1 = e.of_image(path).to_string(),
+                    }
                 }
                 Ok(())
             })?;

@@ -180,6 +180,40 @@ def test_bad_input_raises_clear_exceptions(built, tmp_path):
         pairloc.Localizer(MODEL, other)
 
 
+def write_png(path, rgb):
+    """An 8-bit RGB PNG of `rgb` (height x width x 3), unfiltered rows."""
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    height, width, _ = rgb.shape
+    rows = b"".join(b"\x00" + rgb[y].astype(np.uint8).tobytes() for y in range(height))
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(rows)) + chunk(b"IEND", b""))
+
+
+def test_a_frame_that_cannot_be_localized_costs_its_record_not_its_batch(built, tmp_path):
+    # What Ray's workers call (pairloc.ray): one batch of files, a record or
+    # an error each. A photo of another aspect ratio than the 7scenes
+    # camera's between two fixture frames: its error, named; theirs, the
+    # CLI's records.
+    map_path, images, by_image = built
+    loc = localizer(map_path)
+    odd = tmp_path / "odd.png"
+    write_png(odd, np.random.default_rng(7).integers(0, 256, (400, 600, 3)))
+    paths = [images[0], str(odd), images[1]]
+    (first, none, last), errors = zip(*[(line, error) for line, error, _ in loc._inner.localize_files(paths, 0, len(paths))])
+    assert errors[0] == errors[2] == "" and none == "", errors
+    assert "odd.png" in errors[1] and "600x400" in errors[1], errors[1]
+    assert_same_record(json.loads(first), by_image[images[0]])
+    assert_same_record(json.loads(last), by_image[images[1]])
+    # localize_batch raises for it, naming it, as for an unreadable file.
+    with pytest.raises(ValueError, match="odd.png"):
+        loc.localize_batch(paths)
+
+
 def test_random_arrays_and_bytes_never_crash(built):
     map_path, images, _ = built
     loc = localizer(map_path)

@@ -133,34 +133,18 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
     Ok(())
 }
 
-/// Localizes a batch of frames. Where that fails for one frame's own reason
-/// ([`Error::Frame`]: no camera at its size, too large for SIFT), it goes
-/// again one frame at a time, so that only such frames are skipped (`skip`
-/// names each file and why) and the others are localized; any other error
-/// ends the run.
+/// Localizes a batch of frames; a frame that cannot be localized for its
+/// own reason is skipped (`skip` names its file and why), the others kept.
 fn localize_batch<'p>(localizer: &mut Localizer, tensors: &[f32], grays: &[Gray], batch: &'p [PathBuf], skip: &dyn Fn(&Path, &Error)) -> Result<Vec<(&'p PathBuf, Localization)>> {
-    match localizer.localize_frames(tensors, grays, batch.len()) {
-        Ok(results) => Ok(batch.iter().zip(results).collect()),
-        Err(Error::Frame(_)) if batch.len() > 1 => {
-            let floats = tensors.len() / batch.len();
-            let mut done = Vec::with_capacity(batch.len());
-            for (i, path) in batch.iter().enumerate() {
-                // Grey images come only in the geometric modes.
-                let gray = grays.get(i..i + 1).unwrap_or(&[]);
-                match localizer.localize_frames(&tensors[i * floats..(i + 1) * floats], gray, 1) {
-                    Ok(one) => done.extend(one.into_iter().map(|l| (path, l))),
-                    Err(e @ Error::Frame(_)) => skip(path, &e),
-                    Err(e) => return Err(e),
-                }
-            }
-            Ok(done)
+    let each = localizer.localize_frames_each(tensors, grays, batch.len())?;
+    let mut kept = Vec::with_capacity(batch.len());
+    for (path, result) in batch.iter().zip(each) {
+        match result {
+            Ok(loc) => kept.push((path, loc)),
+            Err(e) => skip(path, &e),
         }
-        Err(e @ Error::Frame(_)) => {
-            skip(&batch[0], &e);
-            Ok(Vec::new())
-        }
-        Err(e) => Err(e),
     }
+    Ok(kept)
 }
 
 /// Opens the output for appending after its whole records (`--resume`), or
