@@ -14,7 +14,7 @@ use pairloc::eval::{evaluate, solve_table, stage_line, table, Report};
 use pairloc::features::FeatureOptions;
 use pairloc::gpu::Gpu;
 use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode};
-use pairloc::mapping::{build_map, stored_path};
+use pairloc::mapping::stored_path;
 use pairloc::nn::model::Model;
 use pairloc::synth::{generate, SynthOptions};
 use pairloc::{Error, Result};
@@ -167,9 +167,7 @@ fn map_and_features(gpu: &Arc<Gpu>, model: &Model, prep: pairloc::nn::preprocess
     let path = building.join(format!("demo-stride{MAP_STRIDE}-sift-{}-{}-c{}-u{}.features", o.backend.resolve().name(), o.max_keypoints, o.contrast_threshold, o.upsample_below));
     let cached = if path.is_file() { Some(FeatureFile::open(&path)?) } else { None };
     if let Some(file) = cached.filter(|f| train.iter().all(|i| f.contains(&stored_path(&i.path, building)))) {
-        let bar = crate::localize::progress_bar(train.len());
-        let map = build_map(gpu.clone(), model, prep, train, building, 8, OnBadImage::Fail, &mut |done, _| bar.set_position(done as u64))?;
-        bar.finish_and_clear();
+        let map = crate::map::map_with_bar(gpu.clone(), model, prep, train, building, 8, OnBadImage::Fail)?;
         return Ok((map, file));
     }
     eprintln!("and the local features of the {} map images (once)...", train.len());

@@ -123,9 +123,7 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
             let root = dataset_root(&a.data.dataset);
             if a.features.no_features || !has_intrinsics(camera, &images) {
                 eprintln!("encoding {} images...", images.len());
-                let bar = crate::localize::progress_bar(images.len());
-                let map = build_map(gpu.clone(), &model, prep, &images, &root, a.data.batch, on_bad, &mut |done, _| bar.set_position(done as u64))?;
-                bar.finish_and_clear();
+                let map = map_with_bar(gpu, &model, prep, &images, &root, a.data.batch, on_bad)?;
                 let stale = write_new_map(&map, &a.out)?;
                 eprintln!("wrote {} ({} images)", a.out.display(), map.entries.len());
                 report_stale_features(stale.as_deref());
@@ -158,6 +156,15 @@ pub fn run(cmd: &MapCommand) -> Result<()> {
         }
         MapCommand::Info { map } => info(map),
     }
+}
+
+/// [`build_map`] with a progress bar: `map build`'s pass without
+/// features, and the demo's where its features are cached.
+pub fn map_with_bar(gpu: Arc<Gpu>, model: &Model, prep: Preprocess, images: &[PosedImage], root: &Path, batch: usize, on_bad: OnBadImage<'_>) -> Result<Map> {
+    let bar = crate::localize::progress_bar(images.len());
+    let map = build_map(gpu, model, prep, images, root, batch, on_bad, &mut |done, _| bar.set_position(done as u64));
+    bar.finish_and_clear();
+    map
 }
 
 /// [`build_map_beside_features`] with a progress bar for each side
