@@ -278,6 +278,11 @@ pub struct Localization {
     pub evidence: Vec<PairEvidence>,
     /// Retrieved map images, best first (the candidates of the geometric modes).
     pub retrieved: Vec<Hit>,
+    /// Candidates the geometric modes matched and solved (the first
+    /// `checked` of `retrieved`: [`GeometryOptions::round`] at a time
+    /// until the query settled); 0 in learned mode. The frame's matching
+    /// and RANSAC grow with it.
+    pub checked: usize,
     /// What made `pose`.
     pub source: PoseSource,
     /// The multi-view solve's result where it made `pose`.
@@ -777,6 +782,7 @@ impl Localizer {
                 neighbours: pairs.iter().map(|p| p.hit).collect(),
                 predictions: pairs.iter().map(|p| p.pose).collect(),
                 evidence: pairs.iter().map(|p| p.evidence).collect(),
+                checked: pair_checks.len(),
                 retrieved,
                 source: pose_source(solved.is_some(), &pairs),
                 good: solved.is_some_and(|s| self.is_good(&s)) && runner_up.is_none(),

@@ -209,6 +209,11 @@ fn query_features_beside_the_submission_change_nothing() {
         let (m, deg) = pose_error(&b.pose, &s.pose);
         assert!(m < 1e-9 && deg < 1e-7, "{m} m, {deg} deg");
         verified += b.evidence.iter().filter(|e| e.inliers > 0).count();
+        // The rounds that ran: whole rounds of the best retrieved, or all of them.
+        let round = pairloc::relpose::GeometryOptions::default().round;
+        assert_eq!(b.checked, s.checked);
+        assert!(b.checked > 0 && b.checked <= b.retrieved.len() && (b.checked % round == 0 || b.checked == b.retrieved.len()), "{} of {} checked", b.checked, b.retrieved.len());
+        assert!(b.evidence.iter().filter(|e| e.inliers > 0).count() <= b.checked);
         // Features ran beside the submission: both timed, the shared time counted once.
         assert!(b.times.features > Duration::ZERO && b.times.resident > Duration::ZERO && b.times.overlap > Duration::ZERO);
         assert!(b.times.overlap <= b.times.features.min(b.times.resident));

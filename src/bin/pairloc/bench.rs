@@ -54,6 +54,11 @@ pub struct BenchArgs {
     /// and the query's SIFT as `--sift` says.
     #[arg(long, default_value = "learned")]
     pub relpose: String,
+    /// Map images retrieved and verified at most per frame with --relpose
+    /// geometric|hybrid (as `localize --candidates`): the frame's latency
+    /// against its accuracy, both printed.
+    #[arg(long, default_value_t = pairloc::relpose::GeometryOptions::default().candidates)]
+    pub candidates: usize,
     // The map's and the timed frames' SIFT, with --relpose geometric|hybrid.
     #[command(flatten)]
     pub sift: crate::SiftArgs,
@@ -210,6 +215,7 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     let mut options = LocalizerOptions { relpose: Some(mode), ..LocalizerOptions::default() };
     options.geometry.features = sift;
     options.geometry.twoview.solver = args.two_view.solver;
+    options.geometry.candidates = crate::checked_candidates(args.candidates)?;
     let candidates = options.geometry.candidates;
     let mut localizer = Localizer::new(gpu.clone(), &model.backbone, head, &map, options)?.with_features(FeatureFile::open(&features_path)?)?;
     println!("adapter:          {}", gpu.info.name);
@@ -217,14 +223,16 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     println!("map:              {} rendered images with SIFT ({}), {} relative poses ({:?} two-view solver), {candidates} candidates", map.entries.len(), sift.backend.resolve().name(), mode.name(), args.two_view.solver);
     println!("frames:           {} timed after {} warm-up, {}x{} renders of another walk", args.iters.max(1), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
     let mut per_frame = Vec::new();
-    let mut solved = 0;
+    let mut outcomes = Vec::new();
     for (i, frame) in test.iter().take(wanted).enumerate() {
         let (timed, found) = timed_frame(&mut localizer, &frame.path)?;
         if i >= args.warmup {
-            solved += found.solved.is_some() as usize;
             per_frame.push(timed);
+            outcomes.push(FrameOutcome::of(&found, &frame.pose));
         }
     }
+    print_outcomes(&outcomes);
+    let solved = outcomes.iter().filter(|o| o.solved).count();
     println!("default path, {solved} of {} frames solved over all matches:", per_frame.len());
     print_stages(
         &per_frame,
@@ -242,6 +250,35 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     );
     println!("  (features run on their own thread and device during the gpu submission; \"beside gpu\" is the time they overlapped, which the frame counts once)");
     Ok(())
+}
+
+/// What a timed frame of the bench room found, against its true pose.
+struct FrameOutcome {
+    solved: bool,
+    good: bool,
+    /// Candidates matched and solved (the rounds that ran).
+    checked: usize,
+    /// Position (m) and rotation (deg) errors.
+    error: (f64, f64),
+}
+
+impl FrameOutcome {
+    fn of(found: &pairloc::localizer::Localization, truth: &Pose) -> FrameOutcome {
+        FrameOutcome { solved: found.solved.is_some(), good: found.good, checked: found.checked, error: pairloc::eval::pose_error(&found.pose, truth) }
+    }
+}
+
+/// The timed frames' accuracy and how deep their rounds went: a change
+/// that makes frames faster shows here what it costs.
+fn print_outcomes(outcomes: &[FrameOutcome]) {
+    let all: Vec<(f64, f64)> = outcomes.iter().map(|o| o.error).collect();
+    let solved: Vec<(f64, f64)> = outcomes.iter().filter(|o| o.solved).map(|o| o.error).collect();
+    let (a, s) = (pairloc::eval::stats(&all), pairloc::eval::stats(&solved));
+    println!("accuracy:         median {:.3} m / {:.2} deg over all frames, {:.3} m / {:.2} deg over the {} solved; {} good", a.median_translation_m, a.median_rotation_deg, s.median_translation_m, s.median_rotation_deg, solved.len(), outcomes.iter().filter(|o| o.good).count());
+    let mut checked: Vec<usize> = outcomes.iter().map(|o| o.checked).collect();
+    checked.sort_unstable();
+    let mean = checked.iter().sum::<usize>() as f64 / checked.len().max(1) as f64;
+    println!("candidates:       {mean:.1} matched a frame on average (p50 {}, max {})", checked.get(checked.len() / 2).copied().unwrap_or(0), checked.last().copied().unwrap_or(0));
 }
 
 /// p50 and p95 of each stage, then of whole frames (decode and every stage) and frames/s.
