@@ -68,6 +68,11 @@ pub struct GeometryOptions {
     /// error from 1-degree directions. Scale-free, unlike a spacing in metres.
     pub min_ray_angle_deg: f64,
     pub features: FeatureOptions,
+    /// Queries whose pixels are finer than the map's are described at the
+    /// map's scale ([`Verifier`]'s `query_sift_scale`); false: as given.
+    /// True: a phone photo against a map of video frames verifies where
+    /// at its own size it does not.
+    pub match_query_scale: bool,
     pub matching: MatchOptions,
     pub twoview: TwoViewOptions,
     /// Verified pairs whose implied query rotation is further than this
@@ -90,6 +95,7 @@ impl Default for GeometryOptions {
             min_ray_angle_deg: 10.0,
             rotation_consensus_deg: 5.0,
             features: FeatureOptions::default(),
+            match_query_scale: true,
             matching: MatchOptions::default(),
             twoview: TwoViewOptions::default(),
             query_camera: None,
@@ -138,6 +144,26 @@ pub struct Verifier {
     matcher: Matcher,
     twoview: TwoView,
     options: GeometryOptions,
+    /// The map images' focal length in the pixels SIFT saw them at
+    /// (their cameras' median); `None`: the file holds no camera.
+    map_sift_focal_px: Option<f64>,
+}
+
+/// Half of SIFT's step between layers, 2^(1/6): scales closer than this
+/// meet within SIFT's own sampling.
+const HALF_SIFT_LAYER: f64 = 1.122_462_048_309_373;
+
+/// The median of the map cameras' focal lengths (mean of fx and fy), each
+/// in the pixels SIFT saw its images at (`max_image_side`'s scale).
+fn map_sift_focal_px(file: &FeatureFile, max_image_side: usize) -> Option<f64> {
+    let mut focals: Vec<f64> = file
+        .cameras()
+        .iter()
+        .map(|(w, h, k)| 0.5 * (k.fx + k.fy) * crate::features::sift_scale(*w as usize, *h as usize, max_image_side))
+        .filter(|f| f.is_finite() && *f > 0.0)
+        .collect();
+    focals.sort_by(f64::total_cmp);
+    focals.get(focals.len() / 2).copied()
 }
 
 impl Verifier {
@@ -149,8 +175,29 @@ impl Verifier {
             extractor: Extractor::for_worker(options.features, &gpu, 1),
             matcher: Matcher::new(gpu),
             twoview: TwoView::new(options.twoview),
+            map_sift_focal_px: map_sift_focal_px(&file, options.features.max_image_side),
             file,
             options,
+        }
+    }
+
+    /// The scale a query is described at: its pixels brought to the map's
+    /// (`map_sift_focal_px`) where they are finer by more than half of
+    /// SIFT's layer step (2^(1/6)), else 1 (and `max_image_side`'s cap).
+    /// SIFT is built to match across scales, but on renders it did not
+    /// reliably: four 640x480 test frames scaled up 5x against a map of
+    /// 160 such renders (tests/geometric_localize.rs) gave 340-585 solve
+    /// inliers each brought to the map's pixels, 0-39 at 1.5x and 0 at
+    /// 2x and 2.5x. Another room's frame at 1.5x / 2x / 3x / 4x / 6.3x:
+    /// 277 / 337 / 297 / 275 / 189 inliers, 1.0-2.2 cm off but 10.6 at 3x
+    /// (at its own size, capped at 1600: 357 / 352 / 280 / 248 / 210).
+    fn query_sift_scale(&self, gray: &Gray, k: &Intrinsics) -> f64 {
+        let Some(map_focal) = self.map_sift_focal_px.filter(|_| self.options.match_query_scale) else { return 1.0 };
+        let focal = 0.5 * (k.fx + k.fy) * crate::features::sift_scale(gray.width, gray.height, self.options.features.max_image_side);
+        if focal > map_focal * HALF_SIFT_LAYER {
+            map_focal / (0.5 * (k.fx + k.fy))
+        } else {
+            1.0
         }
     }
 
@@ -169,7 +216,7 @@ impl Verifier {
         let mut out = Vec::with_capacity(queries.len());
         for gray in queries {
             let (camera, k) = self.query_camera(gray)?;
-            let features = self.extractor.extract_async(gray).await?;
+            let features = self.extractor.detect_scaled_async(gray, self.query_sift_scale(gray, &k)).await?.into_features();
             out.push(QueryFeatures { points: camera.undistort_points(&k, &features.keypoints), camera: k, features });
         }
         Ok(out)

@@ -181,17 +181,12 @@ fn a_map_without_features_serves_learned_poses_until_map_add_gives_it_features()
 /// overlap once.
 #[test]
 fn query_features_beside_the_submission_change_nothing() {
-    use pairloc::data::feature_file::{self, FeatureFile};
+    use pairloc::data::feature_file::FeatureFile;
     use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode};
     let dir = temp_dir("geometric-beside");
     let options = SynthOptions { rooms: 1, frames: 48, width: 640, height: 480, train_sequences: 5, test_sequences: 1, ..Default::default() };
     generate(&gpu(), &dir, &options, |_, _| {}).unwrap();
-    let model = pairloc::nn::model::Model::load(concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors")).unwrap();
-    let train = seven_scenes::read(&dir, Split::Train).unwrap();
-    let map = pairloc::mapping::build_map(gpu(), &model, model.preprocess_or(None, None), &train, &dir, 8, pairloc::batch::OnBadImage::Fail, &mut |_, _| {}).unwrap();
-    let records = pairloc::mapping::extract_features(&gpu(), &map, &train, &dir, None, Default::default(), &|_| false, &mut |_, _| {}).unwrap();
-    let path = dir.join("m.features");
-    feature_file::write(&path, None, &records).unwrap();
+    let (model, map, path) = mapped_with_features(&dir);
     let queries = seven_scenes::read(&dir, Split::Test).unwrap();
     let run = |resident: bool| {
         let options = LocalizerOptions { gpu_resident: resident, relpose: Some(RelPoseMode::Hybrid), ..LocalizerOptions::default() };
@@ -224,6 +219,18 @@ fn query_features_beside_the_submission_change_nothing() {
     eprintln!("{} frames, {verified} verified pairs, the same on both paths", queries.len());
     assert!(verified >= queries.len(), "{verified} verified pairs over {} frames: the comparison would prove little", queries.len());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The bundled model, the map of `dir`'s training split through the
+/// library, and its features file (`dir/m.features`).
+fn mapped_with_features(dir: &Path) -> (pairloc::nn::model::Model, pairloc::data::map_file::Map, PathBuf) {
+    let model = pairloc::nn::model::Model::load(concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors")).unwrap();
+    let train = seven_scenes::read(dir, Split::Train).unwrap();
+    let map = pairloc::mapping::build_map(gpu(), &model, model.preprocess_or(None, None), &train, dir, 8, pairloc::batch::OnBadImage::Fail, &mut |_, _| {}).unwrap();
+    let records = pairloc::mapping::extract_features(&gpu(), &map, &train, dir, None, Default::default(), &|_| false, &mut |_, _| {}).unwrap();
+    let path = dir.join("m.features");
+    pairloc::data::feature_file::write(&path, None, &records).unwrap();
+    (model, map, path)
 }
 
 /// `map build`'s one pass, the encoder beside SIFT, makes what the two
@@ -274,5 +281,49 @@ fn the_map_built_beside_its_features_is_the_two_passes_map() {
     assert_eq!(built.map.entries.len(), images.len());
     let e = built.features.expect_err("an image without intrinsics fails the features");
     assert!(e.to_string().contains(s(&lacking)) && e.to_string().contains("--intrinsics"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A photo at five times the map's resolution (a phone's against a map
+/// of video frames): SIFT sees it at the map's scale, its keypoints given
+/// back in the photo's pixels, and it is localized as the frame itself
+/// is; described as given (`match_query_scale` off: scaled only to
+/// `max_image_side`, 2.5x the map's pixels) its pairs verify far less.
+#[test]
+fn a_photo_five_times_the_maps_resolution_is_described_at_the_maps_scale() {
+    use pairloc::data::feature_file::FeatureFile;
+    use pairloc::geometry::camera::{Camera, Intrinsics};
+    use pairloc::localizer::{Localizer, LocalizerOptions, RelPoseMode};
+    let dir = temp_dir("geometric-large-photo");
+    render(&dir);
+    let (model, map, path) = mapped_with_features(&dir);
+    // The renderer's camera at 640x480 (its intrinsics.txt), scaled to each photo by the localizer.
+    let k = Intrinsics { fx: 525.0, fy: 525.0, cx: 319.5, cy: 239.5 };
+    let frames = seven_scenes::read(&dir, Split::Test).unwrap();
+    let at = |p: &Path, times: u32| {
+        let small = image::open(p).unwrap().to_rgb8();
+        let big = image::imageops::resize(&small, times * 640, times * 480, image::imageops::FilterType::CatmullRom);
+        pairloc::nn::preprocess::Rgb8 { width: big.width() as usize, height: big.height() as usize, pixels: big.into_raw() }
+    };
+    let localize = |queries: &[&pairloc::data::poses::PosedImage], times: u32, match_query_scale: bool| {
+        let mut options = LocalizerOptions { relpose: Some(RelPoseMode::Hybrid), ..LocalizerOptions::default() };
+        options.geometry.query_camera = Some(Camera::pinhole(k, Some((640, 480))));
+        options.geometry.match_query_scale = match_query_scale;
+        let mut localizer = Localizer::new(gpu(), &model.backbone, model.head.as_ref(), &map, options).unwrap().with_features(FeatureFile::open(&path).unwrap()).unwrap();
+        queries.iter().map(|q| localizer.localize(&at(&q.path, times)).unwrap()).collect::<Vec<_>>()
+    };
+    // The frames this small map localizes as they were rendered, four of them.
+    let all: Vec<&pairloc::data::poses::PosedImage> = frames.iter().collect();
+    let as_rendered = localize(&all, 1, true);
+    let queries: Vec<_> = all.iter().zip(&as_rendered).filter(|(q, l)| l.solved.is_some() && pose_error(&l.pose, &q.pose).0 < 0.05).map(|(q, _)| *q).take(4).collect();
+    assert!(queries.len() >= 2, "{} of {} frames localized as rendered: the comparison would prove little", queries.len(), all.len());
+    let inliers = |found: &[pairloc::localizer::Localization]| found.iter().map(|l| l.solved.map_or(0, |s| s.inliers)).sum::<usize>();
+    let (scaled, native) = (localize(&queries, 5, true), localize(&queries, 5, false));
+    for (q, l) in queries.iter().zip(&scaled) {
+        let (m, deg) = pose_error(&l.pose, &q.pose);
+        eprintln!("{}: {m:.3} m {deg:.2} deg, {} inliers", q.path.display(), l.solved.map_or(0, |s| s.inliers));
+        assert!(l.solved.is_some() && m < 0.05 && deg < 1.0, "{}: {m} m, {deg} deg from {:?}", q.path.display(), l.source);
+    }
+    assert!(inliers(&scaled) > 2 * inliers(&native), "{} inliers scaled, {} at full size", inliers(&scaled), inliers(&native));
     let _ = std::fs::remove_dir_all(&dir);
 }

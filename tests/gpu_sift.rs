@@ -171,14 +171,47 @@ fn blank_tiny_and_odd_images_give_no_or_valid_keypoints() {
     // Taller than the adapter's textures: an error naming the size and the
     // limit, and the extractor still serves the next image.
     // A row is four pixels a texel; an image under upsample_below is doubled first.
+    // (By default such images are scaled down to max_image_side first: not here.)
+    let mut unscaled = Extractor::new(FeatureOptions { max_image_side: 0, ..FeatureOptions::default() }, &gpu);
     let limit = gpu.limits.max_texture_dimension_2d as usize;
     for (w, h) in [(8, limit + 1), (4 * limit + 4, 640), (2 * limit + 2, 16)] {
         let large = Gray { width: w, height: h, pixels: vec![128.0; w * h] };
-        let e = extractor.detect(&large).expect_err("a plane past the adapter's texture side");
+        let e = unscaled.detect(&large).expect_err("a plane past the adapter's texture side");
         assert!(e.to_string().contains(&format!("{w}x{h} image")) && e.to_string().contains(&format!("{limit} texels a side")), "{e}");
+        assert!(extractor.detect(&large).unwrap().keypoints.is_empty(), "{w}x{h} blank, scaled down");
     }
     let noise = Gray { width: 64, height: 48, pixels: (0..64 * 48).map(|_| (rng.uniform() * 255.0) as f32).collect() };
-    assert_inside(&extractor.detect(&noise).unwrap(), 64, 48);
+    assert_inside(&unscaled.detect(&noise).unwrap(), 64, 48);
+}
+
+/// An image whose long side is over `max_image_side`: SIFT of its copy
+/// scaled to that side, the keypoints in the image's own pixels (inside
+/// it, pixel centres at integers on both sides), the descriptors as found.
+#[test]
+fn an_image_over_the_side_limit_is_described_at_it_in_its_own_pixels() {
+    let gpu = common::gpu();
+    let photo = Gray::from_rgb(&pairloc::nn::preprocess::load(&common::fixture("images/coffee.png")).unwrap());
+    let (w, h) = (3 * photo.width, 3 * photo.height); // 1800x1200, over 1600
+    // Each pixel three times each way: a photo at three times the resolution.
+    let big = Gray { width: w, height: h, pixels: (0..w * h).map(|i| photo.pixels[(i / w / 3) * photo.width + (i % w) / 3]).collect() };
+    let options = FeatureOptions::default();
+    let small = pairloc::features::scaled_to_fit(&big, options.max_image_side).expect("over the limit");
+    assert_eq!((small.width, small.height), (1600, 1067));
+    let mut extractor = Extractor::new(options, &gpu);
+    let (found, of_small) = (extractor.detect(&big).unwrap(), extractor.detect(&small).unwrap());
+    assert_eq!((found.width, found.height), (w as u32, h as u32));
+    assert_eq!(found.descriptors, of_small.descriptors);
+    assert!(found.keypoints.len() > 500, "{} keypoints", found.keypoints.len());
+    assert_inside(&found, w, h);
+    let (rx, ry) = (w as f32 / 1600.0, h as f32 / 1067.0);
+    for (k, s) in found.keypoints.iter().zip(&of_small.keypoints) {
+        assert_eq!((k.x, k.y, k.angle, k.response, k.octave), ((s.x + 0.5) * rx - 0.5, (s.y + 0.5) * ry - 0.5, s.angle, s.response, s.octave));
+        assert!((k.size / s.size - 0.5 * (rx + ry)).abs() < 1e-5);
+    }
+    // Off, the image is described at its own size: other keypoints.
+    let native = Extractor::new(FeatureOptions { max_image_side: 0, ..options }, &gpu).detect(&big).unwrap();
+    assert_ne!(native.keypoints.len(), 0);
+    assert_ne!(native.descriptors, found.descriptors);
 }
 
 /// `pairloc features` writes what the library finds, in the documented

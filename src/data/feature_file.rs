@@ -194,6 +194,11 @@ impl FeatureFile {
         self.keypoints
     }
 
+    /// The distinct (width, height, intrinsics) of the map's images.
+    pub fn cameras(&self) -> &[(u32, u32, Intrinsics)] {
+        &self.cameras
+    }
+
     /// The distinct intrinsics of the map's images of this size.
     pub fn cameras_at(&self, width: u32, height: u32) -> Vec<Intrinsics> {
         self.cameras.iter().filter(|c| c.0 == width && c.1 == height).map(|c| c.2).collect()

@@ -184,13 +184,28 @@ pub struct FeatureOptions {
     /// (median direction error 7.5 -> 1.7 deg, 35 -> 123 ms); at 640x480 the
     /// native octave already gives ~540 in 140 ms.
     pub upsample_below: usize,
+    /// Images whose long side is over this are scaled down to it before
+    /// SIFT (area-weighted), and their keypoints given back in the
+    /// image's own pixels; 0 never scales. 1600, hloc's SIFT default
+    /// (`resize_max`): it bounds SIFT's time and memory on a phone's
+    /// 12-megapixel photos (1.41 -> 0.78 GB resident for a 4032x3024
+    /// query), and its map images and queries meet at one scale. (A
+    /// query finer than the map is also brought to the map's scale:
+    /// `GeometryOptions::match_query_scale`.) Measured on a 640x480
+    /// render scaled up and localized against a map of 100 such renders
+    /// (hybrid, 30 candidates, --intrinsics): at 1x, 1.5x, 2x, 3x, 4x and
+    /// 6.3x (4032x3024) described at full size 305 / 357 / 352 / 75 / 0 /
+    /// 0 solve inliers (the last two fell back to fusion, 1.6-2 m off);
+    /// scaled to 1600, the 3x, 4x and 6.3x 280 / 248 / 210, all six
+    /// within 1.3-3.1 cm.
+    pub max_image_side: usize,
     /// Where SIFT runs (see [`Backend`]'s default).
     pub backend: Backend,
 }
 
 impl Default for FeatureOptions {
     fn default() -> Self {
-        FeatureOptions { max_keypoints: 1024, contrast_threshold: 0.001, upsample_below: 480, backend: Backend::default() }
+        FeatureOptions { max_keypoints: 1024, contrast_threshold: 0.001, upsample_below: 480, max_image_side: 1600, backend: Backend::default() }
     }
 }
 
@@ -276,11 +291,72 @@ impl Extractor {
 
     /// [`Extractor::detect`], awaiting the device.
     pub async fn detect_async(&mut self, image: &Gray) -> Result<Sift> {
+        self.detect_scaled_async(image, 1.0).await
+    }
+
+    /// [`Extractor::detect_async`] on `image` scaled by `scale` (at most
+    /// 1, and at most what `max_image_side` allows), the keypoints given
+    /// back in `image`'s pixels: the localizer brings a query's pixels to
+    /// the map's scale so ([`crate::relpose`]).
+    pub async fn detect_scaled_async(&mut self, image: &Gray, scale: f64) -> Result<Sift> {
+        let scale = scale.min(sift_scale(image.width, image.height, self.options.max_image_side));
+        match scaled(image, scale) {
+            None => self.detect_as_given(image).await,
+            Some(small) => Ok(in_pixels_of(self.detect_as_given(&small).await?, image)),
+        }
+    }
+
+    /// SIFT on `image` as it is, whatever its size.
+    async fn detect_as_given(&mut self, image: &Gray) -> Result<Sift> {
         match &mut self.engine {
             Engine::Gpu(sift) => sift.detect_async(&image.pixels, image.width, image.height).await,
             Engine::Cpu(workspace) => detect_cpu(workspace, &self.options, image),
         }
     }
+}
+
+/// The scale SIFT sees a `width` x `height` image at: 1, or what brings
+/// its long side to `max_side` (0: no limit).
+pub fn sift_scale(width: usize, height: usize, max_side: usize) -> f64 {
+    let long = width.max(height);
+    if max_side == 0 || long <= max_side { 1.0 } else { max_side as f64 / long as f64 }
+}
+
+/// `image` scaled so that its long side is `max_side`, or `None` where it
+/// fits (see [`scaled`]).
+pub fn scaled_to_fit(image: &Gray, max_side: usize) -> Option<Gray> {
+    scaled(image, sift_scale(image.width, image.height, max_side))
+}
+
+/// `image` scaled down by `scale` (the image crate's triangle filter,
+/// whose support widens with the scale: each output pixel averages the
+/// area it covers), or `None` where `scale` is 1 or more (or the image
+/// holds no pixels to scale).
+pub fn scaled(image: &Gray, scale: f64) -> Option<Gray> {
+    if scale.is_nan() || scale >= 1.0 || image.pixels.len() != image.width * image.height || image.pixels.is_empty() {
+        return None;
+    }
+    let side = |n: usize| ((n as f64 * scale).round() as u32).clamp(1, n as u32);
+    let (w, h) = (side(image.width), side(image.height));
+    // The image crate clamps f32 pixels to 0..1: scaled there and back
+    // (the triangle's weights are non-negative, so nothing is clamped).
+    let unit: Vec<f32> = image.pixels.iter().map(|v| v / 255.0).collect();
+    let source = image::ImageBuffer::<image::Luma<f32>, _>::from_raw(image.width as u32, image.height as u32, unit)?;
+    let small = image::imageops::resize(&source, w, h, image::imageops::FilterType::Triangle);
+    Some(Gray { width: w as usize, height: h as usize, pixels: small.into_raw().into_iter().map(|v| v * 255.0).collect() })
+}
+
+/// `found` (SIFT of a scaled copy of `image`) in `image`'s pixels: each
+/// axis by its own ratio, pixel centres at integers on both sides; sizes by
+/// the mean ratio. Angles, responses and octaves stay the scaled image's.
+fn in_pixels_of(found: Sift, image: &Gray) -> Sift {
+    let (rx, ry) = (image.width as f32 / found.width as f32, image.height as f32 / found.height as f32);
+    let keypoints = found
+        .keypoints
+        .into_iter()
+        .map(|k| Keypoint { x: (k.x + 0.5) * rx - 0.5, y: (k.y + 0.5) * ry - 0.5, size: k.size * 0.5 * (rx + ry), ..k })
+        .collect();
+    Sift { width: image.width as u32, height: image.height as u32, keypoints, descriptors: found.descriptors }
 }
 
 /// kornia-imgproc's SIFT, descriptors to RootSIFT u8.
