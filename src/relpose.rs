@@ -159,7 +159,7 @@ fn map_sift_focal_px(file: &FeatureFile, max_image_side: usize) -> Option<f64> {
     let mut focals: Vec<f64> = file
         .cameras()
         .iter()
-        .map(|(w, h, k)| 0.5 * (k.fx + k.fy) * crate::features::sift_scale(*w as usize, *h as usize, max_image_side))
+        .map(|(w, h, k)| k.focal_px() * crate::features::sift_scale(*w as usize, *h as usize, max_image_side))
         .filter(|f| f.is_finite() && *f > 0.0)
         .collect();
     focals.sort_by(f64::total_cmp);
@@ -193,9 +193,9 @@ impl Verifier {
     /// (at its own size, capped at 1600: 357 / 352 / 280 / 248 / 210).
     fn query_sift_scale(&self, gray: &Gray, k: &Intrinsics) -> f64 {
         let Some(map_focal) = self.map_sift_focal_px.filter(|_| self.options.match_query_scale) else { return 1.0 };
-        let focal = 0.5 * (k.fx + k.fy) * crate::features::sift_scale(gray.width, gray.height, self.options.features.max_image_side);
-        if focal > map_focal * HALF_SIFT_LAYER {
-            map_focal / (0.5 * (k.fx + k.fy))
+        let seen = k.focal_px() * crate::features::sift_scale(gray.width, gray.height, self.options.features.max_image_side);
+        if seen > map_focal * HALF_SIFT_LAYER {
+            map_focal / k.focal_px()
         } else {
             1.0
         }
@@ -309,7 +309,7 @@ pub struct QueryFeatures {
 impl QueryFeatures {
     /// The query camera's focal length, pixels (mean of fx and fy).
     pub fn focal_px(&self) -> f64 {
-        0.5 * (self.camera.fx + self.camera.fy)
+        self.camera.focal_px()
     }
 }
 

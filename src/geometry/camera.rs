@@ -17,6 +17,12 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
+    /// The focal length in pixels, the mean of `fx` and `fy`: the one
+    /// scale of a pixel that error thresholds and scale comparisons read.
+    pub fn focal_px(&self) -> f64 {
+        0.5 * (self.fx + self.fy)
+    }
+
     /// The intrinsic matrix `K`.
     pub fn matrix(&self) -> nalgebra::Matrix3<f64> {
         nalgebra::Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
