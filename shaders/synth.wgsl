@@ -64,10 +64,31 @@ fn vs(@builtin(vertex_index) index: u32) -> VsOut {
 
 // --- procedural materials ----------------------------------------------------
 
+// Chris Wellons' lowbias32 ("Prospecting for Hash Functions", 2018): an
+// integer hash in which each input bit flips each output bit about half
+// the time.
+fn lowbias32(x: u32) -> u32 {
+    var v = x;
+    v ^= v >> 16u;
+    v *= 0x7feb352du;
+    v ^= v >> 15u;
+    v *= 0x846ca68bu;
+    v ^= v >> 16u;
+    return v;
+}
+
+// A value in [0, 1) for each point, hashed from the bits of its two
+// floats (lattice cells and material seeds alike). The fract() hash used
+// before was periodic on the integer lattice that noise() feeds it
+// (fract(n * 0.34) and fract(n * 0.21) repeat every 50 and 100 cells), so
+// every wall's grain repeated every 0.83 m and SIFT verified one wall
+// against the next as a plane (docs/performance.md). PCG2D on the same
+// bits left cells 65 apart alike 1.3 % of the time, against 0.2 % for
+// independent values (tests/synth.rs); this hash 0.27 % at most.
 fn hash2(p: vec2<f32>) -> f32 {
-    let q = fract(p * vec2<f32>(123.34, 456.21));
-    let r = q + dot(q, q + 45.32);
-    return fract(r.x * r.y);
+    let bits = bitcast<vec2<u32>>(p);
+    let h = lowbias32(bits.x ^ lowbias32(bits.y));
+    return f32(h >> 8u) * (1.0 / 16777216.0); // the top 24 bits: exact in f32
 }
 
 fn noise(p: vec2<f32>) -> f32 {

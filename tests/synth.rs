@@ -141,3 +141,58 @@ fn a_train_stride_renders_the_same_frames_and_skips_the_rest() {
     assert_eq!(test_full.iter().map(|t| &t.0).collect::<Vec<_>>(), test_sparse.iter().map(|t| &t.0).collect::<Vec<_>>());
     assert_eq!(test_sparse.len(), 2 * 12);
 }
+
+/// The materials' hash (`hash2` in shaders/synth.wgsl) repeats on no
+/// shift of up to 100 cells of the integer lattice that `noise()` feeds
+/// it: a period there is a texture that repeats on every wall, which SIFT
+/// then matches from one wall to the next (version 1's hash repeated every
+/// 50 cells in x and 100 in y: 0.83 m of wall grain). Read on the device
+/// through a compute entry point added to the shader's own source.
+#[test]
+fn the_texture_hash_repeats_on_no_lattice_shift_up_to_100_cells() {
+    const PROBE: &str = "
+@group(0) @binding(7) var<storage, read_write> probe: array<f32>;
+@compute @workgroup_size(64)
+fn probe_hash(@builtin(global_invocation_id) id: vec3<u32>) {
+    if (id.x < arrayLength(&probe)) {
+        probe[id.x] = hash2(vec2<f32>(f32(id.x % 400u), f32(id.x / 400u)));
+    }
+}";
+    const W: usize = 400;
+    const H: usize = 200;
+    const MAX_SHIFT: usize = 100;
+    let gpu = gpu();
+    let source = format!("{}\n{PROBE}", include_str!("../shaders/synth.wgsl"));
+    let pipeline = gpu.pipeline(&gpu.shader("synth.wgsl + probe", &source), "probe_hash");
+    let out = gpu.storage("probe", (W * H * 4) as u64).unwrap();
+    let dispatch = pairloc::gpu::Dispatch {
+        bind_group: pairloc::gpu::bind_numbered(&gpu, &pipeline, &[(7, &out)]),
+        pipeline,
+        workgroups: [(W * H).div_ceil(64) as u32, 1, 1],
+    };
+    pairloc::gpu::submit(&gpu, [&dispatch], |_| {});
+    let h = gpu.download(&out, W * H).unwrap();
+    assert!(h.iter().all(|v| (0.0..1.0).contains(v)), "values in [0, 1)");
+    let mean = h.iter().map(|&v| v as f64).sum::<f64>() / h.len() as f64;
+    // Uniform values: the mean of 80 000 has a standard deviation of 0.001.
+    assert!((mean - 0.5).abs() < 0.01, "mean {mean:.4}");
+    let at = |x: usize, y: usize| h[y * W + x];
+    // Two independent uniform values are within 1e-3 of each other 0.2 %
+    // of the time; a period makes it every time.
+    let same_share = |dx: usize, dy: usize| {
+        let (mut same, mut all) = (0usize, 0usize);
+        for y in 0..H - dy {
+            for x in 0..W - dx {
+                all += 1;
+                same += ((at(x, y) - at(x + dx, y + dy)).abs() < 1e-3) as usize;
+            }
+        }
+        same as f64 / all as f64
+    };
+    for shift in 1..=MAX_SHIFT {
+        for (dx, dy) in [(shift, 0), (0, shift), (shift, shift)] {
+            let share = same_share(dx, dy);
+            assert!(share < 0.01, "shift ({dx}, {dy}): {:.1} % of cells hash alike", share * 100.0);
+        }
+    }
+}

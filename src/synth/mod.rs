@@ -12,6 +12,13 @@ use crate::gpu::Gpu;
 use render::{Intrinsics, Renderer};
 use std::path::Path;
 
+/// The renderer's version, named by caches of its renders (`pairloc
+/// demo`'s building and its features): raised whenever the same options
+/// render other pixels, so that a cache made before is not taken for
+/// this renderer's. 2: `shaders/synth.wgsl`'s `hash2` is Wellons'
+/// lowbias32 of the point's bits (version 1's repeated every 50 lattice cells).
+pub const RENDERER_VERSION: u32 = 2;
+
 #[derive(Clone, Copy, Debug)]
 pub struct SynthOptions {
     pub rooms: usize,

@@ -112,7 +112,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let gpu = args.device.open()?;
     let options = demo_capture();
     let building = cache_dir(args).join(format!(
-        "synth-{}rooms-{}frames-{}x{}-seed{}-{}train-{}test-every{}",
+        "synth-v{}-{}rooms-{}frames-{}x{}-seed{}-{}train-{}test-every{}",
+        pairloc::synth::RENDERER_VERSION,
         options.rooms, options.frames, options.width, options.height, options.seed, options.train_sequences, options.test_sequences, options.train_stride
     ));
     let marker = building.join(".complete");
