@@ -152,23 +152,25 @@ fn a_train_stride_renders_the_same_frames_and_skips_the_rest() {
 fn the_texture_hash_repeats_on_no_lattice_shift_up_to_100_cells() {
     const PROBE: &str = "
 @group(0) @binding(7) var<storage, read_write> probe: array<f32>;
-@compute @workgroup_size(64)
+@compute @workgroup_size(PROBE_GROUP)
 fn probe_hash(@builtin(global_invocation_id) id: vec3<u32>) {
     if (id.x < arrayLength(&probe)) {
-        probe[id.x] = hash2(vec2<f32>(f32(id.x % 400u), f32(id.x / 400u)));
+        probe[id.x] = hash2(vec2<f32>(f32(id.x % PROBE_WIDTH), f32(id.x / PROBE_WIDTH)));
     }
 }";
     const W: usize = 400;
     const H: usize = 200;
+    const GROUP: usize = 64;
     const MAX_SHIFT: usize = 100;
     let gpu = gpu();
-    let source = format!("{}\n{PROBE}", include_str!("../shaders/synth.wgsl"));
+    let constants = [("PROBE_WIDTH", W as u32), ("PROBE_GROUP", GROUP as u32)];
+    let source = pairloc::gpu::wgsl::assemble(&constants, &[include_str!("../shaders/synth.wgsl"), PROBE]);
     let pipeline = gpu.pipeline(&gpu.shader("synth.wgsl + probe", &source), "probe_hash");
     let out = gpu.storage("probe", (W * H * 4) as u64).unwrap();
     let dispatch = pairloc::gpu::Dispatch {
         bind_group: pairloc::gpu::bind_numbered(&gpu, &pipeline, &[(7, &out)]),
         pipeline,
-        workgroups: [(W * H).div_ceil(64) as u32, 1, 1],
+        workgroups: [(W * H).div_ceil(GROUP) as u32, 1, 1],
     };
     pairloc::gpu::submit(&gpu, [&dispatch], |_| {});
     let h = gpu.download(&out, W * H).unwrap();
