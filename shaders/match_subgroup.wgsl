@@ -14,10 +14,13 @@
 // In f32, not as packed bytes: llvmpipe has no 4 x 8-bit dot product, so
 // dot4U8Packed is four extracts and four 32-bit integer multiplies a word
 // for each (A, B) pair, where here a B word is unpacked once, before its
-// broadcast, and each product is one fused multiply-add. The scores stay
-// exact and equal the CPU's bit for bit: the bytes are integers, every
-// product and partial sum an integer below 128 * 255^2 < 2^24, which f32
-// holds exactly whatever the order of the additions.
+// broadcast, and each product is one fma(). (Mesa 22.3's llvmpipe lowers
+// fma to a multiply and an add, NIR's lower_ffma32: the kernel's JIT code
+// holds vmulps and vaddps and no vfmadd, so a product costs two vector
+// instructions there; on GPUs it is one.) The scores stay exact and equal
+// the CPU's bit for bit: the bytes are integers, every product and partial
+// sum an integer below 128 * 255^2 < 2^24, which f32 holds exactly
+// whatever the order of the additions, fused or not.
 //
 // A load of a different word per lane costs llvmpipe a scalar loop over
 // the lanes, so the more A rows a B row is scored against once gathered,
@@ -58,7 +61,7 @@ fn set_texel(row: u32, q: u32) -> vec4<u32> {
     return textureLoad(set_texels, at, 0);
 }
 
-// acc + dot(a, b), as four fused multiply-adds (exact here: see above).
+// acc + dot(a, b), as four multiply-adds (exact here: see above).
 fn fma4(a: vec4<f32>, b: vec4<f32>, acc: f32) -> f32 {
     return fma(a.w, b.w, fma(a.z, b.z, fma(a.y, b.y, fma(a.x, b.x, acc))));
 }

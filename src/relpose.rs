@@ -67,6 +67,12 @@ pub struct GeometryOptions {
     /// a few centimetres apart, gave rays 1-2 degrees apart and metres of
     /// error from 1-degree directions. Scale-free, unlike a spacing in metres.
     pub min_ray_angle_deg: f64,
+    /// The queries' SIFT (the map's features are its feature file's, as
+    /// `map build` made them). A lower `max_keypoints` here makes every
+    /// pair's matching cheaper, at the accuracy's cost: the hybrid bench's
+    /// room at 30 candidates went from 245 ms p50 at 1024 to 210 at 768
+    /// and 179 at 512, and its timed frames from 0.52 m median to 1.38
+    /// and 1.26 (docs/performance.md, 2026-12-21).
     pub features: FeatureOptions,
     /// Queries whose pixels are finer than the map's are described at the
     /// map's scale ([`Verifier`]'s `query_sift_scale`); false: as given.

@@ -119,11 +119,39 @@ fn localize_weights(args: &BenchArgs) -> Result<String> {
 
 /// One frame through `localizer`, its decode timed as a camera's would be.
 fn timed_frame(localizer: &mut Localizer, path: &std::path::Path) -> Result<(TimedFrame, pairloc::localizer::Localization)> {
+    let cpu = process_cpu_time();
     let t = Instant::now();
     let image = pairloc::nn::preprocess::load(path)?;
     let decode = t.elapsed();
     let found = localizer.localize(&image)?;
-    Ok(((decode, found.times), found))
+    let wall = t.elapsed();
+    let cpu = cpu.zip(process_cpu_time()).map(|(before, after)| CpuUse { cpu: after.saturating_sub(before), wall });
+    Ok(((decode, found.times, cpu), found))
+}
+
+/// The CPU time of a frame (every thread of the process: ours, rayon's
+/// and a software driver's) beside its wall time: on a CPU adapter it
+/// tells a kernel that could run faster from a frame whose cores are
+/// already busy.
+#[derive(Clone, Copy)]
+struct CpuUse {
+    cpu: Duration,
+    wall: Duration,
+}
+
+/// The process's CPU time so far (`CLOCK_PROCESS_CPUTIME_ID`); `None`
+/// where the OS has no such clock (or it fails).
+#[cfg(unix)]
+fn process_cpu_time() -> Option<Duration> {
+    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec through a valid pointer.
+    let ok = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut t) } == 0;
+    ok.then(|| Duration::new(t.tv_sec as u64, t.tv_nsec as u32))
+}
+
+#[cfg(not(unix))]
+fn process_cpu_time() -> Option<Duration> {
+    None
 }
 
 /// `--localize`: frames of a rendered room through the whole `Localizer`.
@@ -287,13 +315,29 @@ fn print_stages(per_frame: &[TimedFrame], rows: &[(&str, StageOf)]) {
         let (p50, p95) = percentiles(per_frame.iter().map(stage).collect());
         println!("  {name:<15} p50 {p50:8.2} ms   p95 {p95:8.2} ms");
     }
-    let (p50, p95) = percentiles(per_frame.iter().map(|(decode, times)| *decode + times.total()).collect());
+    let (p50, p95) = percentiles(per_frame.iter().map(|(decode, times, _)| *decode + times.total()).collect());
     println!("  {:<15} p50 {p50:8.2} ms   p95 {p95:8.2} ms", "frame");
     println!("  frames/s:       {:.2} (1 / p50)", 1e3 / p50);
+    print_cpu_use(per_frame);
 }
 
-/// A timed frame: its decode, then the Localizer's stages.
-type TimedFrame = (Duration, StageTimes);
+/// The frames' CPU time and how many cores it kept busy, p50 of each.
+fn print_cpu_use(per_frame: &[TimedFrame]) {
+    let used: Vec<CpuUse> = per_frame.iter().filter_map(|f| f.2).collect();
+    if used.len() < per_frame.len() {
+        println!("  cpu:            not measured (this OS has no process CPU clock)");
+        return;
+    }
+    let (cpu, _) = percentiles(used.iter().map(|u| u.cpu).collect());
+    let mut busy: Vec<f64> = used.iter().map(|u| u.cpu.as_secs_f64() / u.wall.as_secs_f64().max(1e-9)).collect();
+    busy.sort_by(f64::total_cmp);
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    println!("  cpu:            p50 {cpu:.1} ms a frame, {:.2} of {cores} cores busy (p50 of CPU time / wall time, every thread of the process)", busy[busy.len() / 2]);
+}
+
+/// A timed frame: its decode, then the Localizer's stages, and its CPU
+/// use where the OS measures it.
+type TimedFrame = (Duration, StageTimes, Option<CpuUse>);
 
 /// One stage's time of a timed frame.
 type StageOf = fn(&TimedFrame) -> Duration;
@@ -342,4 +386,29 @@ fn percentiles(mut v: Vec<Duration>) -> (f64, f64) {
     v.sort();
     let at = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1].as_secs_f64() * 1e3;
     (at(0.50), at(0.95))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The CPU clock counts this thread's work: spinning until it has
+    /// advanced 20 ms ends (within a wall-clock bound), and never makes
+    /// it go back.
+    #[cfg(unix)]
+    #[test]
+    fn the_process_cpu_clock_counts_work() {
+        let start = process_cpu_time().expect("a process CPU clock on unix");
+        let wall = Instant::now();
+        let mut last = start;
+        let mut sink = 0u64;
+        while last.saturating_sub(start) < Duration::from_millis(20) {
+            assert!(wall.elapsed() < Duration::from_secs(20), "20 ms of spinning never reached the process CPU clock");
+            sink = (0..10_000u64).fold(sink, |a, i| a.wrapping_mul(6364136223846793005).wrapping_add(i));
+            let now = process_cpu_time().expect("the clock keeps answering");
+            assert!(now >= last, "the CPU clock went back: {last:?} -> {now:?}");
+            last = now;
+        }
+        std::hint::black_box(sink);
+    }
 }
