@@ -35,15 +35,23 @@ const ROW_GROUP: usize = 256;
 /// A rows each lane of the subgroup kernel holds (`a{r}_{j}` in
 /// shaders/match_subgroup.wgsl, unrolled there by name): each B row a lane
 /// gathers (a scalar loop over the lanes on llvmpipe) is scored against
-/// this many rows of every lane (the measured choice: see the shader).
-const LANE_ROWS: usize = 4;
+/// this many rows of every lane. With PASS_ROWS, the measured choice below.
+const LANE_ROWS: usize = 3;
 /// B rows of the subgroup kernel's block scored per pass: LANE_ROWS x
-/// PASS_ROWS accumulators in registers. 2, measured against 4 with the
-/// B rows fetched as texels (5 pairs of 1024 x 1024 on llvmpipe, AVX2, the
-/// variants alternating): 31-35 ms against 36-43; 8 x 2 39-47, 8 x 1
-/// 49-54, 4 x 1 38. With the rows a cheap fetch, a pass gathering them
-/// again costs less than the accumulators AVX2's 16 registers cannot hold.
-const PASS_ROWS: usize = 2;
+/// PASS_ROWS accumulators in registers, each A value loaded once for
+/// PASS_ROWS products. 3 x 4 measured on llvmpipe (LLVM 15, 256 bits) on
+/// the 2-core Xeon with AVX-512, 2026-12-21, against the 4 x 2 of before:
+/// the hybrid bench's matching (30 pairs a frame), eight runs each
+/// alternating with the other variants in a noisy hour, 89-118 ms (median
+/// 97) against 123-152 (median 137), the same matches; 3 x 8 84-111, 2 x 8
+/// 96-105, 2 x 4 102-107. 10 pairs of 1024 x 1024 (fastest of 16 each, 5
+/// rounds): 3 x 4 35.6-59, 3 x 8 33-43, 2 x 8 39-56, 4 x 4 48-78, 5 x 4
+/// 51-71, 4 x 2 50-64; 1 x 4, 1 x 8 and 3 x 2 slower than 4 x 2. With
+/// llvmpipe's AVX-512 off (`GALLIUM_OVERRIDE_CPU_CAPS=avx`: 16 vector
+/// registers, as an AVX2 host has) 3 x 4 still matched 90-96 ms against
+/// 110-115. (On the AVX2 EPYC of 2026-12-20, 4 x 2 beat 4 x 4, 8 x 2, 8 x 1
+/// and 4 x 1; 3 x 4 was not tried there.)
+const PASS_ROWS: usize = 4;
 const _: () = assert!((SUBGROUP_WIDTH as usize).is_multiple_of(PASS_ROWS), "a block of SUBGROUP_WIDTH B rows takes whole passes");
 /// Texels (four packed words) per descriptor in the subgroup kernel's
 /// texture of the sets.
