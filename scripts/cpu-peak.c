@@ -18,49 +18,32 @@
 #define ITERATIONS 100000000L
 #define CHAINS 8
 
-// One thread's loop, once with separate multiplies and adds and once
-// fused, each its own function so that its accumulators stay in registers.
-static void *spin_separate(void *out) {
-    __m256 acc[CHAINS], y[CHAINS];
-    for (int i = 0; i < CHAINS; i++) {
-        acc[i] = _mm256_set1_ps(i * 1e-3f);
-        y[i] = _mm256_set1_ps(1e-6f * (i + 1));
+// One thread's loop, `STEP` the instruction under test; each variant is
+// its own function, so that its accumulators stay in registers.
+#define SPIN(name, STEP)                                                \
+    static void *name(void *out) {                                      \
+        __m256 acc[CHAINS], y[CHAINS];                                  \
+        for (int i = 0; i < CHAINS; i++) {                              \
+            acc[i] = _mm256_set1_ps(i * 1e-3f);                         \
+            y[i] = _mm256_set1_ps(1e-6f * (i + 1));                     \
+        }                                                               \
+        __m256 x = _mm256_set1_ps(0.9999f);                             \
+        for (long k = 0; k < ITERATIONS; k++) {                         \
+            _Pragma("GCC unroll 8")                                     \
+            for (int i = 0; i < CHAINS; i++) acc[i] = STEP;             \
+            __asm__ volatile("" : "+x"(x));                             \
+        }                                                               \
+        float sum = 0, lane[8];                                         \
+        for (int i = 0; i < CHAINS; i++) {                              \
+            _mm256_storeu_ps(lane, acc[i]);                             \
+            sum += lane[0];                                             \
+        }                                                               \
+        *(float *)out = sum;                                            \
+        return 0;                                                       \
     }
-    __m256 x = _mm256_set1_ps(0.9999f);
-    for (long k = 0; k < ITERATIONS; k++) {
-#pragma GCC unroll 8
-        for (int i = 0; i < CHAINS; i++) acc[i] = _mm256_add_ps(_mm256_mul_ps(x, y[i]), acc[i]);
-        __asm__ volatile("" : "+x"(x));
-    }
-    float sum = 0, lane[8];
-    for (int i = 0; i < CHAINS; i++) {
-        _mm256_storeu_ps(lane, acc[i]);
-        sum += lane[0];
-    }
-    *(float *)out = sum;
-    return 0;
-}
 
-static void *spin_fused(void *out) {
-    __m256 acc[CHAINS], y[CHAINS];
-    for (int i = 0; i < CHAINS; i++) {
-        acc[i] = _mm256_set1_ps(i * 1e-3f);
-        y[i] = _mm256_set1_ps(1e-6f * (i + 1));
-    }
-    __m256 x = _mm256_set1_ps(0.9999f);
-    for (long k = 0; k < ITERATIONS; k++) {
-#pragma GCC unroll 8
-        for (int i = 0; i < CHAINS; i++) acc[i] = _mm256_fmadd_ps(x, y[i], acc[i]);
-        __asm__ volatile("" : "+x"(x));
-    }
-    float sum = 0, lane[8];
-    for (int i = 0; i < CHAINS; i++) {
-        _mm256_storeu_ps(lane, acc[i]);
-        sum += lane[0];
-    }
-    *(float *)out = sum;
-    return 0;
-}
+SPIN(spin_separate, _mm256_add_ps(_mm256_mul_ps(x, y[i]), acc[i]))
+SPIN(spin_fused, _mm256_fmadd_ps(x, y[i], acc[i]))
 
 static double rate(int threads, void *(*spin)(void *)) {
     pthread_t t[256];
