@@ -324,7 +324,7 @@ fn print_stages(per_frame: &[TimedFrame], rows: &[(&str, StageOf)]) {
 /// The frames' CPU time and how many cores it kept busy, p50 of each.
 fn print_cpu_use(per_frame: &[TimedFrame]) {
     let used: Vec<CpuUse> = per_frame.iter().filter_map(|f| f.2).collect();
-    if used.len() < per_frame.len() {
+    if used.is_empty() || used.len() < per_frame.len() {
         println!("  cpu:            not measured (this OS has no process CPU clock)");
         return;
     }
