@@ -43,7 +43,7 @@ const LANE_ROWS: usize = 3;
 /// the 2-core Xeon with AVX-512, 2026-12-21, against the 4 x 2 of before:
 /// the hybrid bench's matching (30 pairs a frame), eight runs each
 /// alternating with the other variants in a noisy hour, 89-118 ms (median
-/// 97) against 123-152 (median 137), the same matches; 3 x 8 84-111, 2 x 8
+/// 103) against 123-152 (median 136), the same matches; 3 x 8 84-111, 2 x 8
 /// 96-105, 2 x 4 102-107. 10 pairs of 1024 x 1024 (fastest of 16 each, 5
 /// rounds): 3 x 4 35.6-59, 3 x 8 33-43, 2 x 8 39-56, 4 x 4 48-78, 5 x 4
 /// 51-71, 4 x 2 50-64; 1 x 4, 1 x 8 and 3 x 2 slower than 4 x 2. With
