@@ -91,6 +91,35 @@ fn resnet18_matches_torchvision_from_tensors() {
     assert_matches(&got, &expected, 512, TENSOR_MAX_REL, TENSOR_MIN_COSINE, "resnet18");
 }
 
+/// 64x64 inputs (the bundled model's crop): where the subgroup kernel
+/// runs, layer3 and layer4 of a single image are too small for Winograd
+/// to pay and take the direct form, layer1 and layer2 Winograd; a batch of
+/// three moves layer3 back to Winograd. Both plans against torchvision.
+#[test]
+fn resnet18_small_inputs_match_torchvision_in_both_forms() {
+    use pairloc::gpu::conv::ConvKernel;
+    use pairloc::gpu::winograd::pays;
+    use pairloc::gpu::{ActivationShape, ConvVariant};
+    let (input, shape) = load_npy("inputs_64.npy");
+    assert_eq!(&shape[1..], &[3, 64, 64]);
+    let (expected, _) = load_npy("resnet18_seed7_64.npy");
+    let mut e = engine("resnet18");
+    if e.gpu().conv_variant == ConvVariant::Subgroup {
+        let kernel = ConvKernel::new(e.gpu());
+        let winograd = |n: usize, side: usize, c: usize| pays(&kernel, ActivationShape { n, h: side, w: side, c });
+        assert!(winograd(1, 16, 64) && winograd(1, 8, 128), "layer1 and layer2 at 64x64 run Winograd");
+        assert!(!winograd(1, 4, 256) && !winograd(1, 2, 512), "layer3 and layer4 of one 64x64 image run direct");
+        assert!(winograd(3, 4, 256) && !winograd(3, 2, 512), "a batch of three runs layer3 as Winograd, layer4 direct");
+    }
+    let batch = e.embed_nchw(&input, shape[0], 64, 64).unwrap();
+    assert_matches(&batch, &expected, 512, TENSOR_MAX_REL, TENSOR_MIN_COSINE, "resnet18 64x64 batch");
+    let per = 3 * 64 * 64;
+    for i in 0..shape[0] {
+        let one = e.embed_nchw(&input[i * per..(i + 1) * per], 1, 64, 64).unwrap();
+        assert_matches(&one, &expected[i * 512..(i + 1) * 512], 512, TENSOR_MAX_REL, TENSOR_MIN_COSINE, &format!("resnet18 64x64 single, input {i},"));
+    }
+}
+
 #[test]
 fn png_preprocessing_reproduces_torchvision_exactly() {
     let (input, _) = load_npy("inputs.npy");

@@ -12,6 +12,8 @@ Written (all little-endian float32 .npy):
   resnet18_seed7.npy  [3, 512]          resnet18 (synthetic, seed 7) on inputs
   input_rect.npy      [1, 3, 136, 204]  chelsea.png, Resize(136), no crop
   resnet34_seed7_rect.npy [1, 512]
+  inputs_64.npy       [3, 3, 64, 64]    images/*, Resize(72), CenterCrop(64) (the bundled model's)
+  resnet18_seed7_64.npy [3, 512]        resnet18 on inputs_64: small layers, the direct form's turn
 """
 import argparse
 import os
@@ -50,11 +52,14 @@ def main():
     inputs = torch.stack([eval_tf(im) for im in images])
     rect_tf = transforms.Compose([transforms.Resize(136), transforms.ToTensor(), NORMALIZE])
     rect = rect_tf(images[0]).unsqueeze(0)
-    out = {"inputs.npy": inputs, "input_rect.npy": rect}
+    small_tf = transforms.Compose([transforms.Resize(72), transforms.CenterCrop(64), transforms.ToTensor(), NORMALIZE])
+    small = torch.stack([small_tf(im) for im in images])
+    out = {"inputs.npy": inputs, "input_rect.npy": rect, "inputs_64.npy": small}
     with torch.no_grad():
         for arch in ["resnet34", "resnet18"]:
             out[f"{arch}_seed{SEED}.npy"] = backbone(arch, SEED)(inputs)
         out[f"resnet34_seed{SEED}_rect.npy"] = backbone("resnet34", SEED)(rect)
+        out[f"resnet18_seed{SEED}_64.npy"] = backbone("resnet18", SEED)(small)
     for name, t in out.items():
         arr = np.ascontiguousarray(t.numpy().astype("<f4"))
         np.save(os.path.join(args.out, name), arr)

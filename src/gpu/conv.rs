@@ -278,6 +278,13 @@ impl ConvKernel {
         }
     }
 
+    /// Blocks of output pixels (workgroups per group of output channels)
+    /// that a convolution or GEMM of `pixels` output rows runs in. Each
+    /// block fetches every weight of its channels once.
+    pub fn blocks(&self, pixels: u32) -> u32 {
+        pixels.div_ceil(self.blocks_for(pixels).0)
+    }
+
     /// Records `output = epilogue(conv(input))`; returns the output's shape.
     /// A grouped layer reads and writes `groups` tensors of the shape, one
     /// after another.

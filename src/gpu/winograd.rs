@@ -19,6 +19,39 @@ pub fn eligible(g: &ConvGeometry) -> bool {
     g.kernel == 3 && g.stride == 1 && g.pad == 1
 }
 
+/// Filter taps per (input, output) channel pair that one block of output
+/// rows fetches: Winograd's GEMMs read 16 transformed filters, the direct
+/// 3x3 convolution 9 taps.
+const WINOGRAD_TAPS: u32 = 16;
+const DIRECT_TAPS: u32 = 9;
+
+/// Whether Winograd is the cheaper form of an eligible layer on `input`
+/// (stride 1: the output has its pixels): the form whose blocks fetch
+/// fewer weights, taps x blocks. Where the blocks are full this is the
+/// multiply-add ratio, and Winograd wins; where the output is a few
+/// pixels, each form runs one or two blocks bound by their weight
+/// fetches, and the direct form fetches 9/16 as many.
+/// Measured on llvmpipe (LLVM 15, 256 bits, the 2-core AVX-512 Xeon,
+/// 2026-12-22; device time of each launch, fastest of 15, ResNet18 batch 1):
+///
+/// | layer (output) | Winograd (3 launches) | direct | taps x blocks, W / D |
+/// |---|---|---|---|
+/// | layer4, 2x2 | 7.1 ms | 3.8 ms | 16 / 9 |
+/// | layer3, 4x4 | 1.6 | 1.0 | 16 / 9 |
+/// | layer2, 8x8 | 0.57 | 0.55 | 16 / 27 |
+/// | layer1, 16x16 | 0.53 | 0.45 | 48 / 99 |
+/// | layer4, 7x7 | 7.35 | 10.3 | 16 / 27 |
+/// | layer3, 14x14 | 4.4 | 5.75 | 48 / 81 |
+///
+/// The rule errs (by 0.08 ms) only on the 16x16 layer of 64 channels,
+/// where neither form is fetch-bound; the 64x64 forward of the bundled
+/// model went from 33.3 to 22 ms, the 224 one is unchanged (all Winograd).
+pub fn pays(conv: &ConvKernel, input: ActivationShape) -> bool {
+    let (th, tw) = tiles(input);
+    let tiles = (input.n * th * tw) as u32;
+    WINOGRAD_TAPS * conv.blocks(tiles) < DIRECT_TAPS * conv.blocks(input.pixels() as u32)
+}
+
 /// Output tiles of 2x2 pixels of an activation.
 pub fn tiles(shape: ActivationShape) -> (usize, usize) {
     (shape.h.div_ceil(2), shape.w.div_ceil(2))

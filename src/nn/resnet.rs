@@ -26,17 +26,19 @@ pub const WINOGRAD_ENV: &str = "PAIRLOC_WINOGRAD";
 /// it is instead of its space-to-depth form (`super::stem`; comparisons).
 pub const STEM_S2D_ENV: &str = "PAIRLOC_STEM_S2D";
 
-/// A convolution as the adapter runs it.
+/// A convolution as the adapter runs it: a Winograd-eligible layer keeps
+/// its direct form too, which runs where the input is small enough that
+/// Winograd does not pay ([`winograd::pays`]: each plan chooses).
 enum Layer {
     Direct(ConvLayer),
-    Winograd(WinogradLayer),
+    Winograd { winograd: WinogradLayer, direct: ConvLayer },
 }
 
 impl Layer {
     fn geometry(&self) -> ConvGeometry {
         match self {
             Layer::Direct(l) => l.geometry,
-            Layer::Winograd(l) => l.geometry,
+            Layer::Winograd { winograd, .. } => winograd.geometry,
         }
     }
 }
@@ -93,7 +95,7 @@ impl Engine {
             gpu.conv_variant == ConvVariant::Subgroup && std::env::var(WINOGRAD_ENV).map_or(true, |v| v != "0");
         let upload = |name: &str, host: &ConvHost| -> Result<Layer> {
             if use_winograd && winograd::eligible(&host.geometry) {
-                Ok(Layer::Winograd(WinogradLayer::upload(&gpu, name, host)?))
+                Ok(Layer::Winograd { winograd: WinogradLayer::upload(&gpu, name, host)?, direct: ConvLayer::upload(&gpu, name, host)? })
             } else {
                 Ok(Layer::Direct(ConvLayer::upload(&gpu, name, host)?))
             }
@@ -154,8 +156,10 @@ impl Engine {
     /// The largest batch whose activations fit one storage binding.
     pub fn max_batch(&self, h: usize, w: usize) -> Result<usize> {
         let mut largest = 0u64;
+        // Winograd's scratch wherever it could run: a larger batch may choose it.
         self.walk_shapes(ActivationShape { n: 1, h, w, c: 3 }, |layer, input, out| {
-            largest = largest.max(out.bytes()).max(scratch_bytes(layer, input).0).max(scratch_bytes(layer, input).1)
+            let (v, m) = winograd_scratch(layer, input);
+            largest = largest.max(out.bytes()).max(v).max(m)
         })?;
         let limit = self.gpu.limits.max_storage_buffer_binding_size.min(self.gpu.limits.max_buffer_size);
         Ok(((limit / largest.max(1)) as usize).max(1))
@@ -259,6 +263,15 @@ impl Engine {
         }
     }
 
+    /// The form of `layer` that runs on `input`.
+    fn form<'a>(&self, layer: &'a Layer, input: ActivationShape) -> Form<'a> {
+        match layer {
+            Layer::Direct(l) => Form::Direct(l),
+            Layer::Winograd { winograd: w, .. } if winograd::pays(&self.conv, input) => Form::Winograd(w),
+            Layer::Winograd { direct, .. } => Form::Direct(direct),
+        }
+    }
+
     /// Records one convolution, direct or Winograd.
     fn record(
         &self,
@@ -269,13 +282,13 @@ impl Engine {
         epilogue: Epilogue<'_>,
         dispatches: &mut Vec<Dispatch>,
     ) -> Result<ActivationShape> {
-        match layer {
-            Layer::Direct(l) => {
+        match self.form(layer, input.1) {
+            Form::Direct(l) => {
                 let (d, shape) = self.conv.dispatch(&self.gpu, l, input, output, epilogue)?;
                 dispatches.push(d);
                 Ok(shape)
             }
-            Layer::Winograd(l) => {
+            Form::Winograd(l) => {
                 let (ds, shape) = self.winograd.dispatch(&self.gpu, &self.conv, l, input, scratch, output, epilogue)?;
                 dispatches.extend(ds);
                 Ok(shape)
@@ -289,7 +302,10 @@ impl Engine {
         let (mut largest, mut scratch_v, mut scratch_m) = (0u64, 16u64, 16u64);
         self.walk_shapes(input_shape, |layer, input, out| {
             largest = largest.max(out.bytes());
-            let (v, m) = scratch_bytes(layer, input);
+            let (v, m) = match self.form(layer, input) {
+                Form::Winograd(l) => l.scratch_bytes(input),
+                Form::Direct(_) => (0, 0),
+            };
             scratch_v = scratch_v.max(v);
             scratch_m = scratch_m.max(m);
         })?;
@@ -347,11 +363,17 @@ impl Engine {
     }
 }
 
-/// Winograd scratch (transformed input, GEMM output) a layer needs; zero
-/// for direct convolutions.
-fn scratch_bytes(layer: &Layer, input: ActivationShape) -> (u64, u64) {
+/// A layer's form chosen for one input shape.
+enum Form<'a> {
+    Direct(&'a ConvLayer),
+    Winograd(&'a WinogradLayer),
+}
+
+/// Winograd scratch (transformed input, GEMM output) a layer would need
+/// on `input`; zero for direct-only convolutions.
+fn winograd_scratch(layer: &Layer, input: ActivationShape) -> (u64, u64) {
     match layer {
-        Layer::Winograd(l) => l.scratch_bytes(input),
+        Layer::Winograd { winograd, .. } => winograd.scratch_bytes(input),
         Layer::Direct(_) => (0, 0),
     }
 }
