@@ -2,7 +2,8 @@
 // for the keypoints the host kept, one Gaussian layer of one octave per
 // dispatch (the layer is then one binding: chosen per invocation, each of
 // a sample's loads ran once per layer on llvmpipe), one invocation per
-// keypoint. Gradients of the keypoint's Gaussian layer in a window of
+// keypoint. Gradients of the keypoint's Gaussian layer (sift_gradients.wgsl
+// computed them, one texel fetch a sample) in a window of
 // 3 sigma per cell, rotated to the keypoint's angle, Gaussian-weighted and
 // spread trilinearly over 4 x 4 cells x 8 directions; then normalised,
 // clamped at 0.2, renormalised and rounded to OpenCV's 0..255 integers
@@ -30,8 +31,9 @@ struct Describe {
     count: u32,
 }
 
-// The layer, four pixels of a row a texel (sift_blur.wgsl writes it).
-@group(0) @binding(0) var gauss: texture_2d<f32>;
+// The layer's gradients, two pixels of a row a texel, (magnitude,
+// direction in degrees) each (sift_gradients.wgsl writes them).
+@group(0) @binding(0) var gradients: texture_2d<f32>;
 @group(0) @binding(1) var<storage, read> tasks: array<Task>;
 @group(0) @binding(2) var<storage, read_write> descriptors: array<u32>;
 @group(0) @binding(3) var<uniform> params: Describe;
@@ -71,8 +73,10 @@ fn axis_span(slope: f32, offset: f32) -> vec2<f32> {
     return vec2<f32>(min(a, b), max(a, b));
 }
 
-fn gauss_at(r: i32, c: i32) -> f32 {
-    return textureLoad(gauss, vec2<i32>(c / 4, r), 0)[c % 4];
+// (magnitude, direction) of pixel (r, c).
+fn gradient_at(r: i32, c: i32) -> vec2<f32> {
+    let texel = textureLoad(gradients, vec2<i32>(c / 2, r), 0);
+    return select(texel.xy, texel.zw, (c & 1) == 1);
 }
 
 @compute @workgroup_size(KEYPOINT_WORKGROUP, 1, 1)
@@ -110,10 +114,9 @@ fn describe(@builtin(global_invocation_id) gid: vec3<u32>) {
                 continue;
             }
             let x = px + j;
-            let dx = gauss_at(y, x + 1) - gauss_at(y, x - 1);
-            let dy = gauss_at(y - 1, x) - gauss_at(y + 1, x);
-            let magnitude = sqrt(dx * dx + dy * dy) * exp((c_rot * c_rot + r_rot * r_rot) * exp_scale);
-            var obin = (fast_atan2_deg(dy, dx) - t.angle) * bins_per_degree;
+            let gradient = gradient_at(y, x);
+            let magnitude = gradient.x * exp((c_rot * c_rot + r_rot * r_rot) * exp_scale);
+            var obin = (gradient.y - t.angle) * bins_per_degree;
             let r0 = i32(floor(rbin));
             let c0 = i32(floor(cbin));
             var o0 = i32(floor(obin));

@@ -14,12 +14,13 @@
 // sift_types.wgsl, OCTAVE_LAYERS and KEYPOINT_WORKGROUP are prepended by
 // the host.
 
-// The octave's Gaussian layers 1..=OCTAVE_LAYERS as one array texture of
-// four pixels of a row a texel (sift_blur.wgsl writes them): one binding,
-// so a keypoint's layer is an index, not a switch between bindings
-// (llvmpipe ran every case's per-lane loads), and a pixel is a texel
-// fetch, which on llvmpipe costs less than a storage load.
-@group(0) @binding(0) var gauss: texture_2d_array<f32>;
+// The gradients of the octave's Gaussian layers 1..=OCTAVE_LAYERS as one
+// array texture of two pixels of a row a texel, (magnitude, direction in
+// degrees) each (sift_gradients.wgsl writes them): one binding, so a
+// keypoint's layer is an index, not a switch between bindings (llvmpipe
+// ran every case's per-lane loads), and a sample is one texel fetch,
+// which on llvmpipe costs less than a storage load.
+@group(0) @binding(0) var gradients: texture_2d_array<f32>;
 @group(0) @binding(3) var<storage, read> raw: array<RawKeypoint>;
 @group(0) @binding(4) var<storage, read_write> counts: array<atomic<u32>>;
 @group(0) @binding(5) var<storage, read_write> oriented: array<OrientedKeypoint>;
@@ -40,8 +41,10 @@ fn orientation_grid() {
     grid[i + 2u] = 1u;
 }
 
-fn gauss_at(layer: i32, r: i32, c: i32) -> f32 {
-    return textureLoad(gauss, vec2<i32>(c / 4, r), layer - 1, 0)[c % 4];
+// (magnitude, direction) of pixel (r, c) of Gaussian layer `layer`.
+fn gradient_at(layer: i32, r: i32, c: i32) -> vec2<f32> {
+    let texel = textureLoad(gradients, vec2<i32>(c / 2, r), layer - 1, 0);
+    return select(texel.xy, texel.zw, (c & 1) == 1);
 }
 
 @compute @workgroup_size(KEYPOINT_WORKGROUP, 1, 1)
@@ -68,17 +71,16 @@ fn orientation(@builtin(global_invocation_id) gid: vec3<u32>) {
             if (x <= 0 || x >= w - 1) {
                 continue;
             }
-            let dx = gauss_at(kp.layer, y, x + 1) - gauss_at(kp.layer, y, x - 1);
-            let dy = gauss_at(kp.layer, y - 1, x) - gauss_at(kp.layer, y + 1, x);
+            let gradient = gradient_at(kp.layer, y, x);
             let weight = exp(f32(i * i + j * j) * exp_scale);
-            var bin = i32(round(f32(ORI_HIST_BINS) / 360.0 * fast_atan2_deg(dy, dx)));
+            var bin = i32(round(f32(ORI_HIST_BINS) / 360.0 * gradient.y));
             if (bin >= ORI_HIST_BINS) {
                 bin -= ORI_HIST_BINS;
             }
             if (bin < 0) {
                 bin += ORI_HIST_BINS;
             }
-            hist[bin] += weight * sqrt(dx * dx + dy * dy);
+            hist[bin] += weight * gradient.x;
         }
     }
 

@@ -28,7 +28,7 @@ fn all_shaders_validate() {
     validate("match.wgsl + match_subgroup.wgsl + match_mutual.wgsl", &pairloc::matching::shader_source(true));
     validate("normalize.wgsl", &pairloc::retrieval::normalize_source());
     validate("head_input.wgsl", &pairloc::nn::head::gather_source());
-    let names = ["sift_scale_space.wgsl", "sift_keypoints.wgsl", "sift_orientation.wgsl", "sift_descriptors.wgsl"];
+    let names = ["sift_scale_space.wgsl", "sift_keypoints.wgsl", "sift_gradients.wgsl", "sift_orientation.wgsl", "sift_descriptors.wgsl"];
     for (name, source) in names.iter().zip(pairloc::features::gpu::shader_sources()) {
         validate(name, &source);
     }

@@ -37,6 +37,9 @@ const BLUR_BLOCK: u32 = 16;
 /// Pixels of a column one invocation of the extrema kernel tests, its
 /// patches sliding down a row at a time.
 const EXTREMA_ROWS: u32 = 8;
+/// Rows of a texel column one invocation of the gradients kernel takes,
+/// sliding down (three texel fetches a row instead of five).
+const GRADIENT_ROWS: u32 = 8;
 const _: () = assert!(4 * EXTREMA_ROWS <= 32, "sift_keypoints.wgsl marks an invocation's extrema as 4 bits a row of one u32");
 /// Keypoints per workgroup of the orientation and descriptor kernels.
 const KEYPOINT_WORKGROUP: u32 = 64;
@@ -56,12 +59,13 @@ const COLUMN_WRITES_LAYER: u32 = 1;
 const COLUMN_WRITES_DOG: u32 = 2;
 
 /// The constants every SIFT module is assembled with.
-fn shader_constants() -> [(&'static str, u32); 7] {
+fn shader_constants() -> [(&'static str, u32); 8] {
     [
         ("IMAGE_WORKGROUP", IMAGE_WORKGROUP),
         ("BLUR_BLOCK", BLUR_BLOCK),
         ("KEYPOINT_WORKGROUP", KEYPOINT_WORKGROUP),
         ("EXTREMA_ROWS", EXTREMA_ROWS),
+        ("GRADIENT_ROWS", GRADIENT_ROWS),
         ("OCTAVE_LAYERS", OCTAVE_LAYERS as u32),
         ("COLUMN_WRITES_LAYER", COLUMN_WRITES_LAYER),
         ("COLUMN_WRITES_DOG", COLUMN_WRITES_DOG),
@@ -70,11 +74,12 @@ fn shader_constants() -> [(&'static str, u32); 7] {
 
 /// The WGSL modules as compiled: constants, the shared types, the kernels
 /// (the blurs: [`blur_sources`]).
-pub fn shader_sources() -> [String; 4] {
+pub fn shader_sources() -> [String; 5] {
     let assemble = |kernel: &str| crate::gpu::wgsl::assemble(&shader_constants(), &[SIFT_TYPES, kernel]);
     [
         assemble(include_str!("../../shaders/sift_scale_space.wgsl")),
         assemble(include_str!("../../shaders/sift_keypoints.wgsl")),
+        assemble(include_str!("../../shaders/sift_gradients.wgsl")),
         assemble(include_str!("../../shaders/sift_orientation.wgsl")),
         assemble(include_str!("../../shaders/sift_descriptors.wgsl")),
     ]
@@ -214,6 +219,7 @@ struct Kernels {
     halve: wgpu::ComputePipeline,
     upsample: wgpu::ComputePipeline,
     extrema: wgpu::ComputePipeline,
+    gradients: wgpu::ComputePipeline,
     orientation_grid: wgpu::ComputePipeline,
     orientation: wgpu::ComputePipeline,
     describe: wgpu::ComputePipeline,
@@ -230,9 +236,10 @@ struct Blur {
 
 impl Kernels {
     fn new(gpu: &Gpu) -> Kernels {
-        let [scale_space, keypoints, orientation, descriptors] = shader_sources();
+        let [scale_space, keypoints, gradients, orientation, descriptors] = shader_sources();
         let scale_space = gpu.shader("sift_scale_space.wgsl", &scale_space);
         let keypoints = gpu.shader("sift_keypoints.wgsl", &keypoints);
+        let gradients = gpu.shader("sift_gradients.wgsl", &gradients);
         let orientation = gpu.shader("sift_orientation.wgsl", &orientation);
         let descriptors = gpu.shader("sift_descriptors.wgsl", &descriptors);
         Kernels {
@@ -240,6 +247,7 @@ impl Kernels {
             halve: gpu.pipeline(&scale_space, "halve"),
             upsample: gpu.pipeline(&scale_space, "upsample"),
             extrema: gpu.pipeline(&keypoints, "extrema"),
+            gradients: gpu.pipeline(&gradients, "gradients_of_layers"),
             orientation_grid: gpu.pipeline(&orientation, "orientation_grid"),
             orientation: gpu.pipeline(&orientation, "orientation"),
             describe: gpu.pipeline(&descriptors, "describe"),
@@ -276,7 +284,7 @@ struct OctavePlan {
     /// DoG).
     gauss: Vec<wgpu::TextureView>,
     /// The descriptor dispatch of each layer keypoints are found in
-    /// (1..=OCTAVE_LAYERS), in that order.
+    /// (1..=OCTAVE_LAYERS), in that order, reading its gradients.
     describe: Vec<DescribeLayer>,
 }
 
@@ -364,7 +372,19 @@ fn plane_texture(gpu: &Gpu, label: &str, width: usize, height: usize) -> Result<
 
 /// `layers` such planes in one array texture.
 fn planes_texture(gpu: &Gpu, label: &str, width: usize, height: usize, layers: usize) -> Result<wgpu::Texture> {
-    let (texels, limit) = (texels(width), gpu.limits.max_texture_dimension_2d as usize);
+    array_texture(gpu, label, (width, height), texels(width), layers)
+}
+
+/// The gradients of `layers` planes (sift_gradients.wgsl): rgba32float,
+/// two pixels of a row a texel, (magnitude, direction) each.
+fn gradients_texture(gpu: &Gpu, width: usize, height: usize, layers: usize) -> Result<wgpu::Texture> {
+    array_texture(gpu, "sift gradients", (width, height), 2 * texels(width), layers)
+}
+
+/// An rgba32float array texture of `texels` x `size.1` for a plane of
+/// `size` pixels.
+fn array_texture(gpu: &Gpu, label: &str, size: (usize, usize), texels: usize, layers: usize) -> Result<wgpu::Texture> {
+    let ((width, height), limit) = (size, gpu.limits.max_texture_dimension_2d as usize);
     if texels > limit || height > limit {
         return Err(Error::Invalid(format!("SIFT on a {width}x{height} plane: {} adapter allows 2D textures of {limit} texels a side, and a row takes {texels}", gpu.info.name)));
     }
@@ -629,6 +649,10 @@ impl GpuSift {
                 array_layer_count: Some(OCTAVE_LAYERS as u32),
                 ..Default::default()
             });
+            // Their gradients, which the orientations and descriptors read.
+            let gradient_layers = gradients_texture(gpu, w, h, OCTAVE_LAYERS)?;
+            let gradients = layer_views(&gradient_layers);
+            let keypoint_gradients = gradient_layers.create_view(&wgpu::TextureViewDescriptor { dimension: Some(wgpu::TextureViewDimension::D2Array), ..Default::default() });
             let dogs = planes_texture(gpu, "sift dog layers", w, h, layers - 1)?;
             let dog = layer_views(&dogs);
             let dog_layers = dogs.create_view(&wgpu::TextureViewDescriptor { dimension: Some(wgpu::TextureViewDimension::D2Array), ..Default::default() });
@@ -671,6 +695,16 @@ impl GpuSift {
                     _pad: [0; 2],
                 },
             );
+            let plane = plane_uniform(plain(w, h));
+            let bindings = vec![(0, wgpu::BindingResource::TextureView(&keypoint_layers)), (1, wgpu::BindingResource::TextureView(&keypoint_gradients)), (2, plane.as_entire_binding())];
+            detect.push((
+                "gradients",
+                Launch::Direct(Dispatch {
+                    bind_group: bind_resources(gpu, &k.gradients, bindings),
+                    pipeline: k.gradients.clone(),
+                    workgroups: line_grid(texels(w) as u32 * (h as u32).div_ceil(GRADIENT_ROWS) * OCTAVE_LAYERS as u32),
+                }),
+            ));
             let extrema = vec![(0, wgpu::BindingResource::TextureView(&dog_layers)), (5, raw.as_entire_binding()), (6, counts.as_entire_binding()), (7, octave.as_entire_binding())];
             let extrema_grid = line_grid(texels(w) as u32 * (h as u32).div_ceil(EXTREMA_ROWS));
             detect.push(("extrema", Launch::Direct(Dispatch { bind_group: bind_resources(gpu, &k.extrema, extrema), pipeline: k.extrema.clone(), workgroups: extrema_grid })));
@@ -689,7 +723,7 @@ impl GpuSift {
                         gpu,
                         &k.orientation,
                         vec![
-                            (0, wgpu::BindingResource::TextureView(&keypoint_layers)),
+                            (0, wgpu::BindingResource::TextureView(&keypoint_gradients)),
                             (3, raw.as_entire_binding()),
                             (4, counts.as_entire_binding()),
                             (5, oriented.as_entire_binding()),
@@ -709,12 +743,12 @@ impl GpuSift {
                         usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                         mapped_at_creation: false,
                     });
-                    let bind = bind_resources(gpu, &k.describe, vec![(0, wgpu::BindingResource::TextureView(&gauss[layer])), (1, tasks.as_entire_binding()), (2, descriptors.as_entire_binding()), (3, params.as_entire_binding())]);
+                    let bind = bind_resources(gpu, &k.describe, vec![(0, wgpu::BindingResource::TextureView(&gradients[layer - 1])), (1, tasks.as_entire_binding()), (2, descriptors.as_entire_binding()), (3, params.as_entire_binding())]);
                     DescribeLayer { params, bind }
                 })
                 .collect();
             raw_first += capacity.raw[o];
-            array_textures.extend([gauss_layers, dogs]);
+            array_textures.extend([gauss_layers, gradient_layers, dogs]);
             octaves.push(OctavePlan { width: w as u32, height: h as u32, gauss, describe });
         }
         textures.extend(array_textures);
