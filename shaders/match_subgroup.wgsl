@@ -33,8 +33,8 @@
 // lane 118 ms; f32 with 2 rows 87 ms, 4 rows 61-68 ms, 8 rows 61-64 ms
 // (and a slower shader compile); on the AVX-512 Xeon of 2026-12-21, 3 rows
 // of 4 B rows a pass beat 4 of 2 (LANE_ROWS in src/matching/mod.rs). The
-// same scores as the tiled kernel and
-// the CPU, rows offered in increasing order (ties to the lower index).
+// same scores as the tiled kernel and the CPU, rows offered in increasing
+// order (ties to the lower index).
 // Rows past B's end are loaded clamped and never offered.
 
 // The sets' descriptors again (not the mutual check's slots), as texels of

@@ -332,7 +332,7 @@ fn print_cpu_use(per_frame: &[TimedFrame]) {
     let mut busy: Vec<f64> = used.iter().map(|u| u.cpu.as_secs_f64() / u.wall.as_secs_f64().max(1e-9)).collect();
     busy.sort_by(f64::total_cmp);
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    println!("  cpu:            p50 {cpu:.1} ms a frame, {:.2} of {cores} cores busy (p50 of CPU time / wall time, every thread of the process)", busy[busy.len() / 2]);
+    println!("  cpu:            p50 {cpu:.1} ms a frame, {:.2} of {cores} cores busy (p50 of CPU time / wall time, every thread of the process)", nearest_rank(&busy, 0.50));
 }
 
 /// A timed frame: its decode, then the Localizer's stages, and its CPU
@@ -384,13 +384,30 @@ fn random_map(model: &Model, n: usize) -> Map {
 /// (p50, p95) in milliseconds, nearest rank.
 fn percentiles(mut v: Vec<Duration>) -> (f64, f64) {
     v.sort();
-    let at = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1].as_secs_f64() * 1e3;
+    let at = |q: f64| nearest_rank(&v, q).as_secs_f64() * 1e3;
     (at(0.50), at(0.95))
+}
+
+/// The nearest-rank percentile `q` of `sorted` (not empty): its value at
+/// rank ceil(q n), counting from 1.
+fn nearest_rank<T: Copy>(sorted: &[T], q: f64) -> T {
+    sorted[((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1]
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Nearest rank: the p50 of 20 frames is the 10th, of 21 the 11th;
+    /// the p95 of 20 the 19th; one value is every percentile.
+    #[test]
+    fn nearest_rank_counts_from_one() {
+        let twenty: Vec<u32> = (1..=20).collect();
+        assert_eq!((nearest_rank(&twenty, 0.50), nearest_rank(&twenty, 0.95)), (10, 19));
+        let odd: Vec<u32> = (1..=21).collect();
+        assert_eq!(nearest_rank(&odd, 0.50), 11);
+        assert_eq!((nearest_rank(&[7.5], 0.50), nearest_rank(&[7.5], 0.95)), (7.5, 7.5));
+    }
 
     /// The CPU clock counts this thread's work: spinning until it has
     /// advanced 20 ms ends (within a wall-clock bound), and never makes
