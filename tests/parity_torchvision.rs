@@ -92,9 +92,10 @@ fn resnet18_matches_torchvision_from_tensors() {
 }
 
 /// 64x64 inputs (the bundled model's crop): where the subgroup kernel
-/// runs, layer3 and layer4 of a single image are too small for Winograd
-/// to pay and take the direct form, layer1 and layer2 Winograd; a batch of
-/// three moves layer3 back to Winograd. Both plans against torchvision.
+/// runs, layer3 and layer4 are too small for Winograd to pay and take the
+/// direct form, layer1 and layer2 Winograd, both against torchvision. The
+/// form is chosen on one image's shape, so a batch gives each image
+/// exactly the descriptor it gets alone.
 #[test]
 fn resnet18_small_inputs_match_torchvision_in_both_forms() {
     use pairloc::gpu::conv::ConvKernel;
@@ -109,7 +110,6 @@ fn resnet18_small_inputs_match_torchvision_in_both_forms() {
         let winograd = |n: usize, side: usize, c: usize| pays(&kernel, ActivationShape { n, h: side, w: side, c });
         assert!(winograd(1, 16, 64) && winograd(1, 8, 128), "layer1 and layer2 at 64x64 run Winograd");
         assert!(!winograd(1, 4, 256) && !winograd(1, 2, 512), "layer3 and layer4 of one 64x64 image run direct");
-        assert!(winograd(3, 4, 256) && !winograd(3, 2, 512), "a batch of three runs layer3 as Winograd, layer4 direct");
     }
     let batch = e.embed_nchw(&input, shape[0], 64, 64).unwrap();
     assert_matches(&batch, &expected, 512, TENSOR_MAX_REL, TENSOR_MIN_COSINE, "resnet18 64x64 batch");
@@ -117,6 +117,7 @@ fn resnet18_small_inputs_match_torchvision_in_both_forms() {
     for i in 0..shape[0] {
         let one = e.embed_nchw(&input[i * per..(i + 1) * per], 1, 64, 64).unwrap();
         assert_matches(&one, &expected[i * 512..(i + 1) * 512], 512, TENSOR_MAX_REL, TENSOR_MIN_COSINE, &format!("resnet18 64x64 single, input {i},"));
+        assert!(one == batch[i * 512..(i + 1) * 512], "input {i}: alone, its descriptor differs from the batch's");
     }
 }
 

@@ -263,11 +263,15 @@ impl Engine {
         }
     }
 
-    /// The form of `layer` that runs on `input`.
+    /// The form of `layer` that runs on `input`, chosen on one image's
+    /// shape whatever the batch: the two forms round differently, and a
+    /// batch must give each image the descriptor it gets alone, bit for bit
+    /// (`localize` over a folder, frame by frame from Python, and a resumed
+    /// run all write the same records).
     fn form<'a>(&self, layer: &'a Layer, input: ActivationShape) -> Form<'a> {
         match layer {
             Layer::Direct(l) => Form::Direct(l),
-            Layer::Winograd { winograd: w, .. } if winograd::pays(&self.conv, input) => Form::Winograd(w),
+            Layer::Winograd { winograd: w, .. } if winograd::pays(&self.conv, ActivationShape { n: 1, ..input }) => Form::Winograd(w),
             Layer::Winograd { direct, .. } => Form::Direct(direct),
         }
     }
