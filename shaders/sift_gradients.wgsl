@@ -3,9 +3,10 @@
 // keypoints are found in, once, for the orientation histograms and the
 // descriptors to read. Each of their window samples took four per-lane
 // texel fetches, a square root and an arctangent; it now takes one fetch.
-// Windows overlap (a 640x480 image's 1 024 descriptors sample about as many
-// pixels as its layers hold), so the gradients cost what one pass of
-// samples did and save the other's.
+// Windows overlap, and a 640x480 frame's orientations and 1 024
+// descriptors take more samples than those layers have pixels: on
+// llvmpipe this pass costs 9 ms and saves the two readers 22
+// (docs/performance.md).
 //
 // The same f32 operations as the samples did (OpenCV's `calcSIFTDescriptor`
 // and `calcOrientationHist`): dx = L(x + 1) - L(x - 1), dy = L(y - 1) -
@@ -16,9 +17,11 @@
 // per texel column of GRADIENT_ROWS rows, sliding down so that each row
 // fetches three texels (below, left, right) rather than five; invocations
 // in a line (`line_index`: a workgroup per row left lanes idle on small
-// octaves, and llvmpipe pays per workgroup). Pixels on the layer's border (no neighbour on one side) get whatever
-// the clamped fetches give: both readers sample rows and columns 1 .. n - 2
-// only. sift_types.wgsl and IMAGE_WORKGROUP are prepended by the host.
+// octaves, and llvmpipe pays per workgroup). Pixels on the layer's border
+// (no neighbour on one side) get whatever the clamped fetches give: both
+// readers sample rows and columns 1 .. n - 2 only. sift_types.wgsl,
+// IMAGE_WORKGROUP, GRADIENT_ROWS and OCTAVE_LAYERS are prepended by the
+// host.
 
 @group(0) @binding(0) var gauss: texture_2d_array<f32>;
 @group(0) @binding(1) var gradients: texture_storage_2d_array<rgba32float, write>;
