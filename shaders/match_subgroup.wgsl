@@ -32,7 +32,8 @@
 // one run, the variants alternating): the packed kernel with 2 rows a
 // lane 118 ms; f32 with 2 rows 87 ms, 4 rows 61-68 ms, 8 rows 61-64 ms
 // (and a slower shader compile); on the AVX-512 Xeon of 2026-12-21, 3 rows
-// of 4 B rows a pass beat 4 of 2 (LANE_ROWS in src/matching/mod.rs). The
+// of 4 B rows a pass beat 4 of 2, and on 2026-12-22 3 of 8, the block in
+// one pass, beat 3 of 4 (LANE_ROWS in src/matching/mod.rs). The
 // same scores as the tiled kernel and the CPU, rows offered in increasing
 // order (ties to the lower index).
 // Rows past B's end are loaded clamped and never offered.

@@ -39,7 +39,14 @@ const ROW_GROUP: usize = 256;
 const LANE_ROWS: usize = 3;
 /// B rows of the subgroup kernel's block scored per pass: LANE_ROWS x
 /// PASS_ROWS accumulators in registers, each A value loaded once for
-/// PASS_ROWS products. 3 x 4 measured on llvmpipe (LLVM 15, 256 bits) on
+/// PASS_ROWS products. 8, the whole block in one pass (its B texels
+/// gathered and unpacked once, not twice), since 2026-12-22: 30 real pairs
+/// of the bench room (`match_pairs`, fastest of 8, three runs alternating)
+/// 70.6-72.2 ms against 3 x 4's 74.4-75.6, with llvmpipe's AVX-512 off
+/// 80.2-81.2 against 80.2-84.1; the hybrid bench's matching in six runs
+/// alternating 80.6-92.6 ms against 85.1-119.7 (five of the six pairs
+/// faster), the same matches; the shader compiles in 121-125 ms against
+/// 101-107. Before, 3 x 4 measured on llvmpipe (LLVM 15, 256 bits) on
 /// the 2-core Xeon with AVX-512, 2026-12-21, against the 4 x 2 of before:
 /// the hybrid bench's matching (30 pairs a frame), eight runs each
 /// alternating with the other variants in a noisy hour, 89-118 ms (median
@@ -51,7 +58,7 @@ const LANE_ROWS: usize = 3;
 /// registers, as an AVX2 host has) 3 x 4 still matched 90-96 ms against
 /// 110-115. (On the AVX2 EPYC of 2026-12-20, 4 x 2 beat 4 x 4, 8 x 2, 8 x 1
 /// and 4 x 1; 3 x 4 was not tried there.)
-const PASS_ROWS: usize = 4;
+const PASS_ROWS: usize = 8;
 const _: () = assert!((SUBGROUP_WIDTH as usize).is_multiple_of(PASS_ROWS), "a block of SUBGROUP_WIDTH B rows takes whole passes");
 /// Texels (four packed words) per descriptor in the subgroup kernel's
 /// texture of the sets.
