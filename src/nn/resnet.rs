@@ -156,9 +156,9 @@ impl Engine {
     /// The largest batch whose activations fit one storage binding.
     pub fn max_batch(&self, h: usize, w: usize) -> Result<usize> {
         let mut largest = 0u64;
-        // Winograd's scratch wherever it could run: a larger batch may choose it.
+        // The forms do not depend on the batch, so one image's scratch scales with it.
         self.walk_shapes(ActivationShape { n: 1, h, w, c: 3 }, |layer, input, out| {
-            let (v, m) = winograd_scratch(layer, input);
+            let (v, m) = self.scratch_bytes(layer, input);
             largest = largest.max(out.bytes()).max(v).max(m)
         })?;
         let limit = self.gpu.limits.max_storage_buffer_binding_size.min(self.gpu.limits.max_buffer_size);
@@ -276,6 +276,15 @@ impl Engine {
         }
     }
 
+    /// Winograd scratch (transformed input, GEMM output) `layer` needs on
+    /// `input`; zero where it runs direct.
+    fn scratch_bytes(&self, layer: &Layer, input: ActivationShape) -> (u64, u64) {
+        match self.form(layer, input) {
+            Form::Winograd(l) => l.scratch_bytes(input),
+            Form::Direct(_) => (0, 0),
+        }
+    }
+
     /// Records one convolution, direct or Winograd.
     fn record(
         &self,
@@ -306,10 +315,7 @@ impl Engine {
         let (mut largest, mut scratch_v, mut scratch_m) = (0u64, 16u64, 16u64);
         self.walk_shapes(input_shape, |layer, input, out| {
             largest = largest.max(out.bytes());
-            let (v, m) = match self.form(layer, input) {
-                Form::Winograd(l) => l.scratch_bytes(input),
-                Form::Direct(_) => (0, 0),
-            };
+            let (v, m) = self.scratch_bytes(layer, input);
             scratch_v = scratch_v.max(v);
             scratch_m = scratch_m.max(m);
         })?;
@@ -371,13 +377,4 @@ impl Engine {
 enum Form<'a> {
     Direct(&'a ConvLayer),
     Winograd(&'a WinogradLayer),
-}
-
-/// Winograd scratch (transformed input, GEMM output) a layer would need
-/// on `input`; zero for direct-only convolutions.
-fn winograd_scratch(layer: &Layer, input: ActivationShape) -> (u64, u64) {
-    match layer {
-        Layer::Winograd { winograd, .. } => winograd.scratch_bytes(input),
-        Layer::Direct(_) => (0, 0),
-    }
 }
