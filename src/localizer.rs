@@ -392,7 +392,7 @@ impl Localizer {
     /// (and hybrid the default where there is a head).
     pub fn with_features(mut self, file: FeatureFile) -> Result<Self> {
         let gpu = self.engine.gpu().clone();
-        self.verifier = Some(Verifier::new(gpu, file, self.options.geometry));
+        self.verifier = Some(Verifier::new(gpu, file, self.options.geometry)?);
         Ok(self.with_mode())
     }
 

@@ -16,13 +16,14 @@
 //! needs them, and the top retrieved images are often consecutive frames
 //! of one walk.
 
-use crate::data::feature_file::FeatureFile;
+use crate::data::feature_file::{FeatureFile, FeatureRecord};
 use crate::error::{Error, Result};
 use crate::features::{Extractor, FeatureOptions, Features, Gray};
 use crate::geometry::camera::{Camera, Intrinsics};
 use crate::geometry::twoview::{Rejection, RelativeGeometry, TwoView, TwoViewOptions};
 use crate::geometry::{Rot, Vec3};
 use crate::gpu::Gpu;
+use crate::matching::store::{CallSet, KeptSets, Placed};
 use crate::matching::{MatchOptions, Matcher};
 use crate::multiview::Correspondence;
 use std::path::PathBuf;
@@ -148,6 +149,10 @@ pub struct Verifier {
     file: FeatureFile,
     extractor: Extractor,
     matcher: Matcher,
+    /// The map images' features last matched, their descriptors on the
+    /// matcher's device (all of them where the map fits half a storage
+    /// binding); `None` where not one image fits.
+    kept: Option<KeptSets<PathBuf, FeatureRecord>>,
     twoview: TwoView,
     options: GeometryOptions,
     /// The map images' focal length in the pixels SIFT saw them at
@@ -176,15 +181,17 @@ impl Verifier {
     /// The queries' SIFT runs on [`Gpu::beside`] `gpu` (its own device on
     /// lavapipe): the localizer extracts it on another thread while `gpu`
     /// runs the frame's backbone submission. Matching runs on `gpu`.
-    pub fn new(gpu: Arc<Gpu>, file: FeatureFile, options: GeometryOptions) -> Self {
-        Verifier {
+    pub fn new(gpu: Arc<Gpu>, file: FeatureFile, options: GeometryOptions) -> Result<Self> {
+        let matcher = Matcher::new(gpu.clone());
+        Ok(Verifier {
             extractor: Extractor::for_worker(options.features, &gpu, 1),
-            matcher: Matcher::new(gpu),
+            kept: matcher.kept_sets(file.images(), file.max_record_keypoints())?,
+            matcher,
             twoview: TwoView::new(options.twoview),
             map_sift_focal_px: map_sift_focal_px(&file, options.features.max_image_side),
             file,
             options,
-        }
+        })
     }
 
     /// The scale a query is described at: its pixels brought to the map's
@@ -240,30 +247,52 @@ impl Verifier {
     pub async fn check_async(&mut self, query_sets: &[&QueryFeatures], candidates: &[Vec<PathBuf>]) -> Result<(Vec<QueryChecks>, GeometryTimes)> {
         let mut times = GeometryTimes::default();
         let t = Instant::now();
-        let mut records = Vec::new();
-        for paths in candidates {
-            records.push(paths.iter().map(|p| self.file.read(p)).collect::<Result<Vec<_>>>()?);
-        }
+        // The candidates' records: kept ones where they lie, the others read.
+        let paths: Vec<PathBuf> = candidates.iter().flatten().cloned().collect();
+        let file = &mut self.file;
+        let placed = match &mut self.kept {
+            Some(kept) => kept.admit(&self.matcher, &paths, |p| file.read(p))?,
+            None => paths.iter().map(|p| Ok(file.read(p)?.map_or(Placed::Missing, Placed::Loaded))).collect::<Result<Vec<_>>>()?,
+        };
         // Sets: queries first, then every candidate of every query.
-        let mut sets: Vec<&Features> = query_sets.iter().map(|q| &q.features).collect();
+        let mut sets: Vec<CallSet> = query_sets.iter().map(|q| CallSet::Fresh(&q.features)).collect();
         let mut pairs = Vec::new();
-        for (q, recs) in records.iter().enumerate() {
-            for r in recs.iter().flatten() {
-                pairs.push((sets.len(), q));
-                sets.push(&r.features);
-            }
+        let mut owner = Vec::with_capacity(placed.len());
+        for (q, paths) in candidates.iter().enumerate() {
+            owner.extend(std::iter::repeat_n(q, paths.len()));
         }
-        let matches = self.matcher.match_pairs_async(&sets, &pairs, &self.options.matching).await?;
+        for (p, &q) in placed.iter().zip(&owner) {
+            let set = match p {
+                Placed::Kept(slot) => CallSet::Kept(*slot),
+                Placed::Loaded(record) => CallSet::Fresh(&record.features),
+                Placed::Missing => continue,
+            };
+            pairs.push((sets.len(), q));
+            sets.push(set);
+        }
+        let matches = match &mut self.kept {
+            Some(kept) => self.matcher.match_kept_async(kept, &sets, &pairs, &self.options.matching).await?,
+            None => {
+                let fresh: Vec<&Features> = sets
+                    .iter()
+                    .map(|s| match s {
+                        CallSet::Fresh(f) => *f,
+                        CallSet::Kept(_) => unreachable!("without a store every set is loaded"),
+                    })
+                    .collect();
+                self.matcher.match_pairs_async(&fresh, &pairs, &self.options.matching).await?
+            }
+        };
         times.matching = t.elapsed();
         let t = Instant::now();
+        let kept = self.kept.as_ref();
         // Every pair's points first, then the solver over all of them at once.
         let mut next = matches.into_iter();
-        let jobs: Vec<Option<PairJob>> = records
+        let jobs: Vec<Option<PairJob>> = placed
             .iter()
-            .enumerate()
-            .flat_map(|(q, recs)| recs.iter().map(move |rec| (q, rec)))
-            .map(|(q, rec)| {
-                let rec = rec.as_ref()?;
+            .zip(&owner)
+            .map(|(p, &q)| {
+                let rec = placed_record(kept, p)?;
                 let m = next.next().expect("one match list per pair");
                 let query = query_sets[q];
                 Some(PairJob {
@@ -275,10 +304,10 @@ impl Verifier {
             })
             .collect();
         let mut checks = solve_pairs(&self.twoview, &jobs).into_iter();
-        let out = records
+        let out = candidates
             .iter()
             .zip(query_sets)
-            .map(|(recs, q)| QueryChecks { pairs: checks.by_ref().take(recs.len()).collect(), focal_px: q.focal_px() })
+            .map(|(paths, q)| QueryChecks { pairs: checks.by_ref().take(paths.len()).collect(), focal_px: q.focal_px() })
             .collect();
         times.ransac = t.elapsed();
         Ok((out, times))
@@ -325,6 +354,15 @@ struct PairJob {
     query_points: Vec<[f64; 2]>,
     map_camera: Intrinsics,
     query_camera: Intrinsics,
+}
+
+/// The record a candidate was placed with, `None` where the file has none.
+fn placed_record<'a>(kept: Option<&'a KeptSets<PathBuf, FeatureRecord>>, placed: &'a Placed<FeatureRecord>) -> Option<&'a FeatureRecord> {
+    match placed {
+        Placed::Kept(slot) => kept.map(|k| k.payload(*slot)),
+        Placed::Loaded(record) => Some(record),
+        Placed::Missing => None,
+    }
 }
 
 /// The solver on every pair (`None`: the map image has no features),

@@ -10,6 +10,7 @@
 mod common;
 
 use pairloc::features::{root_sift_u8, Features, DESCRIPTOR_LEN};
+use pairloc::matching::store::{CallSet, Placed};
 use pairloc::matching::{nearest_two_cpu, select_matches, MatchKernel, MatchOptions, Matcher};
 use pairloc::rng::SplitMix64;
 
@@ -168,4 +169,62 @@ fn many_pairs_in_one_call_equal_the_cpu() {
             assert_eq!(g, w, "{kernel}: pair ({a}, {b})");
         }
     });
+}
+
+/// Sets kept on the device between calls match as sets uploaded with
+/// each call do, over calls that keep, evict (least recently used), load
+/// past the slots, skip a missing key, hold an empty set and one larger
+/// than a slot, and grow the room after the slots with kept sets in it.
+#[test]
+fn kept_sets_match_as_uploaded_sets_do() {
+    let mut rng = SplitMix64(11);
+    let queries = [random_features(&mut rng, 300), random_features(&mut rng, 90)];
+    // Map image 6 (600 rows) is larger than a slot (300 rows, 512 with the texture's rounding).
+    let map: Vec<Features> = [(120, 80), (40, 216), (0, 0), (1, 256), (31, 0), (299, 1), (200, 400)]
+        .iter()
+        .map(|&(shared, extra)| related(&mut rng, &queries[0], shared, extra))
+        .collect();
+    // (map keys, queries) per call; key 9 is no map image.
+    let calls: [(&[usize], &[usize]); 4] = [(&[0, 1, 2], &[0]), (&[1, 3, 4, 5], &[0]), (&[6, 0, 9, 3], &[0, 1]), (&[0, 1, 2, 5], &[0, 1])];
+    // Per call: kept, loaded, missing.
+    let placements = [(3, 0, 0), (3, 1, 0), (2, 1, 1), (3, 1, 0)];
+    for options in [MatchOptions::default(), MatchOptions { ratio: 0.8, mutual: false }] {
+        for_each_kernel(|matcher, kernel| {
+            let mut store = matcher.kept_sets::<usize, Features>(3, 300).unwrap().expect("three slots fit");
+            assert_eq!((store.slots(), store.slot_rows()), (3, 512));
+            let mut rows_after_first = 0;
+            for (call, (&(keys, qs), &placement)) in calls.iter().zip(&placements).enumerate() {
+                let placed = store.admit(matcher, keys, |&k| Ok(map.get(k).cloned())).unwrap();
+                let count = |f: fn(&Placed<Features>) -> bool| placed.iter().filter(|p| f(p)).count();
+                let got_placement = (count(|p| matches!(p, Placed::Kept(_))), count(|p| matches!(p, Placed::Loaded(_))), count(|p| matches!(p, Placed::Missing)));
+                assert_eq!(got_placement, placement, "{kernel}, call {call}: kept, loaded, missing");
+                // Sets: the queries, then the placed map images; pairs both ways.
+                let mut sets: Vec<CallSet> = qs.iter().map(|&q| CallSet::Fresh(&queries[q])).collect();
+                let mut plain: Vec<&Features> = qs.iter().map(|&q| &queries[q]).collect();
+                let mut pairs = Vec::new();
+                for (p, &key) in placed.iter().zip(keys) {
+                    let set = match p {
+                        Placed::Kept(slot) => CallSet::Kept(*slot),
+                        Placed::Loaded(f) => CallSet::Fresh(f),
+                        Placed::Missing => continue,
+                    };
+                    for q in 0..qs.len() {
+                        pairs.extend([(sets.len(), q), (q, sets.len())]);
+                    }
+                    sets.push(set);
+                    plain.push(&map[key]);
+                }
+                let got = pollster::block_on(matcher.match_kept_async(&mut store, &sets, &pairs, &options)).unwrap();
+                let want = matcher.match_pairs(&plain, &pairs, &options).unwrap();
+                let kept: usize = want.iter().map(Vec::len).sum();
+                assert!(kept > 100, "{kernel}, call {call}: only {kept} matches: the test checks little");
+                assert_eq!(got, want, "{kernel}, {options:?}, call {call}");
+                if call == 0 {
+                    rows_after_first = store.rows();
+                }
+            }
+            // Call 0 filled the slots; call 1 needs more room after them.
+            assert!(store.rows() > rows_after_first, "{kernel}, {options:?}: the room after the slots never grew with sets kept");
+        });
+    }
 }

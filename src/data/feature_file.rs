@@ -39,6 +39,12 @@ pub struct FeatureRecord {
     pub features: Features,
 }
 
+impl AsRef<Features> for FeatureRecord {
+    fn as_ref(&self) -> &Features {
+        &self.features
+    }
+}
+
 /// Where a map's feature file lies.
 pub fn path_for_map(map: &Path) -> PathBuf {
     map.with_extension("features")
@@ -143,6 +149,8 @@ pub struct FeatureFile {
     /// Stored path -> (offset, length) of its record.
     index: HashMap<PathBuf, (u64, usize)>,
     keypoints: usize,
+    /// The most keypoints one record holds.
+    max_record_keypoints: usize,
     /// Distinct (width, height, intrinsics) of the records.
     cameras: Vec<(u32, u32, Intrinsics)>,
 }
@@ -172,7 +180,7 @@ impl FeatureFile {
         if version > FORMAT_VERSION {
             return Err(bad(format!("format version {version} is newer than this pairloc reads ({FORMAT_VERSION}); upgrade pairloc")));
         }
-        let (mut index, mut keypoints, mut at) = (HashMap::new(), 0usize, 16u64);
+        let (mut index, mut keypoints, mut max_record_keypoints, mut at) = (HashMap::new(), 0usize, 0usize, 16u64);
         let mut cameras: Vec<(u32, u32, Intrinsics)> = Vec::new();
         while at < size {
             let head = scan_record(&mut reader, size - at).map_err(|why| bad(format!("record at byte {at}: {why}")))?;
@@ -181,9 +189,10 @@ impl FeatureFile {
             }
             index.insert(head.path, (at, head.len));
             keypoints += head.keypoints;
+            max_record_keypoints = max_record_keypoints.max(head.keypoints);
             at += head.len as u64;
         }
-        Ok(FeatureFile { path: path.to_path_buf(), reader, index, keypoints, cameras })
+        Ok(FeatureFile { path: path.to_path_buf(), reader, index, keypoints, max_record_keypoints, cameras })
     }
 
     pub fn images(&self) -> usize {
@@ -192,6 +201,11 @@ impl FeatureFile {
 
     pub fn keypoints(&self) -> usize {
         self.keypoints
+    }
+
+    /// The most keypoints of one image.
+    pub fn max_record_keypoints(&self) -> usize {
+        self.max_record_keypoints
     }
 
     /// The distinct (width, height, intrinsics) of the map's images.

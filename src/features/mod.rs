@@ -78,6 +78,13 @@ impl Features {
     }
 }
 
+/// Features as a store of kept sets holds them (`matching::store`).
+impl AsRef<Features> for Features {
+    fn as_ref(&self) -> &Features {
+        self
+    }
+}
+
 /// One SIFT keypoint, as OpenCV's `cv::KeyPoint`.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Keypoint {

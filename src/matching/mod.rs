@@ -20,6 +20,8 @@ use crate::gpu::conv::SUBGROUP_WIDTH;
 use crate::gpu::{bind_numbered, bind_resources, split_blocks, submit, submit_launches, Dispatch, Gpu, Launch};
 use std::sync::Arc;
 
+pub mod store;
+
 /// u32 words per descriptor; the kernel holds a row in 8 vec4<u32> registers.
 const D4: usize = DESCRIPTOR_LEN / 4;
 const _: () = assert!(D4 == 32, "shaders/match.wgsl unrolls a descriptor as 8 x vec4<u32>");
@@ -343,10 +345,15 @@ impl Matcher {
     /// mutual check's slots) fit one storage binding.
     async fn match_in_one_submission(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
         let batch = self.upload(sets, pairs, options.mutual)?;
+        self.matches_of(&batch, sets, pairs, options).await
+    }
+
+    /// The matches of `pairs` of a batch's `sets` (on the device already).
+    async fn matches_of(&self, batch: &Batch, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
         if batch.tasks.is_empty() {
             return Ok(vec![Matches::new(); pairs.len()]);
         }
-        let matched = self.run_matching(&batch, sets, pairs, options).await?;
+        let matched = self.run_matching(batch, sets, pairs, options).await?;
         let mut rows = matched.into_iter();
         Ok(pairs
             .iter()
@@ -419,7 +426,14 @@ impl Matcher {
     /// texture: TEXTURE_ROW_DESCRIPTORS descriptors a row, the last row
     /// partly written (its tail is never read).
     fn set_texture(&self, words: &[u32]) -> Result<wgpu::TextureView> {
-        let rows = words.len() / D4;
+        let texture = self.set_texels_texture(words.len() / D4)?;
+        self.write_set_texels(&texture, 0, bytemuck::cast_slice(words));
+        Ok(texture.create_view(&Default::default()))
+    }
+
+    /// A texture for `rows` descriptors, TEXTURE_ROW_DESCRIPTORS to a row
+    /// (an error naming the adapter where its 2D textures hold fewer rows).
+    fn set_texels_texture(&self, rows: usize) -> Result<wgpu::Texture> {
         let height = rows.div_ceil(TEXTURE_ROW_DESCRIPTORS).max(1);
         let limit = self.gpu.limits.max_texture_dimension_2d as usize;
         if height > limit {
@@ -429,35 +443,43 @@ impl Matcher {
             )));
         }
         let width = (TEXTURE_ROW_DESCRIPTORS * DESCRIPTOR_TEXELS) as u32;
-        let texture = self.gpu.device.create_texture(&wgpu::TextureDescriptor {
+        Ok(self.gpu.device.create_texture(&wgpu::TextureDescriptor {
             label: Some("match set texels"),
             size: wgpu::Extent3d { width, height: height as u32, depth_or_array_layers: 1 },
             mip_level_count: 1,
             sample_count: 1,
             dimension: wgpu::TextureDimension::D2,
             format: wgpu::TextureFormat::Rgba32Uint,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            // COPY_SRC: a store of kept sets (store.rs) copies its rows when it grows.
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST | wgpu::TextureUsages::COPY_SRC,
             view_formats: &[],
-        });
-        // The whole rows in one write, then the last row's descriptors.
+        }))
+    }
+
+    /// Writes descriptors (`bytes`, DESCRIPTOR_LEN each: as the GPU reads
+    /// u32 words, little-endian) into `texture` from descriptor row
+    /// `first_row`, which starts a texture row: the whole rows in one
+    /// write, then the last row's descriptors.
+    fn write_set_texels(&self, texture: &wgpu::Texture, first_row: usize, bytes: &[u8]) {
+        debug_assert!(first_row.is_multiple_of(TEXTURE_ROW_DESCRIPTORS));
+        let rows = bytes.len() / DESCRIPTOR_LEN;
         let whole_rows = rows / TEXTURE_ROW_DESCRIPTORS;
-        let row_words = TEXTURE_ROW_DESCRIPTORS * D4;
-        let write = |first_row: usize, texture_rows: usize, descriptors: usize| {
-            let start = first_row * row_words;
-            let data = &words[start..start + (texture_rows - 1) * row_words + descriptors * D4];
+        let row_bytes = TEXTURE_ROW_DESCRIPTORS * DESCRIPTOR_LEN;
+        let write = |texture_row: usize, texture_rows: usize, descriptors: usize| {
+            let start = texture_row * row_bytes;
+            let data = &bytes[start..start + (texture_rows - 1) * row_bytes + descriptors * DESCRIPTOR_LEN];
             let texels = (descriptors * DESCRIPTOR_TEXELS) as u32;
-            let layout = wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some((row_words * 4) as u32), rows_per_image: None };
-            let origin = wgpu::Origin3d { x: 0, y: first_row as u32, z: 0 };
-            let copy = wgpu::TexelCopyTextureInfo { texture: &texture, mip_level: 0, origin, aspect: wgpu::TextureAspect::All };
-            self.gpu.queue.write_texture(copy, bytemuck::cast_slice(data), layout, wgpu::Extent3d { width: texels, height: texture_rows as u32, depth_or_array_layers: 1 });
+            let layout = wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(row_bytes as u32), rows_per_image: None };
+            let origin = wgpu::Origin3d { x: 0, y: (first_row / TEXTURE_ROW_DESCRIPTORS + texture_row) as u32, z: 0 };
+            let copy = wgpu::TexelCopyTextureInfo { texture, mip_level: 0, origin, aspect: wgpu::TextureAspect::All };
+            self.gpu.queue.write_texture(copy, data, layout, wgpu::Extent3d { width: texels, height: texture_rows as u32, depth_or_array_layers: 1 });
         };
         if whole_rows > 0 {
             write(0, whole_rows, TEXTURE_ROW_DESCRIPTORS);
         }
-        if rows % TEXTURE_ROW_DESCRIPTORS > 0 {
+        if !rows.is_multiple_of(TEXTURE_ROW_DESCRIPTORS) {
             write(whole_rows, 1, rows % TEXTURE_ROW_DESCRIPTORS);
         }
-        Ok(texture.create_view(&Default::default()))
     }
 
     /// The forward kernel over `tasks` of a batch, writing `nearest`.

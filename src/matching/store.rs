@@ -1,0 +1,272 @@
+//! Map images' descriptors kept on the device between matching calls.
+//!
+//! A camera's frames retrieve mostly the same map images, and a small
+//! map's images all fit: with its candidates kept, a round uploads only
+//! its queries' rows and the map images it meets for the first time.
+//!
+//! ```text
+//! one storage buffer, and for the subgroup kernel a texture of the same rows:
+//!   [ slot 0 | slot 1 | ... | slot S-1 | the call's fresh sets | the mutual check's slots ]
+//!     slot_rows rows each, one map image    uploaded every call    written on the device
+//!     in each, least recently used out      (queries, overflow)    (buffer only)
+//! ```
+//!
+//! The kernels are the ones of [`Matcher::match_pairs`], on the same rows
+//! at other offsets: the matches are the same (tests/matching.rs).
+
+use super::{plan_tasks, Batch, MatchKernel, MatchOptions, Matcher, Matches, TEXTURE_ROW_DESCRIPTORS};
+use crate::error::Result;
+use crate::features::{Features, DESCRIPTOR_LEN};
+use std::collections::HashMap;
+use std::hash::Hash;
+
+/// The share of the adapter's storage binding the kept sets may take; the
+/// rest is the calls' fresh rows and the mutual check's slots.
+const KEPT_SHARE_OF_BINDING: u64 = 2;
+
+/// Where one of a call's keys lies after [`KeptSets::admit`].
+pub enum Placed<T> {
+    /// In this slot of the store.
+    Kept(usize),
+    /// Loaded for this call only: every slot holds a set of this call, or
+    /// the set is larger than a slot. Pass it as a [`CallSet::Fresh`].
+    Loaded(T),
+    /// The loader has no such set.
+    Missing,
+}
+
+/// One set of a [`Matcher::match_kept_async`] call.
+#[derive(Clone, Copy)]
+pub enum CallSet<'a> {
+    /// In this slot of the store ([`Placed::Kept`]).
+    Kept(usize),
+    /// Uploaded for this call (a query, or a [`Placed::Loaded`] set).
+    Fresh(&'a Features),
+}
+
+struct Slot<K, T> {
+    key: K,
+    payload: T,
+    last_used: u64,
+}
+
+/// Sets (a map image's features and whatever the caller keeps with them,
+/// `T`) under keys `K`, their descriptors on the matcher's device.
+pub struct KeptSets<K, T> {
+    slot_rows: usize,
+    slots: Vec<Option<Slot<K, T>>>,
+    where_is: HashMap<K, usize>,
+    /// Admissions so far: a slot used by the current one is not evicted.
+    clock: u64,
+    /// Rows after the slots that the buffers hold now; grown as calls need.
+    tail_rows: usize,
+    descriptors: wgpu::Buffer,
+    /// Where the adapter runs the subgroup kernel (kept whichever kernel
+    /// is on, so that the matcher may switch).
+    texels: Option<wgpu::Texture>,
+}
+
+impl<K: Eq + Hash + Clone, T: AsRef<Features>> KeptSets<K, T> {
+    /// Rows of one slot.
+    pub fn slot_rows(&self) -> usize {
+        self.slot_rows
+    }
+
+    /// Slots in the store.
+    pub fn slots(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// Descriptor rows the device buffers hold now: the slots' and the
+    /// room after them that the largest call so far needed.
+    pub fn rows(&self) -> usize {
+        self.tail_start() + self.tail_rows
+    }
+
+    /// What slot `slot` holds (a [`Placed::Kept`] slot of the last admission).
+    pub fn payload(&self, slot: usize) -> &T {
+        &self.slots[slot].as_ref().expect("a kept slot holds a set").payload
+    }
+
+    /// Places every key of a call: a kept one where it is; another one,
+    /// `load`ed, into a free slot or the least recently used one that this
+    /// call's other keys do not hold, its descriptors uploaded there.
+    pub fn admit(&mut self, matcher: &Matcher, keys: &[K], mut load: impl FnMut(&K) -> Result<Option<T>>) -> Result<Vec<Placed<T>>> {
+        self.clock += 1;
+        let mut placed = Vec::with_capacity(keys.len());
+        for key in keys {
+            if let Some(&slot) = self.where_is.get(key) {
+                self.slots[slot].as_mut().expect("indexed slots are full").last_used = self.clock;
+                placed.push(Placed::Kept(slot));
+                continue;
+            }
+            let Some(payload) = load(key)? else {
+                placed.push(Placed::Missing);
+                continue;
+            };
+            let rows = payload.as_ref().len();
+            match self.free_slot().filter(|_| rows <= self.slot_rows) {
+                Some(slot) => {
+                    self.upload(matcher, slot, payload.as_ref());
+                    if let Some(old) = self.slots[slot].take() {
+                        self.where_is.remove(&old.key);
+                    }
+                    self.where_is.insert(key.clone(), slot);
+                    self.slots[slot] = Some(Slot { key: key.clone(), payload, last_used: self.clock });
+                    placed.push(Placed::Kept(slot));
+                }
+                None => placed.push(Placed::Loaded(payload)),
+            }
+        }
+        Ok(placed)
+    }
+
+    /// An empty slot, else the least recently used one not used by the
+    /// current admission.
+    fn free_slot(&self) -> Option<usize> {
+        if let Some(empty) = self.slots.iter().position(Option::is_none) {
+            return Some(empty);
+        }
+        self.slots
+            .iter()
+            .enumerate()
+            .filter_map(|(i, s)| s.as_ref().map(|s| (i, s.last_used)))
+            .filter(|&(_, used)| used < self.clock)
+            .min_by_key(|&(_, used)| used)
+            .map(|(i, _)| i)
+    }
+
+    /// A set's descriptors into its slot (both copies).
+    fn upload(&self, matcher: &Matcher, slot: usize, features: &Features) {
+        let first_row = slot * self.slot_rows;
+        matcher.gpu.queue.write_buffer(&self.descriptors, (first_row * DESCRIPTOR_LEN) as u64, &features.descriptors);
+        if let Some(texels) = &self.texels {
+            matcher.write_set_texels(texels, first_row, &features.descriptors);
+        }
+    }
+
+    /// Rows of the slots, where the tail starts.
+    fn tail_start(&self) -> usize {
+        self.slots.len() * self.slot_rows
+    }
+
+    /// Room for `rows` after the slots (the kept rows copied into larger
+    /// buffers on the device where there was not); false where that is
+    /// more than the adapter binds at once.
+    fn reserve_tail(&mut self, matcher: &Matcher, rows: usize) -> Result<bool> {
+        if rows <= self.tail_rows {
+            return Ok(true);
+        }
+        let tail_rows = rows.max(2 * self.tail_rows).next_multiple_of(TEXTURE_ROW_DESCRIPTORS);
+        let total = self.tail_start() + tail_rows;
+        let texture_rows = total.div_ceil(TEXTURE_ROW_DESCRIPTORS);
+        if (total * DESCRIPTOR_LEN) as u64 > matcher.submission_bytes() || texture_rows > matcher.gpu.limits.max_texture_dimension_2d as usize {
+            return Ok(false);
+        }
+        let (descriptors, texels) = buffers(matcher, total)?;
+        let gpu = &matcher.gpu;
+        let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("kept sets grow") });
+        let kept_bytes = (self.tail_start() * DESCRIPTOR_LEN) as u64;
+        if kept_bytes > 0 {
+            encoder.copy_buffer_to_buffer(&self.descriptors, 0, &descriptors, 0, kept_bytes);
+            if let (Some(old), Some(new)) = (&self.texels, &texels) {
+                let size = wgpu::Extent3d { width: old.width(), height: (self.tail_start() / TEXTURE_ROW_DESCRIPTORS) as u32, depth_or_array_layers: 1 };
+                encoder.copy_texture_to_texture(old.as_image_copy(), new.as_image_copy(), size);
+            }
+        }
+        gpu.queue.submit([encoder.finish()]);
+        (self.descriptors, self.texels, self.tail_rows) = (descriptors, texels, tail_rows);
+        Ok(true)
+    }
+}
+
+/// The store's buffer and (where the subgroup kernel may run) texture for `rows` descriptors.
+fn buffers(matcher: &Matcher, rows: usize) -> Result<(wgpu::Buffer, Option<wgpu::Texture>)> {
+    let descriptors = matcher.gpu.storage("match kept sets", (rows * DESCRIPTOR_LEN) as u64)?;
+    let texels = matcher.subgroup.is_some().then(|| matcher.set_texels_texture(rows)).transpose()?;
+    Ok((descriptors, texels))
+}
+
+impl Matcher {
+    /// A store of up to `slots` sets of up to `rows` keypoints each (fewer
+    /// slots where they would take more than half the adapter's binding;
+    /// `None` where not one fits, or `slots` or `rows` is 0).
+    pub fn kept_sets<K: Eq + Hash + Clone, T: AsRef<Features>>(&self, slots: usize, rows: usize) -> Result<Option<KeptSets<K, T>>> {
+        let slot_rows = rows.next_multiple_of(TEXTURE_ROW_DESCRIPTORS);
+        let slot_bytes = (slot_rows * DESCRIPTOR_LEN) as u64;
+        let texture_slots = self.gpu.limits.max_texture_dimension_2d as usize / 2 / (slot_rows / TEXTURE_ROW_DESCRIPTORS).max(1);
+        let fitting = (self.submission_bytes() / KEPT_SHARE_OF_BINDING / slot_bytes.max(1)) as usize;
+        let slots = slots.min(fitting).min(texture_slots);
+        if slots == 0 || rows == 0 {
+            return Ok(None);
+        }
+        let (descriptors, texels) = buffers(self, slots * slot_rows)?;
+        Ok(Some(KeptSets { slot_rows, slots: (0..slots).map(|_| None).collect(), where_is: HashMap::new(), clock: 0, tail_rows: 0, descriptors, texels }))
+    }
+
+    /// [`Matcher::match_pairs_async`] over `sets`, kept ones read where
+    /// they lie and fresh ones uploaded after the slots: one submission,
+    /// the same matches. Where the fresh rows and the mutual check's slots
+    /// do not fit beside the kept ones in one binding, every set is
+    /// uploaded as `match_pairs_async` does.
+    pub async fn match_kept_async<K: Eq + Hash + Clone, T: AsRef<Features>>(
+        &self,
+        store: &mut KeptSets<K, T>,
+        sets: &[CallSet<'_>],
+        pairs: &[(usize, usize)],
+        options: &MatchOptions,
+    ) -> Result<Vec<Matches>> {
+        let rows = |s: &CallSet, store: &KeptSets<K, T>| match *s {
+            CallSet::Kept(slot) => store.payload(slot).as_ref().len(),
+            CallSet::Fresh(f) => f.len(),
+        };
+        let fresh_rows: usize = sets.iter().filter(|s| matches!(s, CallSet::Fresh(_))).map(|s| rows(s, store)).sum();
+        let check_rows: usize = if options.mutual {
+            pairs.iter().filter(|&&(a, _)| sets.get(a).is_some_and(|s| rows(s, store) > 0)).map(|&(_, b)| sets.get(b).map_or(0, |s| rows(s, store))).sum()
+        } else {
+            0
+        };
+        let fits = store.reserve_tail(self, fresh_rows + check_rows)?;
+        let store = &*store;
+        let features: Vec<&Features> = sets
+            .iter()
+            .map(|s| match *s {
+                CallSet::Kept(slot) => store.payload(slot).as_ref(),
+                CallSet::Fresh(f) => f,
+            })
+            .collect();
+        super::check_pairs(&features, pairs)?;
+        if !fits {
+            return self.match_pairs_within(&features, pairs, options, u64::MAX).await;
+        }
+        // Fresh sets in order after the slots; the mutual check's slots after them.
+        let mut first_row = Vec::with_capacity(sets.len());
+        let mut fresh: Vec<u8> = Vec::with_capacity(fresh_rows * DESCRIPTOR_LEN);
+        for s in sets {
+            first_row.push(match *s {
+                CallSet::Kept(slot) => (slot * store.slot_rows) as u32,
+                CallSet::Fresh(f) => {
+                    let row = store.tail_start() + fresh.len() / DESCRIPTOR_LEN;
+                    fresh.extend_from_slice(&f.descriptors);
+                    row as u32
+                }
+            });
+        }
+        if !fresh.is_empty() {
+            self.gpu.queue.write_buffer(&store.descriptors, (store.tail_start() * DESCRIPTOR_LEN) as u64, &fresh);
+            if let Some(texels) = &store.texels {
+                self.write_set_texels(texels, store.tail_start(), &fresh);
+            }
+        }
+        let (tasks, outputs, slot_count) = plan_tasks(&features, pairs, &first_row, self.kernel().rows_per_task());
+        let batch = Batch {
+            descriptors: store.descriptors.clone(),
+            set_texels: (self.kernel() == MatchKernel::Subgroup).then(|| store.texels.as_ref().map(|t| t.create_view(&Default::default()))).flatten(),
+            set_rows: store.tail_start() + fresh_rows,
+            tasks,
+            outputs,
+            slots: if options.mutual { slot_count } else { 0 },
+        };
+        self.matches_of(&batch, &features, pairs, options).await
+    }
+}
