@@ -210,6 +210,7 @@ fn random_features(n: usize, seed: u64) -> pairloc::features::Features {
 }
 
 fn matching(c: &mut Criterion) {
+    use pairloc::matching::store::{CallSet, Placed};
     use pairloc::matching::{MatchKernel, MatchOptions, Matcher};
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     let mut matcher = Matcher::new(gpu.clone());
@@ -233,6 +234,21 @@ fn matching(c: &mut Criterion) {
                     b.iter(|| matcher.match_pairs(&sets, &list, &MatchOptions::default()).unwrap())
                 });
             }
+            // The 5 pairs with the map's sets kept on the device
+            // (matching::store), as the verifier's rounds run: only the query crosses.
+            let mut store = matcher.kept_sets::<usize, pairloc::features::Features>(maps.len(), keypoints).unwrap().expect("5 sets fit");
+            let keys: Vec<usize> = (0..maps.len()).collect();
+            let placed = store.admit(&matcher, &keys, |&i| Ok(Some(maps[i].clone()))).unwrap();
+            let mut call = vec![CallSet::Fresh(&query)];
+            call.extend(placed.iter().map(|p| match p {
+                Placed::Kept(slot) => CallSet::Kept(*slot),
+                _ => panic!("5 sets in 5 slots"),
+            }));
+            let list: Vec<(usize, usize)> = (1..=maps.len()).map(|m| (m, 0)).collect();
+            group.throughput(Throughput::Elements(list.len() as u64));
+            group.bench_function(format!("GPU {:?} {keypoints} kp, {} pairs per submission, map sets kept", matcher.kernel(), list.len()), |b| {
+                b.iter(|| pairloc::gpu::block_on(matcher.match_kept_async(&mut store, &call, &list, &MatchOptions::default())).unwrap())
+            });
         }
         // kornia's brute-force f32 matcher on the dequantised descriptors.
         let f32s = |f: &pairloc::features::Features| f.descriptors.iter().map(|&v| pairloc::features::dequantize(v)).collect::<Vec<f32>>();

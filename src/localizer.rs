@@ -712,6 +712,11 @@ impl Localizer {
         crate::gpu::block_on(self.finish(neighbours, learned, grays, StageTimes::default(), None))
     }
 
+    /// The map's geometric verifier, where the map has local features.
+    pub fn verifier(&self) -> Option<&Verifier> {
+        self.verifier.as_ref()
+    }
+
     /// Map images retrieved per query: N, or the geometric candidates.
     pub fn retrieved_count(&self) -> usize {
         match self.mode {

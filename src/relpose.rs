@@ -4,7 +4,8 @@
 //!
 //! ```text
 //! query grey image ─→ SIFT / RootSIFT (features)                    GPU, on a thread beside the backbone
-//! candidates' features ←─ the map's feature file (only those read)  disk
+//! candidates' features ←─ kept on the device from earlier rounds     GPU (matching::store)
+//!                      ←─ or the map's feature file (only those read)  disk, then uploaded once
 //! all (candidate, query) pairs of a round ─→ nearest two            GPU, one submission: all rows,
 //!   ─→ ratio test + mutual check (matching)                           then the picked rows back
 //!   ─→ 5-point RANSAC + refinement (geometry::twoview)              CPU, pairs side by side
@@ -150,8 +151,8 @@ pub struct Verifier {
     extractor: Extractor,
     matcher: Matcher,
     /// The map images' features last matched, their descriptors on the
-    /// matcher's device (all of them where the map fits half a storage
-    /// binding); `None` where not one image fits.
+    /// matcher's device (all of them where they fit: see
+    /// [`Matcher::kept_sets`]); `None` where not one image fits.
     kept: Option<KeptSets<PathBuf, FeatureRecord>>,
     twoview: TwoView,
     options: GeometryOptions,
@@ -212,6 +213,12 @@ impl Verifier {
         } else {
             1.0
         }
+    }
+
+    /// How many map images' descriptors stay on the device between
+    /// rounds, and the rows each slot holds (`None`: none are kept).
+    pub fn kept_capacity(&self) -> Option<(usize, usize)> {
+        self.kept.as_ref().map(|k| (k.slots(), k.slot_rows()))
     }
 
     pub fn options(&self) -> GeometryOptions {

@@ -179,7 +179,8 @@ fn many_pairs_in_one_call_equal_the_cpu() {
 fn kept_sets_match_as_uploaded_sets_do() {
     let mut rng = SplitMix64(11);
     let queries = [random_features(&mut rng, 300), random_features(&mut rng, 90)];
-    // Map image 6 (600 rows) is larger than a slot (300 rows, 512 with the texture's rounding).
+    // Map image 6 (600 rows) is larger than a slot (300 rows: slots and
+    // the fresh rows start inside the subgroup kernel's texture rows of 256).
     let map: Vec<Features> = [(120, 80), (40, 216), (0, 0), (1, 256), (31, 0), (299, 1), (200, 400)]
         .iter()
         .map(|&(shared, extra)| related(&mut rng, &queries[0], shared, extra))
@@ -191,7 +192,7 @@ fn kept_sets_match_as_uploaded_sets_do() {
     for options in [MatchOptions::default(), MatchOptions { ratio: 0.8, mutual: false }] {
         for_each_kernel(|matcher, kernel| {
             let mut store = matcher.kept_sets::<usize, Features>(3, 300).unwrap().expect("three slots fit");
-            assert_eq!((store.slots(), store.slot_rows()), (3, 512));
+            assert_eq!((store.slots(), store.slot_rows()), (3, 300));
             let mut rows_after_first = 0;
             for (call, (&(keys, qs), &placement)) in calls.iter().zip(&placements).enumerate() {
                 let placed = store.admit(matcher, keys, |&k| Ok(map.get(k).cloned())).unwrap();

@@ -458,27 +458,26 @@ impl Matcher {
 
     /// Writes descriptors (`bytes`, DESCRIPTOR_LEN each: as the GPU reads
     /// u32 words, little-endian) into `texture` from descriptor row
-    /// `first_row`, which starts a texture row: the whole rows in one
-    /// write, then the last row's descriptors.
+    /// `first_row` on: the part of a texture row it starts in, the whole
+    /// rows after in one write, then the last row's part.
     fn write_set_texels(&self, texture: &wgpu::Texture, first_row: usize, bytes: &[u8]) {
-        debug_assert!(first_row.is_multiple_of(TEXTURE_ROW_DESCRIPTORS));
         let rows = bytes.len() / DESCRIPTOR_LEN;
-        let whole_rows = rows / TEXTURE_ROW_DESCRIPTORS;
         let row_bytes = TEXTURE_ROW_DESCRIPTORS * DESCRIPTOR_LEN;
-        let write = |texture_row: usize, texture_rows: usize, descriptors: usize| {
-            let start = texture_row * row_bytes;
-            let data = &bytes[start..start + (texture_rows - 1) * row_bytes + descriptors * DESCRIPTOR_LEN];
-            let texels = (descriptors * DESCRIPTOR_TEXELS) as u32;
-            let layout = wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(row_bytes as u32), rows_per_image: None };
-            let origin = wgpu::Origin3d { x: 0, y: (first_row / TEXTURE_ROW_DESCRIPTORS + texture_row) as u32, z: 0 };
+        let mut done = 0;
+        while done < rows {
+            let (texture_row, column) = ((first_row + done) / TEXTURE_ROW_DESCRIPTORS, (first_row + done) % TEXTURE_ROW_DESCRIPTORS);
+            let whole_rows = if column == 0 { (rows - done) / TEXTURE_ROW_DESCRIPTORS } else { 0 };
+            let (width, height) = match whole_rows {
+                0 => ((TEXTURE_ROW_DESCRIPTORS - column).min(rows - done), 1),
+                n => (TEXTURE_ROW_DESCRIPTORS, n),
+            };
+            let data = &bytes[done * DESCRIPTOR_LEN..(done + width * height) * DESCRIPTOR_LEN];
+            let layout = wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(row_bytes.min(width * DESCRIPTOR_LEN) as u32), rows_per_image: None };
+            let origin = wgpu::Origin3d { x: (column * DESCRIPTOR_TEXELS) as u32, y: texture_row as u32, z: 0 };
             let copy = wgpu::TexelCopyTextureInfo { texture, mip_level: 0, origin, aspect: wgpu::TextureAspect::All };
-            self.gpu.queue.write_texture(copy, data, layout, wgpu::Extent3d { width: texels, height: texture_rows as u32, depth_or_array_layers: 1 });
-        };
-        if whole_rows > 0 {
-            write(0, whole_rows, TEXTURE_ROW_DESCRIPTORS);
-        }
-        if !rows.is_multiple_of(TEXTURE_ROW_DESCRIPTORS) {
-            write(whole_rows, 1, rows % TEXTURE_ROW_DESCRIPTORS);
+            let size = wgpu::Extent3d { width: (width * DESCRIPTOR_TEXELS) as u32, height: height as u32, depth_or_array_layers: 1 };
+            self.gpu.queue.write_texture(copy, data, layout, size);
+            done += width * height;
         }
     }
 

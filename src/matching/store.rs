@@ -20,9 +20,15 @@ use crate::features::{Features, DESCRIPTOR_LEN};
 use std::collections::HashMap;
 use std::hash::Hash;
 
-/// The share of the adapter's storage binding the kept sets may take; the
-/// rest is the calls' fresh rows and the mutual check's slots.
+/// The kept sets take at most 1 / this of the adapter's storage binding:
+/// the rest is the calls' fresh rows and the mutual check's slots.
 const KEPT_SHARE_OF_BINDING: u64 = 2;
+/// And at most this many bytes (each copy), whatever the binding: 2 048
+/// images of 1 024 keypoints. A frame's candidates are a few dozen and a
+/// camera's frames retrieve mostly the same ones, so more would hold
+/// device memory that a stream seldom reads (on a GPU whose bindings
+/// reach gigabytes).
+const KEPT_BYTES_MAX: u64 = 256 << 20;
 
 /// Where one of a call's keys lies after [`KeptSets::admit`].
 pub enum Placed<T> {
@@ -157,7 +163,7 @@ impl<K: Eq + Hash + Clone, T: AsRef<Features>> KeptSets<K, T> {
         if rows <= self.tail_rows {
             return Ok(true);
         }
-        let tail_rows = rows.max(2 * self.tail_rows).next_multiple_of(TEXTURE_ROW_DESCRIPTORS);
+        let tail_rows = rows.max(2 * self.tail_rows);
         let total = self.tail_start() + tail_rows;
         let texture_rows = total.div_ceil(TEXTURE_ROW_DESCRIPTORS);
         if (total * DESCRIPTOR_LEN) as u64 > matcher.submission_bytes() || texture_rows > matcher.gpu.limits.max_texture_dimension_2d as usize {
@@ -170,7 +176,8 @@ impl<K: Eq + Hash + Clone, T: AsRef<Features>> KeptSets<K, T> {
         if kept_bytes > 0 {
             encoder.copy_buffer_to_buffer(&self.descriptors, 0, &descriptors, 0, kept_bytes);
             if let (Some(old), Some(new)) = (&self.texels, &texels) {
-                let size = wgpu::Extent3d { width: old.width(), height: (self.tail_start() / TEXTURE_ROW_DESCRIPTORS) as u32, depth_or_array_layers: 1 };
+                // The texture rows the slots reach (the last one's tail is the old tail's: rewritten before it is read).
+                let size = wgpu::Extent3d { width: old.width(), height: self.tail_start().div_ceil(TEXTURE_ROW_DESCRIPTORS) as u32, depth_or_array_layers: 1 };
                 encoder.copy_texture_to_texture(old.as_image_copy(), new.as_image_copy(), size);
             }
         }
@@ -189,13 +196,14 @@ fn buffers(matcher: &Matcher, rows: usize) -> Result<(wgpu::Buffer, Option<wgpu:
 
 impl Matcher {
     /// A store of up to `slots` sets of up to `rows` keypoints each (fewer
-    /// slots where they would take more than half the adapter's binding;
-    /// `None` where not one fits, or `slots` or `rows` is 0).
+    /// slots where they would take more than half the adapter's binding
+    /// or [`KEPT_BYTES_MAX`]; `None` where not one fits, or `slots` or
+    /// `rows` is 0).
     pub fn kept_sets<K: Eq + Hash + Clone, T: AsRef<Features>>(&self, slots: usize, rows: usize) -> Result<Option<KeptSets<K, T>>> {
-        let slot_rows = rows.next_multiple_of(TEXTURE_ROW_DESCRIPTORS);
+        let slot_rows = rows;
         let slot_bytes = (slot_rows * DESCRIPTOR_LEN) as u64;
-        let texture_slots = self.gpu.limits.max_texture_dimension_2d as usize / 2 / (slot_rows / TEXTURE_ROW_DESCRIPTORS).max(1);
-        let fitting = (self.submission_bytes() / KEPT_SHARE_OF_BINDING / slot_bytes.max(1)) as usize;
+        let texture_slots = self.gpu.limits.max_texture_dimension_2d as usize / 2 * TEXTURE_ROW_DESCRIPTORS / slot_rows.max(1);
+        let fitting = ((self.submission_bytes() / KEPT_SHARE_OF_BINDING).min(KEPT_BYTES_MAX) / slot_bytes.max(1)) as usize;
         let slots = slots.min(fitting).min(texture_slots);
         if slots == 0 || rows == 0 {
             return Ok(None);

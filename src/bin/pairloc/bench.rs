@@ -249,6 +249,10 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     println!("adapter:          {}", gpu.info.name);
     println!("model:            {spec}");
     println!("map:              {} rendered images with SIFT ({}), {} relative poses ({:?} two-view solver), {candidates} candidates", map.entries.len(), sift.backend.resolve().name(), mode.name(), args.two_view.solver);
+    if let Some((slots, rows)) = localizer.verifier().and_then(|v| v.kept_capacity()) {
+        let mib = (slots * rows * pairloc::features::DESCRIPTOR_LEN) as f64 / (1 << 20) as f64;
+        println!("kept on device:   the descriptors of up to {slots} map images between frames ({mib:.1} MiB, slots of {rows} keypoints)");
+    }
     println!("frames:           {} timed after {} warm-up, {}x{} renders of another walk", args.iters.max(1), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
     let mut per_frame = Vec::new();
     let mut outcomes = Vec::new();
