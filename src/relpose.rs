@@ -366,7 +366,7 @@ struct PairJob {
 /// The record a candidate was placed with, `None` where the file has none.
 fn placed_record<'a>(kept: Option<&'a KeptSets<PathBuf, FeatureRecord>>, placed: &'a Placed<FeatureRecord>) -> Option<&'a FeatureRecord> {
     match placed {
-        Placed::Kept(slot) => kept.map(|k| k.payload(*slot)),
+        Placed::Kept(slot) => kept.and_then(|k| k.payload(*slot)),
         Placed::Loaded(record) => Some(record),
         Placed::Missing => None,
     }

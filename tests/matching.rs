@@ -110,6 +110,27 @@ fn bad_pair_indices_are_an_error() {
     assert!(matcher.nearest_two(&[&a], &[(0, 1)]).is_err());
 }
 
+/// A kept-set call that names a slot holding no set, or a pair beyond its
+/// sets, or a store of another device's matcher is an error, not a panic.
+#[test]
+fn bad_kept_set_calls_are_errors() {
+    let mut rng = SplitMix64(12);
+    let a = random_features(&mut rng, 40);
+    let matcher = Matcher::new(common::gpu());
+    let mut store = matcher.kept_sets::<u32, Features>(2, 40).unwrap().expect("two slots fit");
+    let options = MatchOptions::default();
+    let run = |store: &mut _, sets: &[CallSet], pairs: &[(usize, usize)]| pollster::block_on(matcher.match_kept_async(store, sets, pairs, &options));
+    let empty_slot = run(&mut store, &[CallSet::Fresh(&a), CallSet::Kept(1)], &[(1, 0)]).unwrap_err().to_string();
+    assert!(empty_slot.contains("kept slot 1, which holds no set"), "{empty_slot}");
+    assert!(run(&mut store, &[CallSet::Fresh(&a), CallSet::Kept(7)], &[(1, 0)]).is_err());
+    assert!(matches!(store.admit(&matcher, &[3], |_| Ok(Some(a.clone()))).unwrap()[..], [Placed::Kept(0)]));
+    assert!(run(&mut store, &[CallSet::Fresh(&a), CallSet::Kept(0)], &[(1, 2)]).is_err());
+    assert_eq!(run(&mut store, &[CallSet::Fresh(&a), CallSet::Kept(0)], &[(1, 0)]).unwrap()[0].len(), a.len(), "a set against itself matches every row");
+    let other = Matcher::new(common::gpu());
+    let foreign = store.admit(&other, &[4], |_| Ok(Some(a.clone()))).err().expect("another device's matcher").to_string();
+    assert!(foreign.contains("another device"), "{foreign}");
+}
+
 /// `match_pairs` scores only the picked rows of b on the way back, listed
 /// on the device in any order; its matches must equal those of both full
 /// directions on the CPU, over related and unrelated pairs, empty and

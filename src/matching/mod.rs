@@ -305,7 +305,7 @@ impl Matcher {
     /// and the way back scores a fraction of `b` (the rows a wrong
     /// candidate image leaves are few) instead of all of it.
     pub async fn match_pairs_async(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
-        check_pairs(sets, pairs)?;
+        check_pairs(sets.len(), pairs)?;
         self.match_pairs_within(sets, pairs, options, u64::MAX).await
     }
 
@@ -379,7 +379,7 @@ impl Matcher {
 
     /// [`Matcher::nearest_two`], awaiting the device.
     pub async fn nearest_two_async(&self, sets: &[&Features], pairs: &[(usize, usize)]) -> Result<Vec<Vec<NearestTwo>>> {
-        check_pairs(sets, pairs)?;
+        check_pairs(sets.len(), pairs)?;
         let batch = self.upload(sets, pairs, false)?;
         if batch.tasks.is_empty() {
             return Ok(pairs.iter().map(|&(a, _)| vec![empty_nearest(); sets[a].len()]).collect());
@@ -581,9 +581,9 @@ fn task_buffer(gpu: &Gpu, label: &str, tasks: &[Task]) -> Result<wgpu::Buffer> {
 }
 
 /// Every pair names two of the `sets`.
-fn check_pairs(sets: &[&Features], pairs: &[(usize, usize)]) -> Result<()> {
-    match pairs.iter().find(|&&(a, b)| a >= sets.len() || b >= sets.len()) {
-        Some(&(a, b)) => Err(Error::Invalid(format!("pair ({a}, {b}) names a set beyond the {} given", sets.len()))),
+fn check_pairs(sets: usize, pairs: &[(usize, usize)]) -> Result<()> {
+    match pairs.iter().find(|&&(a, b)| a >= sets || b >= sets) {
+        Some(&(a, b)) => Err(Error::Invalid(format!("pair ({a}, {b}) names a set beyond the {sets} given"))),
         None => Ok(()),
     }
 }

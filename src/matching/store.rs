@@ -15,10 +15,12 @@
 //! at other offsets: the matches are the same (tests/matching.rs).
 
 use super::{plan_tasks, Batch, MatchKernel, MatchOptions, Matcher, Matches, TEXTURE_ROW_DESCRIPTORS};
-use crate::error::Result;
+use crate::error::{Error, Result};
+use crate::gpu::Gpu;
 use crate::features::{Features, DESCRIPTOR_LEN};
 use std::collections::HashMap;
 use std::hash::Hash;
+use std::sync::Arc;
 
 /// The kept sets take at most 1 / this of the adapter's storage binding:
 /// the rest is the calls' fresh rows and the mutual check's slots.
@@ -59,6 +61,8 @@ struct Slot<K, T> {
 /// Sets (a map image's features and whatever the caller keeps with them,
 /// `T`) under keys `K`, their descriptors on the matcher's device.
 pub struct KeptSets<K, T> {
+    /// The device of the matcher that made the store, the only one that may use it.
+    gpu: Arc<Gpu>,
     slot_rows: usize,
     slots: Vec<Option<Slot<K, T>>>,
     where_is: HashMap<K, usize>,
@@ -89,15 +93,37 @@ impl<K: Eq + Hash + Clone, T: AsRef<Features>> KeptSets<K, T> {
         self.tail_start() + self.tail_rows
     }
 
-    /// What slot `slot` holds (a [`Placed::Kept`] slot of the last admission).
-    pub fn payload(&self, slot: usize) -> &T {
-        &self.slots[slot].as_ref().expect("a kept slot holds a set").payload
+    /// What slot `slot` holds (a [`Placed::Kept`] slot of the last
+    /// admission); `None` for an empty slot or one past the store's.
+    pub fn payload(&self, slot: usize) -> Option<&T> {
+        self.slots.get(slot)?.as_ref().map(|s| &s.payload)
+    }
+
+    /// An error unless `matcher` made the store (its buffers are that
+    /// device's).
+    fn check_matcher(&self, matcher: &Matcher) -> Result<()> {
+        if Arc::ptr_eq(&self.gpu, &matcher.gpu) {
+            Ok(())
+        } else {
+            Err(Error::Invalid("a store of kept sets used with a matcher of another device than the one that made it".into()))
+        }
+    }
+
+    /// Rows of each of a call's sets, an error naming a kept slot that holds no set.
+    fn rows_of(&self, sets: &[CallSet]) -> Result<Vec<usize>> {
+        sets.iter()
+            .map(|s| match *s {
+                CallSet::Kept(slot) => self.payload(slot).map(|p| p.as_ref().len()).ok_or_else(|| Error::Invalid(format!("a call names kept slot {slot}, which holds no set ({} slots)", self.slots.len()))),
+                CallSet::Fresh(f) => Ok(f.len()),
+            })
+            .collect()
     }
 
     /// Places every key of a call: a kept one where it is; another one,
     /// `load`ed, into a free slot or the least recently used one that this
     /// call's other keys do not hold, its descriptors uploaded there.
     pub fn admit(&mut self, matcher: &Matcher, keys: &[K], mut load: impl FnMut(&K) -> Result<Option<T>>) -> Result<Vec<Placed<T>>> {
+        self.check_matcher(matcher)?;
         self.clock += 1;
         let mut placed = Vec::with_capacity(keys.len());
         for key in keys {
@@ -209,7 +235,7 @@ impl Matcher {
             return Ok(None);
         }
         let (descriptors, texels) = buffers(self, slots * slot_rows)?;
-        Ok(Some(KeptSets { slot_rows, slots: (0..slots).map(|_| None).collect(), where_is: HashMap::new(), clock: 0, tail_rows: 0, descriptors, texels }))
+        Ok(Some(KeptSets { gpu: self.gpu.clone(), slot_rows, slots: (0..slots).map(|_| None).collect(), where_is: HashMap::new(), clock: 0, tail_rows: 0, descriptors, texels }))
     }
 
     /// [`Matcher::match_pairs_async`] over `sets`, kept ones read where
@@ -224,26 +250,21 @@ impl Matcher {
         pairs: &[(usize, usize)],
         options: &MatchOptions,
     ) -> Result<Vec<Matches>> {
-        let rows = |s: &CallSet, store: &KeptSets<K, T>| match *s {
-            CallSet::Kept(slot) => store.payload(slot).as_ref().len(),
-            CallSet::Fresh(f) => f.len(),
-        };
-        let fresh_rows: usize = sets.iter().filter(|s| matches!(s, CallSet::Fresh(_))).map(|s| rows(s, store)).sum();
-        let check_rows: usize = if options.mutual {
-            pairs.iter().filter(|&&(a, _)| sets.get(a).is_some_and(|s| rows(s, store) > 0)).map(|&(_, b)| sets.get(b).map_or(0, |s| rows(s, store))).sum()
-        } else {
-            0
-        };
+        store.check_matcher(self)?;
+        let rows = store.rows_of(sets)?;
+        super::check_pairs(sets.len(), pairs)?;
+        let fresh_rows: usize = sets.iter().zip(&rows).filter(|(s, _)| matches!(s, CallSet::Fresh(_))).map(|(_, &n)| n).sum();
+        // The mutual check's slots: B's rows for each pair with rows in A (plan_tasks).
+        let check_rows: usize = if options.mutual { pairs.iter().filter(|&&(a, _)| rows[a] > 0).map(|&(_, b)| rows[b]).sum() } else { 0 };
         let fits = store.reserve_tail(self, fresh_rows + check_rows)?;
         let store = &*store;
         let features: Vec<&Features> = sets
             .iter()
             .map(|s| match *s {
-                CallSet::Kept(slot) => store.payload(slot).as_ref(),
+                CallSet::Kept(slot) => store.payload(slot).expect("rows_of checked the slots").as_ref(),
                 CallSet::Fresh(f) => f,
             })
             .collect();
-        super::check_pairs(&features, pairs)?;
         if !fits {
             return self.match_pairs_within(&features, pairs, options, u64::MAX).await;
         }
