@@ -27,13 +27,15 @@
 // the better; the accumulators of PASS_ROWS B rows x LANE_ROWS A rows stay
 // in registers, and the block's SUBGROUP_WIDTH B rows take
 // SUBGROUP_WIDTH / PASS_ROWS passes, each gathering its words again
-// (from texels since: see set_texels, and PASS_ROWS in src/matching/mod.rs).
+// (from texels since: see set_texels, and SubgroupTile in src/matching/mod.rs).
 // Measured on llvmpipe (LLVM 15, 256 bits, AVX2; 5 pairs of 1024 x 1024,
 // one run, the variants alternating): the packed kernel with 2 rows a
 // lane 118 ms; f32 with 2 rows 87 ms, 4 rows 61-68 ms, 8 rows 61-64 ms
 // (and a slower shader compile); on the AVX-512 Xeon of 2026-12-21, 3 rows
 // of 4 B rows a pass beat 4 of 2, and on 2026-12-22 3 of 8, the block in
-// one pass, beat 3 of 4 (LANE_ROWS in src/matching/mod.rs). The
+// one pass, beat 3 of 4; on the AVX2 EPYC of 2026-12-23 6 of 1 beat 3 of
+// 8 (SubgroupTile in src/matching/mod.rs: LANE_ROWS and PASS_ROWS are its
+// constants, the host's choice). The
 // same scores as the tiled kernel and the CPU, rows offered in increasing
 // order (ties to the lower index).
 // Rows past B's end are loaded clamped and never offered.

@@ -215,6 +215,11 @@ impl Verifier {
         }
     }
 
+    /// The matcher (its kernel and tile, for reports).
+    pub fn matcher(&self) -> &Matcher {
+        &self.matcher
+    }
+
     /// How many map images' descriptors stay on the device between
     /// rounds, and the rows each slot holds (`None`: none are kept).
     pub fn kept_capacity(&self) -> Option<(usize, usize)> {

@@ -3,7 +3,8 @@
 //! on sets whose sizes are not multiples of the workgroup (64) or the tile
 //! (32), empty and one-row sets, duplicated rows (ties to the lower index),
 //! and many pairs in one submission; ratio test and mutual check on top.
-//! Both kernels: the tiled one, then the subgroup one (a named skip where
+//! Both kernels: the tiled one, then the subgroup one in both its register
+//! tiles (`SubgroupTile`; a named skip where
 //! the adapter lacks 8-wide subgroups, a failure where
 //! `PAIRLOC_REQUIRE_ALL_VARIANTS` is set, as scripts/test.sh sets it).
 
@@ -11,7 +12,7 @@ mod common;
 
 use pairloc::features::{root_sift_u8, Features, DESCRIPTOR_LEN};
 use pairloc::matching::store::{CallSet, Placed};
-use pairloc::matching::{nearest_two_cpu, select_matches, MatchKernel, MatchOptions, Matcher};
+use pairloc::matching::{nearest_two_cpu, select_matches, MatchKernel, MatchOptions, Matcher, SubgroupTile};
 use pairloc::rng::SplitMix64;
 
 /// `check` on the tiled kernel, then on the subgroup one where the adapter runs it.
@@ -22,7 +23,12 @@ fn for_each_kernel(mut check: impl FnMut(&Matcher, &str)) {
     check(&matcher, "tiled");
     matcher.use_subgroup_kernel(true);
     if matcher.kernel() == MatchKernel::Subgroup {
-        check(&matcher, "subgroup");
+        // Both register tiles, whichever this host's adapter picks.
+        for (tile, name) in [(SubgroupTile::WIDE, "subgroup 3x8"), (SubgroupTile::NARROW, "subgroup 6x1")] {
+            matcher.use_subgroup_tile(tile);
+            assert_eq!(matcher.subgroup_tile(), tile);
+            check(&matcher, name);
+        }
     } else {
         common::skip_variant("the adapter cannot run the subgroup matching kernel (no 8-wide subgroups)");
     }

@@ -11,6 +11,7 @@ fn validate(name: &str, source: &str) {
 #[test]
 fn all_shaders_validate() {
     use pairloc::gpu::ConvVariant;
+    use pairloc::matching::SubgroupTile;
     for variant in [ConvVariant::UniformInput, ConvVariant::Tiled, ConvVariant::Subgroup] {
         for pixels in [8, 24, 40] {
             validate(&format!("conv {variant:?} {pixels} px"), &pairloc::gpu::conv::shader_source(variant, pixels));
@@ -24,8 +25,10 @@ fn all_shaders_validate() {
     }
     validate("synth.wgsl", include_str!("../shaders/synth.wgsl"));
     validate("copy.wgsl", &pairloc::gpu::wgsl::assemble(&[("COPY_WORKGROUP", 64)], &[include_str!("../shaders/copy.wgsl")]));
-    validate("match.wgsl + match_mutual.wgsl", &pairloc::matching::shader_source(false));
-    validate("match.wgsl + match_subgroup.wgsl + match_mutual.wgsl", &pairloc::matching::shader_source(true));
+    validate("match.wgsl + match_mutual.wgsl", &pairloc::matching::shader_source(None));
+    for tile in [SubgroupTile::WIDE, SubgroupTile::NARROW] {
+        validate(&format!("match.wgsl + match_subgroup.wgsl + match_mutual.wgsl, {tile:?}"), &pairloc::matching::shader_source(Some(tile)));
+    }
     validate("normalize.wgsl", &pairloc::retrieval::normalize_source());
     validate("head_input.wgsl", &pairloc::nn::head::gather_source());
     let names = ["sift_scale_space.wgsl", "sift_keypoints.wgsl", "sift_gradients.wgsl", "sift_orientation.wgsl", "sift_descriptors.wgsl"];

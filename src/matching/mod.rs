@@ -34,34 +34,79 @@ const TILE_ROWS: usize = 64;
 /// check: a few dozen instructions each): llvmpipe pays per workgroup, so
 /// many rows to one.
 const ROW_GROUP: usize = 256;
-/// A rows each lane of the subgroup kernel holds (`a{r}_{j}` in
-/// shaders/match_subgroup.wgsl, unrolled there by name): each B row a lane
-/// gathers (a scalar loop over the lanes on llvmpipe) is scored against
-/// this many rows of every lane. With PASS_ROWS, the measured choice below.
-const LANE_ROWS: usize = 3;
-/// B rows of the subgroup kernel's block scored per pass: LANE_ROWS x
-/// PASS_ROWS accumulators in registers, each A value loaded once for
-/// PASS_ROWS products. 8, the whole block in one pass (its B texels
-/// gathered and unpacked once, not twice), since 2026-12-22: 30 real pairs
-/// of the bench room (`match_pairs`, fastest of 8, three runs alternating)
-/// 70.6-72.2 ms against 3 x 4's 74.4-75.6, with llvmpipe's AVX-512 off
-/// 80.2-81.2 against 80.2-84.1; the hybrid bench's matching in six runs
-/// alternating 80.6-92.6 ms against 85.1-119.7 (five of the six pairs
-/// faster), the same matches; the shader compiles in 121-125 ms against
-/// 101-107. Before, 3 x 4 measured on llvmpipe (LLVM 15, 256 bits) on
-/// the 2-core Xeon with AVX-512, 2026-12-21, against the 4 x 2 of before:
-/// the hybrid bench's matching (30 pairs a frame), eight runs each
-/// alternating with the other variants in a noisy hour, 89-118 ms (median
-/// 103) against 123-152 (median 136), the same matches; 3 x 8 84-111, 2 x 8
-/// 96-105, 2 x 4 102-107. 10 pairs of 1024 x 1024 (fastest of 16 each, 5
-/// rounds): 3 x 4 35.6-59, 3 x 8 33-43, 2 x 8 39-56, 4 x 4 48-78, 5 x 4
-/// 51-71, 4 x 2 50-64; 1 x 4, 1 x 8 and 3 x 2 slower than 4 x 2. With
-/// llvmpipe's AVX-512 off (`GALLIUM_OVERRIDE_CPU_CAPS=avx`: 16 vector
-/// registers, as an AVX2 host has) 3 x 4 still matched 90-96 ms against
-/// 110-115. (On the AVX2 EPYC of 2026-12-20, 4 x 2 beat 4 x 4, 8 x 2, 8 x 1
-/// and 4 x 1; 3 x 4 was not tried there.)
-const PASS_ROWS: usize = 8;
-const _: () = assert!((SUBGROUP_WIDTH as usize).is_multiple_of(PASS_ROWS), "a block of SUBGROUP_WIDTH B rows takes whole passes");
+/// The subgroup kernel's register tile: `lane_rows` A rows each lane
+/// holds (`a{r}_{j}` in shaders/match_subgroup.wgsl, unrolled there by
+/// name), so that each B row a lane gathers (a scalar loop over the lanes
+/// on llvmpipe) is scored against that many rows of every lane; and
+/// `pass_rows` B rows of the block scored per pass, `lane_rows x
+/// pass_rows` accumulators, each A value loaded once for `pass_rows`
+/// products (the block's SUBGROUP_WIDTH rows take SUBGROUP_WIDTH /
+/// pass_rows passes, each gathering its texels again). The best tile is
+/// the host's: llvmpipe's JIT code holds the accumulators in vector
+/// registers, 32 with AVX-512 and 16 without ([`SubgroupTile::for_adapter`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SubgroupTile {
+    pub lane_rows: usize,
+    pub pass_rows: usize,
+}
+
+impl SubgroupTile {
+    /// 3 x 8 where llvmpipe has 32 vector registers: on the 2-core Xeon
+    /// with AVX-512 (LLVM 15, 256 bits), 2026-12-22, 30 real pairs of the
+    /// bench room (`match_pairs`, fastest of 8, three runs alternating)
+    /// 70.6-72.2 ms against 3 x 4's 74.4-75.6; the hybrid bench's matching
+    /// in six runs alternating 80.6-92.6 ms against 85.1-119.7. Before,
+    /// on 2026-12-21, 3 x 4 against the 4 x 2 of before: the hybrid
+    /// bench's matching, eight runs each alternating with the other
+    /// variants in a noisy hour, 89-118 ms (median 103) against 123-152
+    /// (median 136); 3 x 8 84-111, 2 x 8 96-105, 2 x 4 102-107; 10 pairs of
+    /// 1024 x 1024 (fastest of 16 each, 5 rounds): 3 x 4 35.6-59, 3 x 8
+    /// 33-43, 2 x 8 39-56, 4 x 4 48-78, 5 x 4 51-71, 4 x 2 50-64; 1 x 4,
+    /// 1 x 8 and 3 x 2 slower than 4 x 2. (x 1 tiles were not tried there.)
+    pub const WIDE: SubgroupTile = SubgroupTile { lane_rows: 3, pass_rows: 8 };
+    /// 6 x 1 where it has 16: on the 2-core AMD EPYC with AVX2 and no
+    /// AVX-512 (LLVM 15, 256 bits), 2026-12-23, 30 pairs of the demo's map
+    /// features (727 keypoints on average; fastest of 10, runs alternating)
+    /// 45.1-47.1 ms against 3 x 8's 52.0-52.4 (and 53.5-54.1 in a busier
+    /// stretch against 45.8-46.1), 5 x 1 46.0-49.3, 7 x 1 45.2, 8 x 1
+    /// 45.8-46.6, 4 x 1 47.9-48.5, 6 x 2 47.7-48.3, 5 x 2 48.7, 4 x 2
+    /// 49.4-49.9, 4 x 4 50.1-50.5, 3 x 4 51.3-52.0, 6 x 4 50.9-52.8, 2 x 8
+    /// 55.4-55.7, 10 x 1 54.3, the same matches. With 16 registers the 3 x
+    /// 8 accumulators spill; one B row a pass needs six and its
+    /// broadcast, and a pass's texel fetches again cost less than that.
+    pub const NARROW: SubgroupTile = SubgroupTile { lane_rows: 6, pass_rows: 1 };
+
+    /// The tile for `gpu`: on a CPU adapter (llvmpipe, whose JIT targets
+    /// this host) by the host's vector registers, else [`SubgroupTile::WIDE`]
+    /// (no GPU measured).
+    pub fn for_adapter(gpu: &Gpu) -> SubgroupTile {
+        if gpu.info.device_type == wgpu::DeviceType::Cpu && !host_has_32_vector_registers() {
+            SubgroupTile::NARROW
+        } else {
+            SubgroupTile::WIDE
+        }
+    }
+
+    /// A rows of one task (one subgroup).
+    fn task_rows(self) -> usize {
+        self.lane_rows * SUBGROUP_WIDTH as usize
+    }
+}
+
+/// Whether the host's vector unit has 32 registers for llvmpipe's 256-bit
+/// code: AVX-512VL (ymm0-31) on x86-64; elsewhere counted as 16 (NEON's
+/// 32 are 128 bits: a 256-bit value takes two).
+fn host_has_32_vector_registers() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512vl")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Texels (four packed words) per descriptor in the subgroup kernel's
 /// texture of the sets.
 const DESCRIPTOR_TEXELS: usize = D4 / 4;
@@ -79,9 +124,10 @@ const FULL_SCORE: f32 = FULL_SCORE_U32 as f32;
 const _: () = assert!((DESCRIPTOR_LEN as u32) * FULL_SCORE_U32 < 1 << f32::MANTISSA_DIGITS, "scores must stay exact in f32");
 
 /// The WGSL as the matcher compiles it: the shared constants, then the
-/// tiled kernel; with `subgroups`, the subgroup kernel after it; then the
-/// ratio test and mutual check.
-pub fn shader_source(subgroups: bool) -> String {
+/// tiled kernel; with a subgroup tile, the subgroup kernel after it; then
+/// the ratio test and mutual check.
+pub fn shader_source(subgroup_tile: Option<SubgroupTile>) -> String {
+    let tile = subgroup_tile.unwrap_or(SubgroupTile::WIDE);
     let constants = [
         ("D4", D4 as u32),
         ("TILE_ROWS", TILE_ROWS as u32),
@@ -89,16 +135,17 @@ pub fn shader_source(subgroups: bool) -> String {
         ("SUBGROUP_WIDTH", SUBGROUP_WIDTH),
         ("FULL_SCORE", FULL_SCORE_U32),
         ("ROW_GROUP", ROW_GROUP as u32),
-        ("LANE_ROWS", LANE_ROWS as u32),
-        ("PASS_ROWS", PASS_ROWS as u32),
-        ("PASSES", SUBGROUP_WIDTH / PASS_ROWS as u32),
+        ("LANE_ROWS", tile.lane_rows as u32),
+        ("PASS_ROWS", tile.pass_rows as u32),
+        ("PASSES", SUBGROUP_WIDTH / tile.pass_rows as u32),
         ("DESCRIPTOR_TEXELS", DESCRIPTOR_TEXELS as u32),
         ("TEXTURE_ROW_DESCRIPTORS", TEXTURE_ROW_DESCRIPTORS as u32),
         ("MAX_WORKGROUPS_PER_DIM", crate::gpu::MAX_WORKGROUPS_PER_DIM),
     ];
     let tiled = include_str!("../../shaders/match.wgsl");
     let mutual = include_str!("../../shaders/match_mutual.wgsl");
-    if subgroups {
+    assert!((SUBGROUP_WIDTH as usize).is_multiple_of(tile.pass_rows), "a block of SUBGROUP_WIDTH B rows takes whole passes of {tile:?}");
+    if subgroup_tile.is_some() {
         crate::gpu::wgsl::assemble(&constants, &[tiled, include_str!("../../shaders/match_subgroup.wgsl"), mutual])
     } else {
         crate::gpu::wgsl::assemble(&constants, &[tiled, mutual])
@@ -110,20 +157,10 @@ pub fn shader_source(subgroups: bool) -> String {
 pub enum MatchKernel {
     /// WORKGROUP rows of A per workgroup, B staged in workgroup memory (any adapter).
     Tiled,
-    /// LANE_ROWS x SUBGROUP_WIDTH rows of A per subgroup, each B row
+    /// [`SubgroupTile`]`::lane_rows` x SUBGROUP_WIDTH rows of A per subgroup, each B row
     /// gathered by one lane and broadcast, scored in f32 (adapters with
     /// 8-wide subgroups: llvmpipe).
     Subgroup,
-}
-
-impl MatchKernel {
-    /// Rows of A one task (one workgroup) serves.
-    fn rows_per_task(self) -> usize {
-        match self {
-            MatchKernel::Tiled => WORKGROUP,
-            MatchKernel::Subgroup => LANE_ROWS * SUBGROUP_WIDTH as usize,
-        }
-    }
 }
 
 /// The two best scores of one descriptor against a set.
@@ -236,6 +273,8 @@ pub struct Matcher {
     /// Where the adapter has 8-wide subgroups.
     subgroup: Option<wgpu::ComputePipeline>,
     use_subgroup: bool,
+    /// The subgroup kernel's tile ([`SubgroupTile::for_adapter`] unless set).
+    tile: SubgroupTile,
     pick_rows: wgpu::ComputePipeline,
     plan_back: wgpu::ComputePipeline,
     keep_matches: wgpu::ComputePipeline,
@@ -260,20 +299,44 @@ impl Matcher {
     /// The subgroup kernel where the adapter runs it (measured faster on
     /// llvmpipe, see docs/performance.md), else the tiled one.
     pub fn new(gpu: Arc<Gpu>) -> Self {
-        let subgroups = gpu.has_subgroups_of_width(SUBGROUP_WIDTH);
-        let module = gpu.shader("match", &shader_source(subgroups));
+        let tile = gpu.has_subgroups_of_width(SUBGROUP_WIDTH).then(|| SubgroupTile::for_adapter(&gpu));
+        let module = gpu.shader("match", &shader_source(tile));
         let tiled = gpu.pipeline(&module, "nearest_two");
-        let subgroup = subgroups.then(|| gpu.pipeline(&module, "nearest_two_subgroup"));
+        let subgroup = tile.map(|_| gpu.pipeline(&module, "nearest_two_subgroup"));
         let pick_rows = gpu.pipeline(&module, "pick_rows");
         let plan_back = gpu.pipeline(&module, "plan_back");
         let keep_matches = gpu.pipeline(&module, "keep_matches");
-        Matcher { gpu, tiled, subgroup, use_subgroup: true, pick_rows, plan_back, keep_matches }
+        let tile = tile.unwrap_or(SubgroupTile::WIDE);
+        Matcher { gpu, tiled, subgroup, use_subgroup: true, tile, pick_rows, plan_back, keep_matches }
     }
 
     /// Whether the subgroup kernel runs where the adapter has it (default
     /// true; false runs the tiled one, for comparisons and tests).
     pub fn use_subgroup_kernel(&mut self, on: bool) {
         self.use_subgroup = on;
+    }
+
+    /// The subgroup kernel with `tile` from now on, where the adapter runs
+    /// it (comparisons and tests: each tile's matches are the same).
+    pub fn use_subgroup_tile(&mut self, tile: SubgroupTile) {
+        if self.subgroup.is_some() && tile != self.tile {
+            let module = self.gpu.shader("match", &shader_source(Some(tile)));
+            self.subgroup = Some(self.gpu.pipeline(&module, "nearest_two_subgroup"));
+            self.tile = tile;
+        }
+    }
+
+    /// The subgroup kernel's tile.
+    pub fn subgroup_tile(&self) -> SubgroupTile {
+        self.tile
+    }
+
+    /// Rows of A one task (one workgroup) of the active kernel serves.
+    fn rows_per_task(&self) -> usize {
+        match self.kernel() {
+            MatchKernel::Tiled => WORKGROUP,
+            MatchKernel::Subgroup => self.tile.task_rows(),
+        }
     }
 
     /// The kernel that scores the pairs now.
@@ -410,7 +473,7 @@ impl Matcher {
             first_row.push((words.len() / D4) as u32);
             words.extend(s.descriptors.chunks_exact(4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])));
         }
-        let (tasks, outputs, slot_count) = plan_tasks(sets, pairs, &first_row, self.kernel().rows_per_task());
+        let (tasks, outputs, slot_count) = plan_tasks(sets, pairs, &first_row, self.rows_per_task());
         let set_rows = words.len() / D4;
         let slots = if slots { slot_count } else { 0 };
         // The slots are written on the device before they are read: only
@@ -522,7 +585,7 @@ impl Matcher {
     /// submission: per row of A (pairs in order), its match in B or [`NO_MATCH`].
     async fn run_matching(&self, batch: &Batch, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<u32>> {
         let gpu = &self.gpu;
-        let task_rows = self.kernel().rows_per_task();
+        let task_rows = self.rows_per_task();
         let table = pair_table(&batch.tasks, |pair| sets[pairs[pair as usize].0].len());
         let tasks = task_buffer(gpu, "match tasks", &batch.tasks)?;
         let nearest = gpu.storage("match nearest", (batch.outputs * 16) as u64)?;

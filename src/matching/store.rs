@@ -287,7 +287,7 @@ impl Matcher {
                 self.write_set_texels(texels, store.tail_start(), &fresh);
             }
         }
-        let (tasks, outputs, slot_count) = plan_tasks(&features, pairs, &first_row, self.kernel().rows_per_task());
+        let (tasks, outputs, slot_count) = plan_tasks(&features, pairs, &first_row, self.rows_per_task());
         let batch = Batch {
             descriptors: store.descriptors.clone(),
             set_texels: (self.kernel() == MatchKernel::Subgroup).then(|| store.texels.as_ref().map(|t| t.create_view(&Default::default()))).flatten(),
