@@ -109,12 +109,12 @@ impl<K: Eq + Hash + Clone, T: AsRef<Features>> KeptSets<K, T> {
         }
     }
 
-    /// Rows of each of a call's sets, an error naming a kept slot that holds no set.
-    fn rows_of(&self, sets: &[CallSet]) -> Result<Vec<usize>> {
+    /// Each of a call's sets, an error naming a kept slot that holds no set.
+    fn features_of<'a>(&'a self, sets: &[CallSet<'a>]) -> Result<Vec<&'a Features>> {
         sets.iter()
             .map(|s| match *s {
-                CallSet::Kept(slot) => self.payload(slot).map(|p| p.as_ref().len()).ok_or_else(|| Error::Invalid(format!("a call names kept slot {slot}, which holds no set ({} slots)", self.slots.len()))),
-                CallSet::Fresh(f) => Ok(f.len()),
+                CallSet::Kept(slot) => self.payload(slot).map(AsRef::as_ref).ok_or_else(|| Error::Invalid(format!("a call names kept slot {slot}, which holds no set ({} slots)", self.slots.len()))),
+                CallSet::Fresh(f) => Ok(f),
             })
             .collect()
     }
@@ -168,13 +168,35 @@ impl<K: Eq + Hash + Clone, T: AsRef<Features>> KeptSets<K, T> {
             .map(|(i, _)| i)
     }
 
-    /// A set's descriptors into its slot (both copies).
+    /// A set's descriptors into its slot.
     fn upload(&self, matcher: &Matcher, slot: usize, features: &Features) {
-        let first_row = slot * self.slot_rows;
-        matcher.gpu.queue.write_buffer(&self.descriptors, (first_row * DESCRIPTOR_LEN) as u64, &features.descriptors);
+        self.write_rows(matcher, slot * self.slot_rows, &features.descriptors);
+    }
+
+    /// Descriptors (DESCRIPTOR_LEN bytes each) into both copies from row `first_row` on.
+    fn write_rows(&self, matcher: &Matcher, first_row: usize, bytes: &[u8]) {
+        matcher.gpu.queue.write_buffer(&self.descriptors, (first_row * DESCRIPTOR_LEN) as u64, bytes);
         if let Some(texels) = &self.texels {
-            matcher.write_set_texels(texels, first_row, &features.descriptors);
+            matcher.write_set_texels(texels, first_row, bytes);
         }
+    }
+
+    /// Where a call's sets start (kept ones in their slots, fresh ones in
+    /// order after the slots) and the fresh ones' descriptors, as uploaded.
+    fn layout(&self, sets: &[CallSet]) -> (Vec<u32>, Vec<u8>) {
+        let mut first_row = Vec::with_capacity(sets.len());
+        let mut fresh: Vec<u8> = Vec::new();
+        for s in sets {
+            first_row.push(match *s {
+                CallSet::Kept(slot) => (slot * self.slot_rows) as u32,
+                CallSet::Fresh(f) => {
+                    let row = self.tail_start() + fresh.len() / DESCRIPTOR_LEN;
+                    fresh.extend_from_slice(&f.descriptors);
+                    row as u32
+                }
+            });
+        }
+        (first_row, fresh)
     }
 
     /// Rows of the slots, where the tail starts.
@@ -251,50 +273,32 @@ impl Matcher {
         options: &MatchOptions,
     ) -> Result<Vec<Matches>> {
         store.check_matcher(self)?;
-        let rows = store.rows_of(sets)?;
         super::check_pairs(sets.len(), pairs)?;
-        let fresh_rows: usize = sets.iter().zip(&rows).filter(|(s, _)| matches!(s, CallSet::Fresh(_))).map(|(_, &n)| n).sum();
-        // The mutual check's slots: B's rows for each pair with rows in A (plan_tasks).
-        let check_rows: usize = if options.mutual { pairs.iter().filter(|&&(a, _)| rows[a] > 0).map(|&(_, b)| rows[b]).sum() } else { 0 };
-        let fits = store.reserve_tail(self, fresh_rows + check_rows)?;
+        // The call's tasks on its layout; the tail holds its fresh rows,
+        // then the mutual check's slots (written on the device).
+        let (fresh, (tasks, outputs, slot_count)) = {
+            let features = store.features_of(sets)?;
+            let (first_row, fresh) = store.layout(sets);
+            (fresh, plan_tasks(&features, pairs, &first_row, self.rows_per_task()))
+        };
+        let fresh_rows = fresh.len() / DESCRIPTOR_LEN;
+        let slots = if options.mutual { slot_count } else { 0 };
+        let fits = store.reserve_tail(self, fresh_rows + slots)?;
         let store = &*store;
-        let features: Vec<&Features> = sets
-            .iter()
-            .map(|s| match *s {
-                CallSet::Kept(slot) => store.payload(slot).expect("rows_of checked the slots").as_ref(),
-                CallSet::Fresh(f) => f,
-            })
-            .collect();
+        let features = store.features_of(sets)?;
         if !fits {
             return self.match_pairs_within(&features, pairs, options, u64::MAX).await;
         }
-        // Fresh sets in order after the slots; the mutual check's slots after them.
-        let mut first_row = Vec::with_capacity(sets.len());
-        let mut fresh: Vec<u8> = Vec::with_capacity(fresh_rows * DESCRIPTOR_LEN);
-        for s in sets {
-            first_row.push(match *s {
-                CallSet::Kept(slot) => (slot * store.slot_rows) as u32,
-                CallSet::Fresh(f) => {
-                    let row = store.tail_start() + fresh.len() / DESCRIPTOR_LEN;
-                    fresh.extend_from_slice(&f.descriptors);
-                    row as u32
-                }
-            });
-        }
         if !fresh.is_empty() {
-            self.gpu.queue.write_buffer(&store.descriptors, (store.tail_start() * DESCRIPTOR_LEN) as u64, &fresh);
-            if let Some(texels) = &store.texels {
-                self.write_set_texels(texels, store.tail_start(), &fresh);
-            }
+            store.write_rows(self, store.tail_start(), &fresh);
         }
-        let (tasks, outputs, slot_count) = plan_tasks(&features, pairs, &first_row, self.rows_per_task());
         let batch = Batch {
             descriptors: store.descriptors.clone(),
             set_texels: (self.kernel() == MatchKernel::Subgroup).then(|| store.texels.as_ref().map(|t| t.create_view(&Default::default()))).flatten(),
             set_rows: store.tail_start() + fresh_rows,
             tasks,
             outputs,
-            slots: if options.mutual { slot_count } else { 0 },
+            slots,
         };
         self.matches_of(&batch, &features, pairs, options).await
     }

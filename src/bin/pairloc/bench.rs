@@ -249,16 +249,16 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     println!("adapter:          {}", gpu.info.name);
     println!("model:            {spec}");
     println!("map:              {} rendered images with SIFT ({}), {} relative poses ({:?} two-view solver), {candidates} candidates", map.entries.len(), sift.backend.resolve().name(), mode.name(), args.two_view.solver);
-    if let Some(matcher) = localizer.verifier().map(|v| v.matcher()) {
-        let tile = matcher.subgroup_tile();
+    if let Some(verifier) = localizer.verifier() {
+        let (matcher, tile) = (verifier.matcher(), verifier.matcher().subgroup_tile());
         match matcher.kernel() {
             pairloc::matching::MatchKernel::Subgroup => println!("matching:         the subgroup kernel, a tile of {} x {} (this host's)", tile.lane_rows, tile.pass_rows),
             kernel => println!("matching:         the {kernel:?} kernel"),
         }
-    }
-    if let Some((slots, rows)) = localizer.verifier().and_then(|v| v.kept_capacity()) {
-        let mib = (slots * rows * pairloc::features::DESCRIPTOR_LEN) as f64 / (1 << 20) as f64;
-        println!("kept on device:   the descriptors of up to {slots} map images between frames ({mib:.1} MiB, slots of {rows} keypoints)");
+        if let Some((slots, rows)) = verifier.kept_capacity() {
+            let mib = (slots * rows * pairloc::features::DESCRIPTOR_LEN) as f64 / (1 << 20) as f64;
+            println!("kept on device:   the descriptors of up to {slots} map images between frames ({mib:.1} MiB, slots of {rows} keypoints)");
+        }
     }
     println!("frames:           {} timed after {} warm-up, {}x{} renders of another walk", args.iters.max(1), args.warmup, FRAME_SIZE.0, FRAME_SIZE.1);
     let mut per_frame = Vec::new();
