@@ -13,8 +13,8 @@
 //
 // In f32, not as packed bytes: llvmpipe has no 4 x 8-bit dot product, so
 // dot4U8Packed is four extracts and four 32-bit integer multiplies a word
-// for each (A, B) pair, where here a B word is unpacked once, before its
-// broadcast, and each product is one fma(). (Mesa 22.3's llvmpipe lowers
+// for each (A, B) pair, where here a B word is unpacked once a pass, after
+// its broadcast, for all of the lane's rows, and each product is one fma(). (Mesa 22.3's llvmpipe lowers
 // fma to a multiply and an add, NIR's lower_ffma32: the kernel's JIT code
 // holds vmulps and vaddps and no vfmadd, so a product costs two vector
 // instructions there; on GPUs it is one.) The scores stay exact and equal
@@ -114,9 +114,11 @@ fn nearest_two_subgroup(
                 let texel = set_texel(own, {q}u);
                 //#unroll w 4
                 {
-                    let b = bytes_f32(texel[{w}]);
+                    // The packed word is broadcast, then unpacked: one
+                    // shuffle where a vec4<f32> took four (llvmpipe's code
+                    // for a constant lane: 1-2 instructions a component).
                     //#unroll k PASS_ROWS
-                    let x{k} = subgroupBroadcast(b, {h}u * PASS_ROWS + {k}u);
+                    let x{k} = bytes_f32(subgroupBroadcast(texel[{w}], {h}u * PASS_ROWS + {k}u));
                     //#unroll r LANE_ROWS
                     s{k}_{r} = fma4(a{r}_{q}_{w}, x{k}, s{k}_{r});
                     //#end
