@@ -1,7 +1,14 @@
 //! Kernel benchmarks: every distinct convolution of ResNet34 at 224 x 224
 //! (GFLOP/s) and the whole forward at batch 1 and 8 (images/s), on the adapter
 //! `pairloc` picks (`$PAIRLOC_ADAPTER` to choose, `$PAIRLOC_CONV_VARIANT` to
-//! force a kernel variant). The adapter's name is printed with each group.
+//! force a kernel variant). The adapter's name is printed with each group,
+//! and the conv kernel's short name (its whole description printed before
+//! the group); titles are kept short enough for criterion to keep whole
+//! (common/).
+
+mod common;
+
+use common::Group;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use pairloc::gpu::conv::{ConvGeometry, ConvHost, ConvKernel, ConvLayer, Epilogue};
@@ -33,15 +40,23 @@ fn values(len: usize, seed: u64) -> Vec<f32> {
     (0..len).map(|_| rng.next_signed_unit()).collect()
 }
 
+/// A group of `what` on `gpu`'s conv kernel, named by its short name (the
+/// longest, "uniform-input", 13 characters), its description printed.
+fn conv_group(what: &str, gpu: &Gpu) -> Group {
+    println!("{what} on {}: conv kernel {}", gpu.info.name, gpu.conv_variant.describe(gpu.subgroup_pixels));
+    Group::with_detail(what, gpu, " | ", gpu.conv_variant.name(), 13)
+}
+
 fn convs(c: &mut Criterion) {
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     let kernel = ConvKernel::new(&gpu);
-    let mut group = c.benchmark_group(format!("conv [{} | {}]", gpu.info.name, gpu.conv_variant.describe(gpu.subgroup_pixels)));
+    let name = conv_group("conv", &gpu);
+    let mut group = c.benchmark_group(&name.name);
     group.sample_size(20).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
-    for (name, ci, co, k, stride, side) in RESNET34_CONVS {
+    for (layer_name, ci, co, k, stride, side) in RESNET34_CONVS {
         let geometry = ConvGeometry { in_channels: ci, out_channels: co, kernel: k, stride, pad: k / 2 };
         let host = ConvHost::from_oihw(geometry, &values(co * ci * k * k, 1), &values(co, 2));
-        let layer = ConvLayer::upload(&gpu, name, &host).unwrap();
+        let layer = ConvLayer::upload(&gpu, layer_name, &host).unwrap();
         let shape = ActivationShape { n: 1, h: side, w: side, c: ci };
         let input = gpu.storage_init("input", &values(shape.padded_len(), 3)).unwrap();
         let (oh, ow) = geometry.output_size(side, side).unwrap();
@@ -51,7 +66,7 @@ fn convs(c: &mut Criterion) {
         let (dispatch, _) = kernel.dispatch(&gpu, &layer, (&input, shape), &output, epilogue).unwrap();
         let flops = 2 * geometry.macs_per_pixel() * (oh * ow) as u64;
         group.throughput(Throughput::Elements(flops));
-        group.bench_function(format!("{name} (FLOP)"), |b| {
+        group.bench_function(name.title(format!("{layer_name} (FLOP)")), |b| {
             b.iter(|| {
                 submit(&gpu, std::slice::from_ref(&dispatch), |_| {});
                 gpu.wait().unwrap();
@@ -69,7 +84,7 @@ fn convs(c: &mut Criterion) {
     let (dispatch, out) = kernel.dispatch(&gpu, &layer, (&input, shape), &output, Epilogue { relu: true, residual: None }).unwrap();
     assert_eq!((out.h, out.w), (112, 112));
     group.throughput(Throughput::Elements(2 * geometry.macs_per_pixel() * 112 * 112));
-    group.bench_function("conv1 7x7/2 as 4x4 on space-to-depth @224 (conv1's FLOP)", |b| {
+    group.bench_function(name.title("conv1 4x4 on space-to-depth (FLOP)".into()), |b| {
         b.iter(|| {
             submit(&gpu, std::slice::from_ref(&dispatch), |_| {});
             gpu.wait().unwrap();
@@ -88,12 +103,13 @@ fn winograd(c: &mut Criterion) {
     }
     let kernel = ConvKernel::new(&gpu);
     let wk = WinogradKernels::new(&gpu);
-    let mut group = c.benchmark_group(format!("winograd [{}]", gpu.info.name));
+    let name = Group::new("winograd", &gpu);
+    let mut group = c.benchmark_group(&name.name);
     group.sample_size(20).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
-    for (name, ci, co, k, stride, side) in RESNET34_CONVS.into_iter().filter(|c| c.3 == 3 && c.4 == 1) {
+    for (layer_name, ci, co, k, stride, side) in RESNET34_CONVS.into_iter().filter(|c| c.3 == 3 && c.4 == 1) {
         let geometry = ConvGeometry { in_channels: ci, out_channels: co, kernel: k, stride, pad: 1 };
         let host = ConvHost::from_oihw(geometry, &values(co * ci * k * k, 1), &values(co, 2));
-        let layer = WinogradLayer::upload(&gpu, name, &host).unwrap();
+        let layer = WinogradLayer::upload(&gpu, layer_name, &host).unwrap();
         let shape = ActivationShape { n: 1, h: side, w: side, c: ci };
         let input = gpu.storage_init("input", &values(shape.padded_len(), 3)).unwrap();
         let (vb, mb) = layer.scratch_bytes(shape);
@@ -102,14 +118,14 @@ fn winograd(c: &mut Criterion) {
         let epilogue = Epilogue { relu: true, residual: None };
         let (dispatches, _) = wk.dispatch(&gpu, &kernel, &layer, (&input, shape), (&v, &m), &output, epilogue).unwrap();
         group.throughput(Throughput::Elements(2 * geometry.macs_per_pixel() * (side * side) as u64));
-        group.bench_function(format!("{name} (direct-equivalent FLOP)"), |b| {
+        group.bench_function(name.title(format!("{layer_name} (direct FLOP)")), |b| {
             b.iter(|| {
                 submit(&gpu, &dispatches, |_| {});
                 gpu.wait().unwrap();
             })
         });
         for (i, d) in dispatches.iter().enumerate() {
-            group.bench_function(format!("{name} step {i} (direct-equivalent FLOP)"), |b| {
+            group.bench_function(name.title(format!("{layer_name} step {i} (direct FLOP)")), |b| {
                 b.iter(|| {
                     submit(&gpu, std::slice::from_ref(d), |_| {});
                     gpu.wait().unwrap();
@@ -124,12 +140,13 @@ fn forward(c: &mut Criterion) {
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     let weights = BackboneWeights::from_tensors(&synthetic::resnet_state_dict([3, 4, 6, 3], 7)).unwrap();
     let mut engine = Engine::new(gpu.clone(), &weights).unwrap();
-    let mut group = c.benchmark_group(format!("resnet34 forward 224 [{} | {}]", gpu.info.name, gpu.conv_variant.describe(gpu.subgroup_pixels)));
+    let name = conv_group("resnet34 forward 224", &gpu);
+    let mut group = c.benchmark_group(&name.name);
     group.sample_size(10).measurement_time(Duration::from_secs(10)).warm_up_time(Duration::from_secs(1));
     for batch in [1usize, 8] {
         let input = values(batch * 3 * 224 * 224, 4);
         group.throughput(Throughput::Elements(batch as u64));
-        group.bench_function(format!("batch {batch} (images)"), |b| b.iter(|| engine.embed_nchw(&input, batch, 224, 224).unwrap()));
+        group.bench_function(name.title(format!("batch {batch} (images)")), |b| b.iter(|| engine.embed_nchw(&input, batch, 224, 224).unwrap()));
     }
     group.finish();
 }

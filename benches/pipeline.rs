@@ -3,43 +3,16 @@
 //! matching (per pair, GPU beside kornia's CPU matcher in the same run),
 //! SIFT and two-view RANSAC (per image / pair, CPU), the fusion and the
 //! multi-view solve (per query, CPU). The adapter is named in each group.
-//!
-//! Criterion cuts a benchmark's title (group/function) at 100 characters
-//! and numbers the titles it has made equal ("... #2"): the matching
-//! benchmarks of one group then read alike in its output and in
-//! `scripts/gpu-bench.sh`'s results file. So the names are short, the
-//! adapter's at most [`ADAPTER_CHARS`], and [`titled`] checks each.
+//! Titles are kept short enough for criterion to keep whole (common/).
 //! Retrieval's throughput is the map's bytes read per query; matching
 //! runs the ratio test (0.8) and the mutual check, a benchmark's pairs in
 //! one submission, kornia's CPU matcher on 2 threads beside it; a frame's
 //! time includes decoding its PNG, and the hybrid frame's RANSAC runs on
 //! the CPU.
 
-/// Criterion's longest title kept whole (`criterion::report`).
-const TITLE_CHARS: usize = 100;
-/// The adapter's name as a group shows it: llvmpipe's is 32
-/// characters, NVIDIA's "NVIDIA H100 80GB HBM3" 21.
-const ADAPTER_CHARS: usize = 40;
+mod common;
 
-/// `gpu`'s adapter name, cut to [`ADAPTER_CHARS`].
-fn adapter(gpu: &Gpu) -> String {
-    let name = &gpu.info.name;
-    if name.chars().count() <= ADAPTER_CHARS {
-        return name.clone();
-    }
-    format!("{}~", name.chars().take(ADAPTER_CHARS - 1).collect::<String>())
-}
-
-/// `function`, once its title in `group` (which names `gpu`'s adapter)
-/// is checked to fit criterion's with an adapter name of the longest
-/// shown: a name that fits here fits on every machine.
-fn titled(gpu: &Gpu, group: &str, function: String) -> String {
-    let slack = ADAPTER_CHARS - adapter(gpu).chars().count();
-    let title = group.chars().count() + 1 + function.chars().count() + slack;
-    assert!(title <= TITLE_CHARS, "benchmark title {group}/{function} takes {title} characters with the longest adapter name: criterion cuts it at {TITLE_CHARS}");
-    function
-}
-
+use common::Group;
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use pairloc::fusion::{fuse, FusionOptions, Neighbour};
 use pairloc::geometry::{Pose, Rot, Vec3};
@@ -61,8 +34,8 @@ fn random(len: usize, seed: u64) -> Vec<f32> {
 fn retrieval(c: &mut Criterion) {
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     let heap = gpu.limits.max_buffer_size;
-    let name = format!("retrieval top-5, 512-d [{}]", adapter(&gpu));
-    let mut group = c.benchmark_group(&name);
+    let name = Group::new("retrieval top-5, 512-d", &gpu);
+    let mut group = c.benchmark_group(&name.name);
     group.sample_size(10).measurement_time(Duration::from_secs(5)).warm_up_time(Duration::from_millis(500));
     for (rows, precision) in [(10_000, Precision::F32), (100_000, Precision::F32), (100_000, Precision::F16), (1_000_000, Precision::F16)] {
         let map = random(rows * 512, 1);
@@ -83,7 +56,7 @@ fn retrieval(c: &mut Criterion) {
                 index.use_subgroup_scans(subgroups);
                 let kernel = format!("{:?}", index.scan_kernel(batch)).to_lowercase();
                 group.throughput(Throughput::Bytes(index.bytes_per_query() * batch as u64));
-                group.bench_function(titled(&gpu, &name, format!("M={rows} {precision:?} batch {batch} {kernel}")), |b| b.iter(|| index.search(&queries, 5).unwrap()));
+                group.bench_function(name.title(format!("M={rows} {precision:?} batch {batch} {kernel}")), |b| b.iter(|| index.search(&queries, 5).unwrap()));
             }
         }
     }
@@ -104,11 +77,11 @@ fn copy_bandwidth(c: &mut Criterion, gpu: &Arc<Gpu>) {
     let bind_group = pairloc::gpu::bind_buffers(gpu, &pipeline, &[&src, &dst]);
     let (y, z) = pairloc::gpu::split_blocks(((bytes / 16) as u32).div_ceil(COPY_WORKGROUP));
     let dispatch = pairloc::gpu::Dispatch { pipeline, bind_group, workgroups: [y, z, 1] };
-    let name = format!("copy kernel [{}]", adapter(&gpu));
-    let mut group = c.benchmark_group(&name);
+    let name = Group::new("copy kernel", &gpu);
+    let mut group = c.benchmark_group(&name.name);
     group.sample_size(10).measurement_time(Duration::from_secs(3));
     group.throughput(Throughput::Bytes(2 * bytes));
-    group.bench_function(titled(&gpu, &name, format!("{} MiB read + written (bytes)", bytes >> 20)), |b| {
+    group.bench_function(name.title(format!("{} MiB read + written (bytes)", bytes >> 20)), |b| {
         b.iter(|| {
             pairloc::gpu::submit(gpu, std::slice::from_ref(&dispatch), |_| {});
             gpu.wait().unwrap();
@@ -121,13 +94,13 @@ fn head(c: &mut Criterion) {
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     let weights = HeadWeights::from_tensors(&head_state_dict(512, 1024, 1)).unwrap();
     let mut head = Head::new(gpu.clone(), &weights).unwrap();
-    let name = format!("head 1024-1024-7 [{}]", adapter(&gpu));
-    let mut group = c.benchmark_group(&name);
+    let name = Group::new("head 1024-1024-7", &gpu);
+    let mut group = c.benchmark_group(&name.name);
     group.sample_size(20).measurement_time(Duration::from_secs(3));
     for pairs in [5usize, 40] {
         let rows = random(pairs * 1024, 3);
         group.throughput(Throughput::Elements(pairs as u64));
-        group.bench_function(titled(&gpu, &name, format!("{pairs} pairs (pairs)")), |b| b.iter(|| head.predict_raw(&rows, pairs).unwrap()));
+        group.bench_function(name.title(format!("{pairs} pairs (pairs)")), |b| b.iter(|| head.predict_raw(&rows, pairs).unwrap()));
     }
     group.finish();
 }
@@ -202,14 +175,14 @@ fn localizer(c: &mut Criterion) {
         map.entries.push(MapEntry { path: format!("{i}.png").into(), scene: "s".into(), pose, descriptor: random(512, i as u64) });
     }
     let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/images/coffee.png")).unwrap();
-    let name = format!("learned frame, {LOCALIZER_MAP_IMAGES}-image map [{}]", adapter(&gpu));
-    let mut group = c.benchmark_group(&name);
+    let name = Group::new(&format!("learned frame, {LOCALIZER_MAP_IMAGES}-image map"), &gpu);
+    let mut group = c.benchmark_group(&name.name);
     group.sample_size(10).measurement_time(Duration::from_secs(10));
     for (resident, path) in [(true, "GPU-resident"), (false, "staged")] {
         let options = LocalizerOptions { relpose: Some(RelPoseMode::Learned), gpu_resident: resident, ..LocalizerOptions::default() };
         let mut loc = Localizer::new(gpu.clone(), &model.backbone, model.head.as_ref(), &map, options).unwrap();
         let label = format!("learned, {path}, on {}", gpu.info.name);
-        time_frames(&mut group, &titled(&gpu, &name, format!("{path} path")), &mut loc, std::slice::from_ref(&bytes), &label);
+        time_frames(&mut group, &name.title(format!("{path} path")), &mut loc, std::slice::from_ref(&bytes), &label);
     }
     group.finish();
 }
@@ -265,8 +238,8 @@ fn matching(c: &mut Criterion) {
     use pairloc::matching::{MatchKernel, MatchOptions, Matcher};
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     let mut matcher = Matcher::new(gpu.clone());
-    let name = format!("matching [{}]", adapter(&gpu));
-    let mut group = c.benchmark_group(&name);
+    let name = Group::new("matching", &gpu);
+    let mut group = c.benchmark_group(&name.name);
     group.sample_size(10).measurement_time(Duration::from_secs(5)).warm_up_time(Duration::from_millis(500));
     for keypoints in [512usize, 1024, 2048] {
         let query = random_features(keypoints, 1);
@@ -282,7 +255,7 @@ fn matching(c: &mut Criterion) {
             for pairs in [1usize, 5] {
                 let list: Vec<(usize, usize)> = (1..=pairs).map(|m| (m, 0)).collect();
                 group.throughput(Throughput::Elements(pairs as u64));
-                group.bench_function(titled(&gpu, &name, format!("GPU {}, {keypoints} kp, {pairs} {}", kernel_label(&matcher), if pairs == 1 { "pair" } else { "pairs" })), |b| {
+                group.bench_function(name.title(format!("GPU {}, {keypoints} kp, {pairs} {}", kernel_label(&matcher), if pairs == 1 { "pair" } else { "pairs" })), |b| {
                     b.iter(|| matcher.match_pairs(&sets, &list, &MatchOptions::default()).unwrap())
                 });
             }
@@ -298,7 +271,7 @@ fn matching(c: &mut Criterion) {
             }));
             let list: Vec<(usize, usize)> = (1..=maps.len()).map(|m| (m, 0)).collect();
             group.throughput(Throughput::Elements(list.len() as u64));
-            group.bench_function(titled(&gpu, &name, format!("GPU {}, {keypoints} kp, {} pairs, sets kept", kernel_label(&matcher), list.len())), |b| {
+            group.bench_function(name.title(format!("GPU {}, {keypoints} kp, {} pairs, sets kept", kernel_label(&matcher), list.len())), |b| {
                 b.iter(|| pairloc::gpu::block_on(matcher.match_kept_async(&mut store, &call, &list, &MatchOptions::default())).unwrap())
             });
         }
@@ -306,7 +279,7 @@ fn matching(c: &mut Criterion) {
         let f32s = |f: &pairloc::features::Features| f.descriptors.iter().map(|&v| pairloc::features::dequantize(v)).collect::<Vec<f32>>();
         let (q, m) = (f32s(&query), f32s(&maps[0]));
         group.throughput(Throughput::Elements(1));
-        group.bench_function(titled(&gpu, &name, format!("CPU kornia, {keypoints} kp, 1 pair")), |b| {
+        group.bench_function(name.title(format!("CPU kornia, {keypoints} kp, 1 pair")), |b| {
             b.iter(|| kornia_imgproc::features::sift_match_descriptors(&m, keypoints, &q, keypoints, 0.8, true))
         });
     }
@@ -323,12 +296,12 @@ fn sift_and_ransac(c: &mut Criterion) {
     let gray = Gray::from_rgb(&pairloc::nn::preprocess::Rgb8 { width: 640, height: 480, pixels: photo.into_raw() });
     // SIFT on the engine's device beside kornia-imgproc's on the CPU, in one run.
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
-    let name = format!("SIFT {}x{} cap 1024 [{}]", gray.width, gray.height, adapter(&gpu));
-    let mut group = c.benchmark_group(&name);
+    let name = Group::new(&format!("SIFT {}x{} cap 1024", gray.width, gray.height), &gpu);
+    let mut group = c.benchmark_group(&name.name);
     group.sample_size(10).measurement_time(Duration::from_secs(5));
     for (backend, label) in [(Backend::Gpu, "gpu (WGSL)"), (Backend::Cpu, "cpu (kornia-imgproc, 2 threads)")] {
         let mut extractor = Extractor::new(FeatureOptions { backend, ..FeatureOptions::default() }, &gpu);
-        group.bench_function(titled(&gpu, &name, label.to_string()), |b| b.iter(|| extractor.extract(&gray).unwrap()));
+        group.bench_function(name.title(label.to_string()), |b| b.iter(|| extractor.extract(&gray).unwrap()));
     }
     group.finish();
     // Where the kernels' time goes (each launch timed apart by timestamp
@@ -436,10 +409,10 @@ fn geometric_localizer(c: &mut Criterion) {
         options.geometry.candidates = candidates;
         let file = FeatureFile::open(&path).unwrap();
         let mut loc = Localizer::new(gpu.clone(), backbone, head, &map, options).unwrap().with_features(file).unwrap();
-        let name = format!("hybrid frame 640x480 [{}; SIFT {}]", adapter(&gpu), default_sift.name());
-        let mut group = c.benchmark_group(&name);
+        let name = Group::with_detail("hybrid frame 640x480", &gpu, "; SIFT ", default_sift.name(), 3);
+        let mut group = c.benchmark_group(&name.name);
         group.sample_size(10).measurement_time(Duration::from_secs(20));
-        time_frames(&mut group, &titled(&gpu, &name, format!("{candidates} candidates")), &mut loc, &queries, &format!("hybrid, {candidates} candidates, on {}", gpu.info.name));
+        time_frames(&mut group, &name.title(format!("{candidates} candidates")), &mut loc, &queries, &format!("hybrid, {candidates} candidates, on {}", gpu.info.name));
         group.finish();
     }
     let _ = std::fs::remove_dir_all(&dir);
