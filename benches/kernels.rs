@@ -40,11 +40,13 @@ fn values(len: usize, seed: u64) -> Vec<f32> {
     (0..len).map(|_| rng.next_signed_unit()).collect()
 }
 
-/// A group of `what` on `gpu`'s conv kernel, named by its short name (the
-/// longest, "uniform-input", 13 characters), its description printed.
+/// A group of `what` on `gpu`'s conv kernel, named by its short name, its
+/// description printed.
 fn conv_group(what: &str, gpu: &Gpu) -> Group {
+    use pairloc::gpu::ConvVariant;
     println!("{what} on {}: conv kernel {}", gpu.info.name, gpu.conv_variant.describe(gpu.subgroup_pixels));
-    Group::with_detail(what, gpu, " | ", gpu.conv_variant.name(), 13)
+    let names = [ConvVariant::UniformInput, ConvVariant::Subgroup, ConvVariant::Tiled].map(|v| v.name());
+    Group::with_detail(what, gpu, " | ", gpu.conv_variant.name(), common::longest(names))
 }
 
 fn convs(c: &mut Criterion) {

@@ -12,7 +12,7 @@
 
 mod common;
 
-use common::Group;
+use common::{longest, Group};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use pairloc::fusion::{fuse, FusionOptions, Neighbour};
 use pairloc::geometry::{Pose, Rot, Vec3};
@@ -225,10 +225,7 @@ fn random_features(n: usize, seed: u64) -> pairloc::features::Features {
 /// The matching kernel as a title names it: the subgroup kernel with its tile.
 fn kernel_label(matcher: &pairloc::matching::Matcher) -> String {
     match matcher.kernel() {
-        pairloc::matching::MatchKernel::Subgroup => {
-            let tile = matcher.subgroup_tile();
-            format!("subgroup {}x{}", tile.lane_rows, tile.pass_rows)
-        }
+        pairloc::matching::MatchKernel::Subgroup => format!("subgroup {}", matcher.subgroup_tile()),
         kernel => format!("{kernel:?}").to_lowercase(),
     }
 }
@@ -409,7 +406,7 @@ fn geometric_localizer(c: &mut Criterion) {
         options.geometry.candidates = candidates;
         let file = FeatureFile::open(&path).unwrap();
         let mut loc = Localizer::new(gpu.clone(), backbone, head, &map, options).unwrap().with_features(file).unwrap();
-        let name = Group::with_detail("hybrid frame 640x480", &gpu, "; SIFT ", default_sift.name(), 3);
+        let name = Group::with_detail("hybrid frame 640x480", &gpu, "; SIFT ", default_sift.name(), longest([Backend::Gpu, Backend::Cpu].map(Backend::name)));
         let mut group = c.benchmark_group(&name.name);
         group.sample_size(10).measurement_time(Duration::from_secs(20));
         time_frames(&mut group, &name.title(format!("{candidates} candidates")), &mut loc, &queries, &format!("hybrid, {candidates} candidates, on {}", gpu.info.name));

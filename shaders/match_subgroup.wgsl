@@ -14,9 +14,10 @@
 // In f32, not as packed bytes: llvmpipe has no 4 x 8-bit dot product, so
 // dot4U8Packed is four extracts and four 32-bit integer multiplies a word
 // for each (A, B) pair, where here a B word is unpacked once a pass, after
-// its broadcast, for all of the lane's rows, and each product is one fma(). (Mesa 22.3's llvmpipe lowers
-// fma to a multiply and an add, NIR's lower_ffma32: the kernel's JIT code
-// holds vmulps and vaddps and no vfmadd, so a product costs two vector
+// its broadcast, for all of the lane's rows, and each product is one
+// fma(). (Mesa 22.3's llvmpipe lowers fma to a multiply and an add,
+// NIR's lower_ffma32: the kernel's JIT code holds vmulps and vaddps and
+// no vfmadd, so a product costs two vector
 // instructions there; on GPUs it is one.) The scores stay exact and equal
 // the CPU's bit for bit: the bytes are integers, every product and partial
 // sum an integer below 128 * 255^2 < 2^24, which f32 holds exactly

@@ -45,6 +45,11 @@ impl Group {
     }
 }
 
+/// The characters of the longest of `details` ([`Group::with_detail`]).
+pub fn longest<const N: usize>(details: [&str; N]) -> usize {
+    details.iter().map(|d| d.chars().count()).max().unwrap_or(0)
+}
+
 /// `gpu`'s adapter name, cut to [`ADAPTER_CHARS`].
 fn adapter(gpu: &Gpu) -> String {
     let name = &gpu.info.name;

@@ -50,6 +50,13 @@ pub struct SubgroupTile {
     pub pass_rows: usize,
 }
 
+/// "6 x 1": A rows a lane x B rows a pass, as reports name the tile.
+impl std::fmt::Display for SubgroupTile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} x {}", self.lane_rows, self.pass_rows)
+    }
+}
+
 impl SubgroupTile {
     /// 3 x 8 where llvmpipe has 32 vector registers: on the 2-core Xeon
     /// with AVX-512 (LLVM 15, 256 bits), 2026-12-22, 30 real pairs of the

@@ -250,9 +250,9 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     println!("model:            {spec}");
     println!("map:              {} rendered images with SIFT ({}), {} relative poses ({:?} two-view solver), {candidates} candidates", map.entries.len(), sift.backend.resolve().name(), mode.name(), args.two_view.solver);
     if let Some(verifier) = localizer.verifier() {
-        let (matcher, tile) = (verifier.matcher(), verifier.matcher().subgroup_tile());
+        let matcher = verifier.matcher();
         match matcher.kernel() {
-            pairloc::matching::MatchKernel::Subgroup => println!("matching:         the subgroup kernel, a tile of {} x {} (this host's)", tile.lane_rows, tile.pass_rows),
+            pairloc::matching::MatchKernel::Subgroup => println!("matching:         the subgroup kernel, a tile of {} (this host's)", matcher.subgroup_tile()),
             kernel => println!("matching:         the {kernel:?} kernel"),
         }
         if let Some((slots, rows)) = verifier.kept_capacity() {
