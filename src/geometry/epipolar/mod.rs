@@ -22,6 +22,7 @@
 pub mod five_point;
 pub mod homography;
 pub mod refine;
+pub mod sturm;
 
 use crate::rng::SplitMix64;
 use nalgebra::{Matrix3, Vector3};
