@@ -85,10 +85,10 @@ fn monic(p: &Poly) -> Option<(Poly, usize)> {
     }
     let largest = p.iter().fold(0.0f64, |m, c| m.max(c.abs()));
     let degree = (1..p.len()).rev().find(|&i| p[i].abs() > TRIM * largest)?;
-    let lead = p[degree];
+    let inverse_lead = 1.0 / p[degree];
     let mut out = [0.0; 11];
     for (o, c) in out.iter_mut().zip(&p[..=degree]) {
-        *o = c / lead;
+        *o = c * inverse_lead;
     }
     Some((out, degree))
 }
@@ -166,16 +166,17 @@ fn scaled(p: &Poly, degree: usize) -> Poly {
     if largest == 0.0 {
         return *p;
     }
-    p.map(|c| c / largest)
+    let inverse = 1.0 / largest;
+    p.map(|c| c * inverse)
 }
 
 /// The remainder of `a / b` (degrees `da > db`) and its nominal degree,
 /// `db - 1` (0 where `db` is 0).
 fn remainder(a: &Poly, da: usize, b: &Poly, db: usize) -> (Poly, usize) {
     let mut r = *a;
-    let lead = b[db];
+    let inverse_lead = 1.0 / b[db];
     for top in (db..=da).rev() {
-        let q = r[top] / lead;
+        let q = r[top] * inverse_lead;
         for i in 0..=db {
             r[top - db + i] -= q * b[i];
         }
