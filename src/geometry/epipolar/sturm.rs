@@ -128,11 +128,16 @@ impl Chain {
         while chain.degrees[chain.len - 1] > 0 {
             let (a, da) = (chain.polys[chain.len - 2], chain.degrees[chain.len - 2]);
             let (b, db) = (chain.polys[chain.len - 1], chain.degrees[chain.len - 1]);
-            let (remainder, dr) = remainder(&a, da, &b, db);
+            let (remainder, mut dr) = remainder(&a, da, &b, db);
             let scale = a[..=da].iter().fold(0.0f64, |m, c| m.max(c.abs()));
             let largest = remainder[..=dr].iter().fold(0.0f64, |m, c| m.max(c.abs()));
             if largest <= CHAIN_FLOOR * scale {
                 break;
+            }
+            // A vanishing leading coefficient would be the next division's
+            // divisor: the remainder's degree is the highest that stands.
+            while dr > 0 && remainder[dr].abs() <= CHAIN_FLOOR * largest {
+                dr -= 1;
             }
             let negated = remainder.map(|c| -c);
             chain.polys[chain.len] = scaled(&negated, dr);
