@@ -24,7 +24,7 @@ const TRIM: f64 = 1e-14;
 /// (or rounding says so), and the chain up to it still counts distinct roots.
 const CHAIN_FLOOR: f64 = 1e-13;
 /// Bisections of the isolation at most, and Newton or bisection steps of a
-/// refinement at most: 2^-60 of Cauchy's bound is below f64's resolution of
+/// refinement at most: 2^-60 of the root bound is below f64's resolution of
 /// any root the solver meets.
 const MAX_HALVINGS: usize = 60;
 const MAX_REFINE_STEPS: usize = 100;
@@ -93,6 +93,7 @@ fn monic(p: &Poly) -> Option<(Poly, usize)> {
     Some((out, degree))
 }
 
+/// `p(z)`.
 fn horner(p: &Poly, degree: usize, z: f64) -> f64 {
     p[..=degree].iter().rev().fold(0.0, |acc, c| acc * z + c)
 }
@@ -240,8 +241,8 @@ fn refine(p: &Poly, degree: usize, a: f64, b: f64) -> f64 {
     z
 }
 
-/// Newton's iteration from the middle of `(a, b)`, a step that leaves it
-/// replaced by the middle of the step's end and the bound it crossed.
+/// Newton's iteration from the middle of `(a, b)`; a step that would leave
+/// it goes halfway from the iterate to the bound it would cross instead.
 fn newton_inside(p: &Poly, degree: usize, a: f64, b: f64) -> f64 {
     let mut z = 0.5 * (a + b);
     for _ in 0..MAX_REFINE_STEPS {
