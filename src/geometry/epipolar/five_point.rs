@@ -136,8 +136,9 @@ pub fn essential_matrices(q1: &[[f64; 2]; 5], q2: &[[f64; 2]; 5]) -> Vec<Matrix3
         // The expanded determinant's cancellations cost some roots digits,
         // and where two solutions share nearly one z, B(z)'s null vector
         // is ill-determined: such a solution is polished on the cubics.
-        if cubic_residual(&e) > POLISH_ABOVE {
-            if let Some(better) = essential(&basis, gauss_newton(&cubics, [x, y, z])).filter(|f| cubic_residual(f) < cubic_residual(&e)) {
+        let residual = cubic_residual(&e);
+        if residual > POLISH_ABOVE {
+            if let Some(better) = essential(&basis, gauss_newton(&cubics, [x, y, z])).filter(|f| cubic_residual(f) < residual) {
                 e = better;
             }
         }
@@ -368,8 +369,7 @@ fn gauss_newton(cubics: &[Cubic; 10], mut p: [f64; 3]) -> [f64; 3] {
 /// product of the two rows that span most; `None` where B(z) has rank
 /// below 2 or the null vector lies at infinity (its last entry 0).
 fn x_and_y(b: &[[InZ; 3]; 3], z: f64) -> Option<[f64; 2]> {
-    let at = |p: &InZ| p.iter().rev().fold(0.0, |acc, c| acc * z + c);
-    let rows = b.map(|row| Vector3::new(at(&row[0]), at(&row[1]), at(&row[2])));
+    let rows = b.map(|row| Vector3::new(sturm::evaluate(&row[0], z), sturm::evaluate(&row[1], z), sturm::evaluate(&row[2], z)));
     let v = [rows[0].cross(&rows[1]), rows[0].cross(&rows[2]), rows[1].cross(&rows[2])].into_iter().max_by(|a, c| a.norm_squared().total_cmp(&c.norm_squared()))?;
     let scale = rows.iter().map(|r| r.norm_squared()).fold(0.0, f64::max);
     if !(v.z.abs() > 1e-12 * scale && v.norm_squared() > 0.0) {

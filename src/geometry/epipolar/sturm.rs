@@ -83,7 +83,7 @@ fn monic(p: &Poly) -> Option<(Poly, usize)> {
     if !p.iter().all(|c| c.is_finite()) {
         return None;
     }
-    let largest = p.iter().fold(0.0f64, |m, c| m.max(c.abs()));
+    let largest = largest_magnitude(p);
     let degree = (1..p.len()).rev().find(|&i| p[i].abs() > TRIM * largest)?;
     let inverse_lead = 1.0 / p[degree];
     let mut out = [0.0; 11];
@@ -93,9 +93,14 @@ fn monic(p: &Poly) -> Option<(Poly, usize)> {
     Some((out, degree))
 }
 
-/// `p(z)`.
-fn horner(p: &Poly, degree: usize, z: f64) -> f64 {
-    p[..=degree].iter().rev().fold(0.0, |acc, c| acc * z + c)
+/// `p(z)`, `p`'s coefficients lowest degree first (Horner's scheme).
+pub fn evaluate(p: &[f64], z: f64) -> f64 {
+    p.iter().rev().fold(0.0, |acc, c| acc * z + c)
+}
+
+/// The largest coefficient's magnitude (0 for none).
+fn largest_magnitude(p: &[f64]) -> f64 {
+    p.iter().fold(0.0f64, |m, c| m.max(c.abs()))
 }
 
 /// `p(z)` and `p'(z)`.
@@ -130,8 +135,8 @@ impl Chain {
             let (a, da) = (chain.polys[chain.len - 2], chain.degrees[chain.len - 2]);
             let (b, db) = (chain.polys[chain.len - 1], chain.degrees[chain.len - 1]);
             let (remainder, mut dr) = remainder(&a, da, &b, db);
-            let scale = a[..=da].iter().fold(0.0f64, |m, c| m.max(c.abs()));
-            let largest = remainder[..=dr].iter().fold(0.0f64, |m, c| m.max(c.abs()));
+            let scale = largest_magnitude(&a[..=da]);
+            let largest = largest_magnitude(&remainder[..=dr]);
             if largest <= CHAIN_FLOOR * scale {
                 break;
             }
@@ -153,7 +158,7 @@ impl Chain {
         let mut changes = 0;
         let mut last = 0.0f64;
         for k in 0..self.len {
-            let v = horner(&self.polys[k], self.degrees[k], z);
+            let v = evaluate(&self.polys[k][..=self.degrees[k]], z);
             if v != 0.0 {
                 if last != 0.0 && (v > 0.0) != (last > 0.0) {
                     changes += 1;
@@ -168,7 +173,7 @@ impl Chain {
 /// `p` scaled to unit largest coefficient (a positive factor: the signs,
 /// all that the chain is read for, stay).
 fn scaled(p: &Poly, degree: usize) -> Poly {
-    let largest = p[..=degree].iter().fold(0.0f64, |m, c| m.max(c.abs()));
+    let largest = largest_magnitude(&p[..=degree]);
     if largest == 0.0 {
         return *p;
     }
@@ -202,7 +207,7 @@ fn remainder(a: &Poly, da: usize, b: &Poly, db: usize) -> (Poly, usize) {
 /// do not (a root of even multiplicity, or rounding at an end): Newton
 /// from the middle, kept inside.
 fn refine(p: &Poly, degree: usize, a: f64, b: f64) -> f64 {
-    let (f_a, f_b) = (horner(p, degree, a), horner(p, degree, b));
+    let (f_a, f_b) = (evaluate(&p[..=degree], a), evaluate(&p[..=degree], b));
     if f_b == 0.0 {
         return b;
     }
