@@ -239,6 +239,46 @@ fn features_command_writes_keypoints_and_descriptors() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// `pairloc features --dir`: same-named images of two folders keep their
+/// folders below the one they share (neither overwrites the other), and
+/// an unreadable image stops the run, naming it, unless --skip-bad, which
+/// names it and describes the rest.
+#[test]
+fn features_command_keeps_folders_and_skips_bad_images_on_request() {
+    let root = common::temp_dir("features-folders");
+    let (images, out) = (root.join("images"), root.join("out"));
+    let (first, second) = (images.join("seq-01/frame.png"), images.join("seq-02/deeper/frame.png"));
+    for (from, to) in [("images/chelsea.png", &first), ("images/coffee.png", &second)] {
+        std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+        std::fs::copy(common::fixture(from), to).unwrap();
+    }
+    let bad = images.join("seq-01/bad.png");
+    std::fs::write(&bad, b"not an image").unwrap();
+    let run = |extra: &[&str]| {
+        let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_pairloc"));
+        command.arg("features").arg("--dir").arg(&images).arg("--out").arg(&out).args(["--sift", "gpu"]).args(extra);
+        command.output().unwrap()
+    };
+    let stopped = run(&[]);
+    assert!(!stopped.status.success());
+    assert!(String::from_utf8_lossy(&stopped.stderr).contains("bad.png"), "{}", String::from_utf8_lossy(&stopped.stderr));
+    let _ = std::fs::remove_dir_all(&out);
+    let done = run(&["--skip-bad"]);
+    let said = String::from_utf8_lossy(&done.stderr);
+    assert!(done.status.success(), "{said}");
+    assert!(said.contains("skipped") && said.contains("bad.png"), "{said}");
+    for (image, stem) in [(&first, "seq-01/frame.png"), (&second, "seq-02/deeper/frame.png")] {
+        let (table, shape) = pairloc::data::npy::read_f32(&out.join(format!("{stem}.keypoints.npy"))).unwrap();
+        let expected = run_rgb(image);
+        assert_eq!(shape, [expected.keypoints.len(), 6], "{stem}");
+        assert_eq!(table[..6], [expected.keypoints[0].x, expected.keypoints[0].y, expected.keypoints[0].size, expected.keypoints[0].angle, expected.keypoints[0].response, expected.keypoints[0].octave as f32], "{stem}");
+        let (descriptors, _) = pairloc::data::npy::read_f32(&out.join(format!("{stem}.descriptors.npy"))).unwrap();
+        assert!(descriptors.iter().zip(&expected.descriptors).all(|(&a, &b)| a == b as f32), "{stem}");
+    }
+    assert!(!out.join("seq-01/bad.png.keypoints.npy").exists());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
 fn run_rgb(path: &std::path::Path) -> Sift {
     run(Backend::Gpu, &Gray::from_rgb(&pairloc::nn::preprocess::load(path).unwrap()))
 }
