@@ -8,7 +8,7 @@ use pairloc::nn::preprocess::Preprocess;
 use pairloc::nn::resnet::Engine;
 use pairloc::nn::model::load_backbone;
 use pairloc::{Error, Result};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 #[derive(Args)]
 pub struct EmbedArgs {
@@ -19,9 +19,6 @@ pub struct EmbedArgs {
     /// Output .npy (N x 512 little-endian float32, one row per image in input order).
     #[arg(long)]
     pub out: PathBuf,
-    /// A file listing image paths, one a line (blank lines and `#` comments skipped).
-    #[arg(long)]
-    pub list: Option<PathBuf>,
     /// Report unreadable images on stderr and leave them out instead of failing;
     /// the paths of the rows written go to OUT with extension `.rows.txt`.
     #[arg(long)]
@@ -37,23 +34,12 @@ pub struct EmbedArgs {
     pub crop: usize,
     #[command(flatten)]
     pub device: DeviceArgs,
-    /// Images (PNG, JPEG).
-    pub images: Vec<PathBuf>,
-}
-
-fn read_list(path: &Path) -> Result<Vec<PathBuf>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    Ok(text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).map(PathBuf::from).collect())
+    #[command(flatten)]
+    pub inputs: crate::inputs::ImageInputs,
 }
 
 pub fn run(args: &EmbedArgs) -> Result<()> {
-    let mut paths = args.images.clone();
-    if let Some(list) = &args.list {
-        paths.extend(read_list(list)?);
-    }
-    if paths.is_empty() {
-        return Err(Error::Invalid("no images given (pass paths or --list FILE)".into()));
-    }
+    let paths = args.inputs.paths()?;
     let prep = Preprocess { resize: args.resize, crop: args.crop };
     prep.validate()?;
     let weights = load_backbone(&args.weights)?;

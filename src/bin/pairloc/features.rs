@@ -32,24 +32,18 @@ pub struct FeaturesArgs {
     pub max_keypoints: usize,
     #[command(flatten)]
     pub sift: crate::SiftArgs,
-    /// Every PNG/JPEG under this folder (recursively, sorted).
-    #[arg(long)]
-    pub dir: Option<PathBuf>,
-    /// A file of image paths, one a line (blank lines and `#` comments skipped).
-    #[arg(long)]
-    pub list: Option<PathBuf>,
     /// Report unreadable images (and images SIFT cannot take) on stderr and
     /// go on with the others, instead of stopping at the first.
     #[arg(long)]
     pub skip_bad: bool,
     #[command(flatten)]
     pub device: DeviceArgs,
-    /// Images (PNG, JPEG).
-    pub images: Vec<PathBuf>,
+    #[command(flatten)]
+    pub inputs: crate::inputs::ImageInputs,
 }
 
 pub fn run(args: &FeaturesArgs) -> Result<()> {
-    let images = crate::localize::inputs(&args.images, args.dir.as_deref(), args.list.as_deref())?;
+    let images = args.inputs.paths()?;
     let jobs = destinations(&args.out, &images);
     std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
     let gpu = args.device.open()?;

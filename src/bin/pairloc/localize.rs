@@ -20,12 +20,6 @@ pub struct LocalizeArgs {
     /// Weights with the relative-pose head, the ones the map was built with.
     #[arg(long)]
     pub weights: String,
-    /// Every PNG/JPEG under this folder (recursively, sorted).
-    #[arg(long)]
-    pub dir: Option<PathBuf>,
-    /// A file of image paths, one a line.
-    #[arg(long)]
-    pub list: Option<PathBuf>,
     /// Results file; written as computed.
     #[arg(long)]
     pub out: PathBuf,
@@ -43,41 +37,8 @@ pub struct LocalizeArgs {
     pub batch: usize,
     #[command(flatten)]
     pub device: DeviceArgs,
-    /// Images.
-    pub images: Vec<PathBuf>,
-}
-
-fn is_image(p: &Path) -> bool {
-    matches!(p.extension().map(|e| e.to_string_lossy().to_lowercase()).as_deref(), Some("png" | "jpg" | "jpeg"))
-}
-
-fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-    let mut entries: Vec<PathBuf> =
-        std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.filter_map(|e| e.ok()).map(|e| e.path()).collect();
-    entries.sort();
-    for p in entries {
-        if p.is_dir() {
-            walk(&p, out)?;
-        } else if is_image(&p) {
-            out.push(p);
-        }
-    }
-    Ok(())
-}
-
-pub fn inputs(images: &[PathBuf], dir: Option<&Path>, list: Option<&Path>) -> Result<Vec<PathBuf>> {
-    let mut paths = images.to_vec();
-    if let Some(d) = dir {
-        walk(d, &mut paths)?;
-    }
-    if let Some(l) = list {
-        let text = std::fs::read_to_string(l).map_err(|e| Error::io(l, e))?;
-        paths.extend(text.lines().map(str::trim).filter(|s| !s.is_empty() && !s.starts_with('#')).map(PathBuf::from));
-    }
-    if paths.is_empty() {
-        return Err(Error::Invalid("no images given (paths, --dir or --list)".into()));
-    }
-    Ok(paths)
+    #[command(flatten)]
+    pub inputs: crate::inputs::ImageInputs,
 }
 
 pub fn run(args: &LocalizeArgs) -> Result<()> {
@@ -90,7 +51,7 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
         None => ResultFormat::from_path(&args.out)
             .ok_or_else(|| Error::Invalid(format!("{}: cannot tell the format from the extension; pass --format", args.out.display())))?,
     };
-    let all = inputs(&args.images, args.dir.as_deref(), args.list.as_deref())?;
+    let all = args.inputs.paths()?;
     let (mut file, done) = open_output(&args.out, format, args.resume)?;
     let todo: Vec<(usize, PathBuf)> = all.iter().cloned().enumerate().filter(|(_, p)| !done.contains(&p.display().to_string())).collect();
     let options = args.relpose.apply(args.fusion.options())?;

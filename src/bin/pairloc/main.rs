@@ -8,6 +8,7 @@ mod eval;
 mod features;
 mod fuse;
 mod head;
+mod inputs;
 mod localize;
 mod map;
 mod plot;
