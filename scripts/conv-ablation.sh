@@ -70,7 +70,7 @@ for v in "${variants[@]}"; do
     edit $(cuts "$v")
     cargo build -q --release --bin pairloc
     mkdir -p "$out/$v"
-    cp target/release/pairloc "$out/$v/pairloc"
+    cp "$(bash scripts/target-dir.sh)/release/pairloc" "$out/$v/pairloc"
     echo "== $v: criterion, three layers"
     cargo bench -q --bench kernels -- "$layers" 2>&1 | grep -E "^conv|time:" | grep -v "%\]" || true
 done

@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 bash scripts/ensure-vulkan.sh
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 cargo build --release --quiet
-bin=target/release/pairloc
+bin="$(bash scripts/target-dir.sh)/release/pairloc"
 $bin info
 if [ -n "${WEIGHTS:-}" ]; then
   $bin demo --weights "$WEIGHTS"

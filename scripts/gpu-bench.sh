@@ -40,7 +40,7 @@ echo "# pairloc benchmarks, $(date -u +%Y-%m-%dT%H:%MZ), commit $(git rev-parse 
 
 echo "building (release)..."
 cargo build --release --bin pairloc --benches
-pairloc=target/release/pairloc
+pairloc="$(bash scripts/target-dir.sh)/release/pairloc"
 
 section "adapter"
 record "$pairloc" info

@@ -19,6 +19,9 @@ PAIRLOC_SHADER_BOUNDS_CHECKS=1 cargo test --release --test kernels --test parity
     --test retrieval --test matching --test gpu_sift "$@"
 # And the GPU-resident query path's kernels (normalisation, the head's gather).
 PAIRLOC_SHADER_BOUNDS_CHECKS=1 cargo test --release --test localize "$@" -- gpu_resident
+# The Python tests run the release binary the Rust step built, wherever
+# cargo put it.
+export PAIRLOC_BIN="${PAIRLOC_BIN:-$(bash scripts/target-dir.sh)/release/pairloc}"
 # The trainer's tests run in a virtual environment (stock Debian 12 and
 # Ubuntu 24.04 refuse pip installs into the system Python, PEP 668); it sees
 # the system's packages, so a torch already installed is not fetched again.
@@ -42,5 +45,5 @@ fi
 echo "building the Python package (pip install ./python)..."
 pyvenv=target/python-venv
 make_venv --clear "$pyvenv"
-CARGO_TARGET_DIR="$PWD/target" "$pyvenv/bin/python" -m pip install -q --disable-pip-version-check "./python[test]"
+CARGO_TARGET_DIR="$(bash scripts/target-dir.sh)" "$pyvenv/bin/python" -m pip install -q --disable-pip-version-check "./python[test]"
 "$pyvenv/bin/python" -m pytest -q python/tests

@@ -37,17 +37,18 @@ cp web/index.html web/app.js "$out/"
 
 # The bundle, made by the native build of the same sources.
 cargo build -q --release --bin pairloc
+pairloc="$(bash scripts/target-dir.sh)/release/pairloc"
 bash scripts/ensure-vulkan.sh
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 cp "$MODEL" "$out/model.safetensors"
-target/release/pairloc map build --weights "$MODEL" --dataset "$DATASET" --no-features --out "$out/fixture.map" >/dev/null
+"$pairloc" map build --weights "$MODEL" --dataset "$DATASET" --no-features --out "$out/fixture.map" >/dev/null
 mkdir -p "$out/map-images"
 cp -r "$DATASET"/. "$out/map-images/"
 # The room, mapped as a place is: eight walks of 100 frames around it
 # (every 4th frame kept, as `pairloc demo` keeps), so that SIFT matches
 # verify from most places; a ninth walk (seq-09) is the test one.
-target/release/pairloc synth --out "$out/room" --rooms 1 --frames 900 --train-sequences 8 --size 320x240 --seed 3 --train-stride 4 >/dev/null
-target/release/pairloc map build --weights "$MODEL" --dataset "$out/room" --out "$out/room.map" >/dev/null
+"$pairloc" synth --out "$out/room" --rooms 1 --frames 900 --train-sequences 8 --size 320x240 --seed 3 --train-stride 4 >/dev/null
+"$pairloc" map build --weights "$MODEL" --dataset "$out/room" --out "$out/room.map" >/dev/null
 printf '{"model": "model.safetensors", "map": "room.map", "features": "room.features", "images": "room/"}\n' > "$out/bundle.json"
 echo "built $out (page, wasm $(du -h "$out/pkg/pairloc_web_bg.wasm" | cut -f1), bundled model and map)"
 
