@@ -9,6 +9,7 @@ use crate::data::feature_file::{self, FeatureFile, FeatureRecord};
 use crate::error::{Error, Result};
 use crate::features::{Extractor, FeatureOptions, Gray};
 use crate::geometry::camera::Camera;
+use crate::geometry::Pose;
 use crate::gpu::Gpu;
 use crate::nn::model::Model;
 use crate::nn::preprocess::Preprocess;
@@ -103,7 +104,8 @@ pub fn build_map_beside_features(
             return Ok(None);
         }
         match crate::nn::preprocess::load(&image.path) {
-            Ok(rgb) => features_of(extractor, image, &rgb, stored, camera).map(Some),
+            // The map's entry takes the dataset's pose (add_images).
+            Ok(rgb) => features_of(extractor, image, &rgb, stored, image.pose, camera).map(Some),
             Err(_) => Ok(None),
         }
     };
@@ -153,22 +155,26 @@ pub fn extract_features(
     have: &dyn Fn(&Path) -> bool,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Vec<FeatureRecord>> {
-    let in_map: HashSet<&Path> = map.entries.iter().map(|e| e.path.as_path()).collect();
-    let todo: Vec<(&PosedImage, PathBuf)> = images
+    // The records take the map's poses (the binding a feature file's
+    // reader checks), which are the dataset's unless the dataset has moved
+    // an image since it was mapped.
+    let in_map: std::collections::HashMap<&Path, &Pose> = map.entries.iter().map(|e| (e.path.as_path(), &e.pose)).collect();
+    let todo: Vec<(&PosedImage, PathBuf, Pose)> = images
         .iter()
         .map(|i| (i, stored_path(&i.path, root)))
-        .filter(|(_, stored)| in_map.contains(stored.as_path()) && !have(stored))
+        .filter_map(|(i, stored)| Some((i, stored.clone(), **in_map.get(stored.as_path())?)))
+        .filter(|(_, stored, _)| !have(stored))
         .collect();
-    let job = |extractor: &mut Extractor, (image, stored): &(&PosedImage, PathBuf)| {
+    let job = |extractor: &mut Extractor, (image, stored, pose): &(&PosedImage, PathBuf, Pose)| {
         let rgb = crate::nn::preprocess::load(&image.path)?;
-        features_of(extractor, image, &rgb, stored, camera)
+        features_of(extractor, image, &rgb, stored, *pose, camera)
     };
     crate::par::ordered_pool(&todo, crate::features::CONCURRENT_IMAGES, |w| Ok(Extractor::for_worker(options, gpu, w)), job, progress)
 }
 
-/// One image's record: SIFT on its grey image, keypoints undistorted.
-/// `camera` where given, else the dataset's.
-fn features_of(extractor: &mut Extractor, image: &PosedImage, rgb: &crate::nn::preprocess::Rgb8, stored: &Path, camera: Option<Camera>) -> Result<FeatureRecord> {
+/// One image's record: SIFT on its grey image, keypoints undistorted, and
+/// `pose`, the map's of the image. `camera` where given, else the dataset's.
+fn features_of(extractor: &mut Extractor, image: &PosedImage, rgb: &crate::nn::preprocess::Rgb8, stored: &Path, pose: Pose, camera: Option<Camera>) -> Result<FeatureRecord> {
     let path = &image.path;
     let camera = camera.or(image.camera).ok_or_else(|| {
         Error::Invalid(format!(
@@ -181,7 +187,7 @@ fn features_of(extractor: &mut Extractor, image: &PosedImage, rgb: &crate::nn::p
         .map_err(|reason| Error::Image { path: path.to_path_buf(), reason })?;
     let mut features = extractor.extract(&Gray::from_rgb(rgb)).map_err(|e| e.of_image(path))?;
     features.keypoints = camera.undistort_points(&k, &features.keypoints).iter().map(|p| [p[0] as f32, p[1] as f32]).collect();
-    Ok(FeatureRecord { path: stored.to_path_buf(), camera: k, features })
+    Ok(FeatureRecord { path: stored.to_path_buf(), camera: k, pose: Some(pose), features })
 }
 
 /// The dataset root that stored paths are relative to: the folder itself,
@@ -237,6 +243,10 @@ pub fn add_map_features(
     }
     let path = feature_file::path_for_map(map_path);
     let existing = if keep && path.is_file() { Some(FeatureFile::open(&path)?) } else { None };
+    if let Some(file) = &existing {
+        // Appending to another map's file would make it half theirs.
+        file.check_made_for(map.entries.iter().map(|e| (e.path.as_path(), &e.pose)))?;
+    }
     let have = |p: &Path| existing.as_ref().is_some_and(|f| f.contains(p));
     let fresh = extract_features(gpu, map, images, &dataset_root(dataset), camera, options, &have, progress)?;
     write_features(&path, existing.as_ref().map(|_| path.as_path()), &fresh)

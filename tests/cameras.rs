@@ -9,6 +9,7 @@ use pairloc::data::feature_file::{self, FeatureFile, FeatureRecord};
 use pairloc::data::{colmap, csv, seven_scenes};
 use pairloc::features::{Features, DESCRIPTOR_LEN};
 use pairloc::geometry::camera::{read_intrinsics_txt, Camera, Distortion, Intrinsics};
+use pairloc::geometry::{Pose, Rot, Vec3};
 use std::path::{Path, PathBuf};
 
 fn write(path: &Path, text: &str) {
@@ -130,10 +131,14 @@ fn csv_reads_optional_intrinsics_columns() {
     assert!(e.contains("c.csv:2"), "{e}");
 }
 
+/// A record of `n` keypoints; its pose unknown for seed 9 (as a version 1
+/// file's are), else at a place of the seed (an identity rotation and
+/// small binary fractions round-trip exactly).
 fn record(path: &str, n: usize, seed: u8) -> FeatureRecord {
     FeatureRecord {
         path: PathBuf::from(path),
         camera: Intrinsics { fx: 262.5, fy: 262.5, cx: 159.5, cy: 119.5 },
+        pose: (seed != 9).then(|| Pose::new(Rot::identity(), Vec3::new(seed as f64, 0.5, -1.25))),
         features: Features {
             width: 320,
             height: 240,
@@ -191,4 +196,72 @@ fn feature_file_round_trip_append_and_damage() {
     }
     let e = FeatureFile::from_bytes("download.features", bytes[..bytes.len() - 5].to_vec()).map(|_| ()).unwrap_err().to_string();
     assert!(e.contains("download.features") && e.contains("truncated"), "{e}");
+}
+
+/// One record in the layout of feature files of version 1 (no pose).
+fn version_1_record(path: &str, keypoints: &[[f32; 2]], descriptors: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    out.extend_from_slice(&(path.len() as u32).to_le_bytes());
+    out.extend_from_slice(path.as_bytes());
+    out.extend_from_slice(&320u32.to_le_bytes());
+    out.extend_from_slice(&240u32.to_le_bytes());
+    for v in [262.5f64, 262.5, 159.5, 119.5] {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.extend_from_slice(&(keypoints.len() as u32).to_le_bytes());
+    for p in keypoints {
+        out.extend_from_slice(&p[0].to_le_bytes());
+        out.extend_from_slice(&p[1].to_le_bytes());
+    }
+    out.extend_from_slice(descriptors);
+    let sum = pairloc::hash::hash64(&out);
+    out.extend_from_slice(&sum.to_le_bytes());
+    out
+}
+
+/// Records carry the map's pose of their image, so that a feature file
+/// beside another map whose images share its paths (two datasets of one
+/// layout) is refused, naming the file and the image, where it would have
+/// given every candidate another image's keypoints. A file of version 1
+/// (no poses) is still read, and `map add`'s append rewrites it in the
+/// current version, its records' poses unknown.
+#[test]
+fn feature_records_bind_to_their_map_poses_and_version_1_files_still_read() {
+    let dir = temp_dir("feature_file_poses");
+    let old = dir.join("old.features");
+    let descriptors: Vec<u8> = (0..2 * DESCRIPTOR_LEN).map(|i| i as u8).collect();
+    let mut bytes = b"PAIRLOC-FEAT".to_vec();
+    bytes.extend_from_slice(&1u32.to_le_bytes());
+    bytes.extend_from_slice(&version_1_record("seq-01/a.png", &[[1.5, 2.0], [3.0, 4.5]], &descriptors));
+    std::fs::write(&old, &bytes).unwrap();
+    let mut file = FeatureFile::open(&old).unwrap();
+    let read = file.read(Path::new("seq-01/a.png")).unwrap().unwrap();
+    assert_eq!((read.pose, read.features.keypoints.clone(), read.features.descriptors.clone()), (None, vec![[1.5, 2.0], [3.0, 4.5]], descriptors.clone()));
+    let anywhere = Pose::new(Rot::identity(), Vec3::new(7.0, 7.0, 7.0));
+    file.check_made_for([(Path::new("seq-01/a.png"), &anywhere)]).unwrap();
+
+    // Appending upgrades the file: the old record kept (its pose unknown), the new one with its pose.
+    let fresh = record("seq-01/b.png", 2, 3);
+    feature_file::write(&old, Some(&old), std::slice::from_ref(&fresh)).unwrap();
+    let upgraded = std::fs::read(&old).unwrap();
+    assert_eq!(upgraded[12..16], feature_file::FORMAT_VERSION.to_le_bytes());
+    let mut file = FeatureFile::open(&old).unwrap();
+    assert_eq!(file.read(Path::new("seq-01/a.png")).unwrap().unwrap(), read);
+    assert_eq!(file.read(&fresh.path).unwrap().unwrap(), fresh);
+
+    // The map's pose of each image: its own passes, rounding's passes,
+    // another image's (a metre or a degree away) is named.
+    let own = fresh.pose.unwrap();
+    let rounded = Pose::new(own.rotation, own.center + Vec3::new(1e-12, 0.0, 0.0));
+    file.check_made_for([(Path::new("seq-01/b.png"), &own), (Path::new("seq-01/a.png"), &anywhere)]).unwrap();
+    file.check_made_for([(Path::new("seq-01/b.png"), &rounded)]).unwrap();
+    let moved = Pose::new(own.rotation, own.center + Vec3::new(0.0, 1.0, 0.0));
+    let turned = Pose::new(Rot::from_euler_angles(0.0, 1f64.to_radians(), 0.0), own.center);
+    for other in [moved, turned] {
+        let e = file.check_made_for([(Path::new("seq-01/b.png"), &other)]).unwrap_err().to_string();
+        assert!(e.contains("old.features") && e.contains("seq-01/b.png") && e.contains("another map"), "{e}");
+    }
+    // Images the file has no record of are not its to check.
+    file.check_made_for([(Path::new("seq-02/c.png"), &anywhere)]).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -174,6 +174,34 @@ fn a_map_without_features_serves_learned_poses_until_map_add_gives_it_features()
     assert!(!dir.join("n.features").exists());
 }
 
+/// A feature file beside another map whose images share its paths (two
+/// datasets of one layout, as every 7-Scenes scene's `seq-01/...` are) is
+/// refused by `localize` and by `map add`, naming it, where its records
+/// would have given every candidate another image's keypoints; the map's
+/// own file is read.
+#[test]
+fn another_maps_feature_file_under_the_same_paths_is_refused() {
+    let dir = temp_dir("geometric_foreign_features");
+    for (name, seed) in [("a", 1), ("b", 2)] {
+        let options = SynthOptions { rooms: 1, frames: 12, width: 320, height: 240, train_sequences: 1, test_sequences: 1, seed, ..Default::default() };
+        generate(&gpu(), &dir.join(name), &options, |_, _| {}).unwrap();
+        let (ok, _, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", s(&dir.join(name)), "--out", s(&dir.join(format!("{name}.map")))]);
+        assert!(ok && dir.join(format!("{name}.features")).is_file(), "{err}");
+    }
+    let (map, features) = (dir.join("a.map"), dir.join("a.features"));
+    let localize = || run(&["localize", "--relpose", "geometric", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&dir.join("a/room0/seq-02")), "--out", s(&dir.join("r.csv"))]);
+    let (ok, _, err) = localize();
+    assert!(ok, "{err}");
+    std::fs::copy(dir.join("b.features"), &features).unwrap();
+    let (ok, _, err) = localize();
+    assert!(!ok && err.contains("a.features") && err.contains("another map"), "{err}");
+    let before = std::fs::read(&features).unwrap();
+    let (ok, _, err) = run(&["map", "add", "--weights", WEIGHTS, "--dataset", s(&dir.join("a")), "--map", s(&map)]);
+    assert!(!ok && err.contains("a.features") && err.contains("another map"), "{err}");
+    assert_eq!(std::fs::read(&features).unwrap(), before, "the refused file is left as it was");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The GPU-resident path, where the query's SIFT runs on its own thread
 /// (and on lavapipe its own device) beside the backbone submission, gives
 /// what the staged path gives, SIFT after retrieval: the same verified

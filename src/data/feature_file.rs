@@ -6,9 +6,19 @@
 //! then records to the end of the file, one per image:
 //! path length (u32) and UTF-8 path (as the map stores it), image width and
 //! height (u32), pinhole intrinsics at that size `fx fy cx cy` (f64;
-//! keypoints are stored undistorted), keypoint count n (u32), n `(x, y)`
-//! (f32), n x 128 descriptor bytes (RootSIFT, u8), and a 64-bit checksum of
-//! the record. 136 bytes a keypoint.
+//! keypoints are stored undistorted), the pose the map gives the image
+//! `qw qx qy qz x y z` (f64, camera-to-world, as the map file stores it;
+//! NaNs where unknown), keypoint count n (u32), n `(x, y)` (f32), n x 128
+//! descriptor bytes (RootSIFT, u8), and a 64-bit checksum of the record.
+//! 136 bytes a keypoint. Version 1 had no pose; its files are read (their
+//! records' poses unknown) and upgraded when `map add` appends to them.
+//!
+//! Why the pose: records are found by the image's path as the map stores
+//! it, and two datasets of one layout share their paths (every 7-Scenes
+//! scene has a `seq-01/frame-000000.color.png`). A feature file beside
+//! another map with such paths would give every candidate another image's
+//! keypoints, and wrong poses with no error; the pose tells the two apart
+//! ([`FeatureFile::check_made_for`]).
 //!
 //! Opening scans the record headers only (seeking past the payloads); each
 //! record is checked against its checksum when read.
@@ -18,16 +28,30 @@ use crate::hash::hash64;
 use crate::error::{Error, Result};
 use crate::features::{Features, DESCRIPTOR_LEN};
 use crate::geometry::camera::Intrinsics;
+use crate::geometry::{quat_from_wxyz, quat_to_wxyz, Pose, Vec3};
 use std::collections::HashMap;
 use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 12] = b"PAIRLOC-FEAT";
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 /// Bytes a keypoint takes: position and descriptor.
 pub const BYTES_PER_KEYPOINT: usize = 8 + DESCRIPTOR_LEN;
-/// Fixed bytes of a record besides its path and keypoints.
-const RECORD_FIXED: usize = 4 + 8 + 32 + 4 + 8;
+/// Bytes of a record's pose (from version 2).
+const POSE_BYTES: usize = 7 * 8;
+/// A record's pose and the map's pose of its image, when the record was
+/// made for that image: the same f64s written twice, apart by the rounding
+/// of the quaternion's renormalisation on reading (~1e-16). Another
+/// dataset's image of the same name is metres or degrees away.
+const SAME_POSE_M: f64 = 1e-6;
+const SAME_POSE_RAD: f64 = 1e-6;
+
+/// Fixed bytes of a record of `version` besides its path and keypoints:
+/// the path's length, the size, the intrinsics, (the pose,) the keypoint
+/// count, the checksum.
+fn record_fixed(version: u32) -> usize {
+    4 + 8 + 32 + if version >= 2 { POSE_BYTES } else { 0 } + 4 + 8
+}
 /// More keypoints than this in one record is damage, not data.
 const MAX_KEYPOINTS: usize = 1 << 20;
 
@@ -36,6 +60,10 @@ const MAX_KEYPOINTS: usize = 1 << 20;
 pub struct FeatureRecord {
     pub path: PathBuf,
     pub camera: Intrinsics,
+    /// The pose the map gives the image these features are of
+    /// (camera-to-world); `None` in a file of version 1, which did not
+    /// record it.
+    pub pose: Option<Pose>,
     pub features: Features,
 }
 
@@ -54,13 +82,16 @@ pub fn path_for_map(map: &Path) -> PathBuf {
 pub fn encode_record(record: &FeatureRecord) -> Vec<u8> {
     let path = record.path.to_string_lossy();
     let f = &record.features;
-    let mut out = Vec::with_capacity(RECORD_FIXED + path.len() + f.len() * BYTES_PER_KEYPOINT);
+    let mut out = Vec::with_capacity(record_fixed(FORMAT_VERSION) + path.len() + f.len() * BYTES_PER_KEYPOINT);
     out.extend_from_slice(&(path.len() as u32).to_le_bytes());
     out.extend_from_slice(path.as_bytes());
     out.extend_from_slice(&f.width.to_le_bytes());
     out.extend_from_slice(&f.height.to_le_bytes());
     let k = &record.camera;
     for v in [k.fx, k.fy, k.cx, k.cy] {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    for v in pose_words(record.pose.as_ref()) {
         out.extend_from_slice(&v.to_le_bytes());
     }
     out.extend_from_slice(&(f.len() as u32).to_le_bytes());
@@ -74,9 +105,38 @@ pub fn encode_record(record: &FeatureRecord) -> Vec<u8> {
     out
 }
 
-/// Parses one record (its checksum included); `what` names it in errors.
+/// A pose as a record stores it; NaNs where unknown.
+fn pose_words(pose: Option<&Pose>) -> [f64; 7] {
+    match pose {
+        Some(p) => {
+            let q = quat_to_wxyz(&p.rotation);
+            [q[0], q[1], q[2], q[3], p.center.x, p.center.y, p.center.z]
+        }
+        None => [f64::NAN; 7],
+    }
+}
+
+/// A record's pose words as a pose: `None` for the NaNs of an unknown one,
+/// an error for any other non-pose.
+fn pose_of_words(w: [f64; 7]) -> std::result::Result<Option<Pose>, String> {
+    if w.iter().all(|v| v.is_nan()) {
+        return Ok(None);
+    }
+    let rotation = quat_from_wxyz([w[0], w[1], w[2], w[3]]).ok_or_else(|| format!("bad pose rotation {:?}", &w[..4]))?;
+    if !w[4..].iter().all(|v| v.is_finite()) {
+        return Err(format!("non-finite pose position {:?}", &w[4..]));
+    }
+    Ok(Some(Pose::new(rotation, Vec3::new(w[4], w[5], w[6]))))
+}
+
+/// Parses one record of this version's layout (its checksum included).
 pub fn decode_record(bytes: &[u8]) -> std::result::Result<FeatureRecord, String> {
-    if bytes.len() < RECORD_FIXED {
+    decode_record_of(bytes, FORMAT_VERSION)
+}
+
+/// Parses one record of a file of `version`.
+fn decode_record_of(bytes: &[u8], version: u32) -> std::result::Result<FeatureRecord, String> {
+    if bytes.len() < record_fixed(version) {
         return Err("record is truncated".into());
     }
     let (body, sum) = bytes.split_at(bytes.len() - 8);
@@ -103,6 +163,15 @@ pub fn decode_record(bytes: &[u8]) -> std::result::Result<FeatureRecord, String>
     if !camera.is_valid() {
         return Err(format!("{path}: invalid intrinsics {k:?}"));
     }
+    let pose = if version >= 2 {
+        let mut w = [0.0f64; 7];
+        for v in &mut w {
+            *v = f64::from_le_bytes(take(8)?.try_into().expect("8 bytes"));
+        }
+        pose_of_words(w).map_err(|why| format!("{path}: {why}"))?
+    } else {
+        None
+    };
     let n = u32_of(take(4)?) as usize;
     if n > MAX_KEYPOINTS {
         return Err(format!("{path}: {n} keypoints is more than {MAX_KEYPOINTS}"));
@@ -115,16 +184,26 @@ pub fn decode_record(bytes: &[u8]) -> std::result::Result<FeatureRecord, String>
     if at != body.len() {
         return Err(format!("{path}: {} unexpected bytes in the record", body.len() - at));
     }
-    Ok(FeatureRecord { path: PathBuf::from(path), camera, features: Features { width, height, keypoints, descriptors } })
+    Ok(FeatureRecord { path: PathBuf::from(path), camera, pose, features: Features { width, height, keypoints, descriptors } })
 }
 
 /// Writes records atomically ([`write_atomically`]): `existing` (a feature
-/// file to keep, whose records are copied first) then `fresh`.
+/// file to keep, whose records are copied first) then `fresh`. A file to
+/// keep of an older version is rewritten in this one, record by record.
 pub fn write(path: &Path, existing: Option<&Path>, fresh: &[FeatureRecord]) -> Result<()> {
     // Open the file to keep first, so that an error names it, not `path`.
-    let mut kept = existing.map(|old| std::fs::File::open(old).map_err(|e| Error::io(old, e))).transpose()?;
+    let mut kept = existing.map(FeatureFile::open).transpose()?;
+    // An older file's records, in file order, checked before anything is written.
+    let upgraded = match kept.as_mut() {
+        Some(old) if old.version < FORMAT_VERSION => Some(old.records_in_order()?),
+        _ => None,
+    };
+    let mut copied = match (&kept, &upgraded) {
+        (Some(old), None) => Some(std::fs::File::open(&old.path).map_err(|e| Error::io(&old.path, e))?),
+        _ => None,
+    };
     write_atomically(path, |out| {
-        match kept.as_mut() {
+        match copied.as_mut() {
             Some(src) => {
                 std::io::copy(src, out)?;
             }
@@ -133,7 +212,7 @@ pub fn write(path: &Path, existing: Option<&Path>, fresh: &[FeatureRecord]) -> R
                 out.write_all(&FORMAT_VERSION.to_le_bytes())?;
             }
         }
-        fresh.iter().try_for_each(|r| out.write_all(&encode_record(r)))
+        upgraded.iter().flatten().chain(fresh).try_for_each(|r| out.write_all(&encode_record(r)))
     })
 }
 
@@ -146,8 +225,11 @@ impl<T: Read + Seek + Send> Source for T {}
 pub struct FeatureFile {
     path: PathBuf,
     reader: Box<dyn Source>,
+    version: u32,
     /// Stored path -> (offset, length) of its record.
     index: HashMap<PathBuf, (u64, usize)>,
+    /// Stored path -> the pose its record was made for, where it says.
+    poses: HashMap<PathBuf, Pose>,
     keypoints: usize,
     /// The most keypoints one record holds.
     max_record_keypoints: usize,
@@ -181,18 +263,22 @@ impl FeatureFile {
             return Err(bad(format!("format version {version} is newer than this pairloc reads ({FORMAT_VERSION}); upgrade pairloc")));
         }
         let (mut index, mut keypoints, mut max_record_keypoints, mut at) = (HashMap::new(), 0usize, 0usize, 16u64);
-        let mut cameras: Vec<(u32, u32, Intrinsics)> = Vec::new();
+        let (mut cameras, mut poses): (Vec<(u32, u32, Intrinsics)>, HashMap<PathBuf, Pose>) = (Vec::new(), HashMap::new());
         while at < size {
-            let head = scan_record(&mut reader, size - at).map_err(|why| bad(format!("record at byte {at}: {why}")))?;
+            let head = scan_record(&mut reader, size - at, version).map_err(|why| bad(format!("record at byte {at}: {why}")))?;
             if !cameras.contains(&head.camera) {
                 cameras.push(head.camera);
             }
+            match head.pose {
+                Some(pose) => poses.insert(head.path.clone(), pose),
+                None => poses.remove(&head.path),
+            };
             index.insert(head.path, (at, head.len));
             keypoints += head.keypoints;
             max_record_keypoints = max_record_keypoints.max(head.keypoints);
             at += head.len as u64;
         }
-        Ok(FeatureFile { path: path.to_path_buf(), reader, index, keypoints, max_record_keypoints, cameras })
+        Ok(FeatureFile { path: path.to_path_buf(), reader, version, index, poses, keypoints, max_record_keypoints, cameras })
     }
 
     pub fn images(&self) -> usize {
@@ -229,9 +315,42 @@ impl FeatureFile {
         let io = |e| Error::io(&self.path, e);
         self.reader.seek(SeekFrom::Start(offset)).map_err(io)?;
         self.reader.read_exact(&mut bytes).map_err(|e| Error::io(&self.path, e))?;
-        decode_record(&bytes)
+        decode_record_of(&bytes, self.version)
             .map(Some)
             .map_err(|why| Error::Invalid(format!("feature file {}: {}: {why}", self.path.display(), image.display())))
+    }
+}
+
+impl FeatureFile {
+    /// That the records of `images` (stored path, the map's pose) were made
+    /// for them: a record whose pose is another is another map's image of
+    /// the same name (see the module's comment), an error naming the file
+    /// and the image. Records of no pose (version 1) pass; images without
+    /// a record are not checked.
+    pub fn check_made_for<'a>(&self, images: impl IntoIterator<Item = (&'a Path, &'a Pose)>) -> Result<()> {
+        for (image, pose) in images {
+            let Some(made_for) = self.poses.get(image) else { continue };
+            let (moved, turned) = ((made_for.center - pose.center).norm(), made_for.rotation.angle_to(&pose.rotation));
+            if moved > SAME_POSE_M || turned > SAME_POSE_RAD {
+                let at = |p: &Pose| format!("({:.3}, {:.3}, {:.3})", p.center.x, p.center.y, p.center.z);
+                return Err(Error::Invalid(format!(
+                    "feature file {}: {}: its features were made for an image of that name at {}, and the map's is at {} ({moved:.3} m and {:.2} deg away): the feature file belongs to another map. Rebuild it with `pairloc map build`, or remove it and run `pairloc map add` with this map's dataset",
+                    self.path.display(),
+                    image.display(),
+                    at(made_for),
+                    at(pose),
+                    turned.to_degrees()
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Every record, in the order the file holds them.
+    fn records_in_order(&mut self) -> Result<Vec<FeatureRecord>> {
+        let mut paths: Vec<(u64, PathBuf)> = self.index.iter().map(|(p, &(at, _))| (at, p.clone())).collect();
+        paths.sort();
+        paths.into_iter().map(|(_, p)| Ok(self.read(&p)?.expect("an indexed path has a record"))).collect()
     }
 }
 
@@ -240,26 +359,31 @@ struct RecordHead {
     len: usize,
     keypoints: usize,
     camera: (u32, u32, Intrinsics),
+    pose: Option<Pose>,
 }
 
 /// Reads one record's header and skips its payload.
-fn scan_record(reader: &mut dyn Source, left: u64) -> std::result::Result<RecordHead, String> {
+fn scan_record(reader: &mut dyn Source, left: u64, version: u32) -> std::result::Result<RecordHead, String> {
     let mut word = [0u8; 4];
     reader.read_exact(&mut word).map_err(|_| "truncated")?;
     let path_len = u32::from_le_bytes(word) as usize;
-    if (path_len + RECORD_FIXED) as u64 > left {
+    let record_fixed = record_fixed(version);
+    if (path_len + record_fixed) as u64 > left {
         return Err("truncated".into());
     }
     let mut path = vec![0u8; path_len];
     reader.read_exact(&mut path).map_err(|_| "truncated")?;
     let path = String::from_utf8(path).map_err(|_| "path is not UTF-8")?;
-    let mut fixed = [0u8; 8 + 32 + 4];
+    // Size, intrinsics, (pose,) keypoint count: all of the fixed part but
+    // the path's length before it and the checksum after the payload.
+    let mut fixed = vec![0u8; record_fixed - 4 - 8];
     reader.read_exact(&mut fixed).map_err(|_| "truncated")?;
-    let n = u32::from_le_bytes(fixed[40..44].try_into().expect("4 bytes")) as usize;
+    let count_at = fixed.len() - 4;
+    let n = u32::from_le_bytes(fixed[count_at..].try_into().expect("4 bytes")) as usize;
     if n > MAX_KEYPOINTS {
         return Err(format!("{n} keypoints is more than {MAX_KEYPOINTS}"));
     }
-    let len = RECORD_FIXED + path_len + n * BYTES_PER_KEYPOINT;
+    let len = record_fixed + path_len + n * BYTES_PER_KEYPOINT;
     if len as u64 > left {
         return Err("truncated".into());
     }
@@ -268,5 +392,6 @@ fn scan_record(reader: &mut dyn Source, left: u64) -> std::result::Result<Record
     let u32_at = |i: usize| u32::from_le_bytes(fixed[i..i + 4].try_into().expect("4 bytes"));
     let f64_at = |i: usize| f64::from_le_bytes(fixed[i..i + 8].try_into().expect("8 bytes"));
     let k = Intrinsics { fx: f64_at(8), fy: f64_at(16), cx: f64_at(24), cy: f64_at(32) };
-    Ok(RecordHead { path: PathBuf::from(path), len, keypoints: n, camera: (u32_at(0), u32_at(4), k) })
+    let pose = if version >= 2 { pose_of_words(std::array::from_fn(|i| f64_at(40 + 8 * i)))? } else { None };
+    Ok(RecordHead { path: PathBuf::from(path), len, keypoints: n, camera: (u32_at(0), u32_at(4), k), pose })
 }
