@@ -34,8 +34,9 @@ pub fn add_images(
     on_bad: OnBadImage<'_>,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<usize> {
-    let known: HashSet<PathBuf> = map.entries.iter().map(|e| e.path.clone()).collect();
-    let fresh: Vec<&PosedImage> = images.iter().filter(|i| !known.contains(&stored_path(&i.path, root))).collect();
+    let known: std::collections::HashMap<PathBuf, Pose> = map.entries.iter().map(|e| (e.path.clone(), e.pose)).collect();
+    check_same_images(&known, images, root)?;
+    let fresh: Vec<&PosedImage> = images.iter().filter(|i| !known.contains_key(&stored_path(&i.path, root))).collect();
     let paths: Vec<PathBuf> = fresh.iter().map(|i| i.path.clone()).collect();
     let (rows, kept) = embed_files(engine, &paths, map.preprocess, batch, on_bad, progress)?;
     let by_path: std::collections::HashMap<&Path, &PosedImage> = fresh.iter().map(|i| (i.path.as_path(), *i)).collect();
@@ -50,6 +51,30 @@ pub fn add_images(
         });
     }
     Ok(kept.len())
+}
+
+/// That each of `images` whose stored path the map has (`known`, with the
+/// map's poses) is the map's image: at its pose ([`Pose::is_stored_copy_of`]).
+/// Another is another dataset's image under the same path (two datasets
+/// of one layout: every 7-Scenes scene has a `seq-01/frame-000000.color.png`),
+/// or the dataset's poses have changed since the map was made; adding
+/// would skip it as mapped. An error naming it, before anything is encoded.
+fn check_same_images(known: &std::collections::HashMap<PathBuf, Pose>, images: &[PosedImage], root: &Path) -> Result<()> {
+    for image in images {
+        let stored = stored_path(&image.path, root);
+        match known.get(&stored) {
+            Some(mapped) if !mapped.is_stored_copy_of(&image.pose) => {
+                return Err(Error::Invalid(format!(
+                    "{}: the map's image {} is {}: this is another image under the same path (another dataset of the same layout), or the dataset's poses changed since the map was made. Map paths are relative to the dataset folder given: map both datasets from a folder above them (7-Scenes: its root, where paths begin with the scene), or build the map anew (`pairloc map build`) for new poses",
+                    image.path.display(),
+                    stored.display(),
+                    mapped.apart_text(&image.pose, "this one")
+                )));
+            }
+            _ => {}
+        }
+    }
+    Ok(())
 }
 
 /// A new map of `images` encoded by `model` (the one path `pairloc map

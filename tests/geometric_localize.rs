@@ -174,13 +174,16 @@ fn a_map_without_features_serves_learned_poses_until_map_add_gives_it_features()
     assert!(!dir.join("n.features").exists());
 }
 
-/// A feature file beside another map whose images share its paths (two
-/// datasets of one layout, as every 7-Scenes scene's `seq-01/...` are) is
-/// refused by `localize` and by `map add`, naming it, where its records
-/// would have given every candidate another image's keypoints; the map's
-/// own file is read.
+/// Two datasets of one layout share their image paths (as every 7-Scenes
+/// scene's `seq-01/...` do), and a map names its images by path:
+/// - a feature file beside another map is refused by `localize` and by
+///   `map add`, naming it, where its records would have given every
+///   candidate another image's keypoints; the map's own file is read;
+/// - `map add` of the other dataset is refused, naming its image, where
+///   it used to add nothing and say so as a success.
+/// Neither refusal changes a file.
 #[test]
-fn another_maps_feature_file_under_the_same_paths_is_refused() {
+fn another_datasets_images_under_the_same_paths_are_refused() {
     let dir = temp_dir("geometric_foreign_features");
     for (name, seed) in [("a", 1), ("b", 2)] {
         let options = SynthOptions { rooms: 1, frames: 12, width: 320, height: 240, train_sequences: 1, test_sequences: 1, seed, ..Default::default() };
@@ -199,6 +202,11 @@ fn another_maps_feature_file_under_the_same_paths_is_refused() {
     let (ok, _, err) = run(&["map", "add", "--weights", WEIGHTS, "--dataset", s(&dir.join("a")), "--map", s(&map)]);
     assert!(!ok && err.contains("a.features") && err.contains("another map"), "{err}");
     assert_eq!(std::fs::read(&features).unwrap(), before, "the refused file is left as it was");
+    std::fs::copy(dir.join("b.map"), &map).unwrap();
+    let mapped = std::fs::read(&map).unwrap();
+    let (ok, _, err) = run(&["map", "add", "--weights", WEIGHTS, "--dataset", s(&dir.join("a")), "--map", s(&map)]);
+    assert!(!ok && err.contains("frame-000000.color.png") && err.contains("another image under the same path"), "{err}");
+    assert_eq!(std::fs::read(&map).unwrap(), mapped, "the refused map is left as it was");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -39,12 +39,6 @@ pub const FORMAT_VERSION: u32 = 2;
 pub const BYTES_PER_KEYPOINT: usize = 8 + DESCRIPTOR_LEN;
 /// Bytes of a record's pose (from version 2).
 const POSE_BYTES: usize = 7 * 8;
-/// A record's pose and the map's pose of its image, when the record was
-/// made for that image: the same f64s written twice, apart by the rounding
-/// of the quaternion's renormalisation on reading (~1e-16). Another
-/// dataset's image of the same name is metres or degrees away.
-const SAME_POSE_M: f64 = 1e-6;
-const SAME_POSE_RAD: f64 = 1e-6;
 
 /// Fixed bytes of a record of `version` besides its path and keypoints:
 /// the path's length, the size, the intrinsics, (the pose,) the keypoint
@@ -330,16 +324,12 @@ impl FeatureFile {
     pub fn check_made_for<'a>(&self, images: impl IntoIterator<Item = (&'a Path, &'a Pose)>) -> Result<()> {
         for (image, pose) in images {
             let Some(made_for) = self.poses.get(image) else { continue };
-            let (moved, turned) = ((made_for.center - pose.center).norm(), made_for.rotation.angle_to(&pose.rotation));
-            if moved > SAME_POSE_M || turned > SAME_POSE_RAD {
-                let at = |p: &Pose| format!("({:.3}, {:.3}, {:.3})", p.center.x, p.center.y, p.center.z);
+            if !made_for.is_stored_copy_of(pose) {
                 return Err(Error::Invalid(format!(
-                    "feature file {}: {}: its features were made for an image of that name at {}, and the map's is at {} ({moved:.3} m and {:.2} deg away): the feature file belongs to another map. Rebuild it with `pairloc map build`, or remove it and run `pairloc map add` with this map's dataset",
+                    "feature file {}: {}: its features were made for an image of that name {}: the feature file belongs to another map. Rebuild it with `pairloc map build`, or remove it and run `pairloc map add` with this map's dataset",
                     self.path.display(),
                     image.display(),
-                    at(made_for),
-                    at(pose),
-                    turned.to_degrees()
+                    made_for.apart_text(pose, "the map's")
                 )));
             }
         }

@@ -31,7 +31,31 @@ impl Pose {
     pub fn relative_to(&self, query: &Pose) -> (Rot, Vec3) {
         (self.rotation.inverse() * query.rotation, query.center - self.center)
     }
+
+    /// Whether `other` is this pose as stored elsewhere (a map file, a
+    /// feature record, the dataset it was read from): apart by rounding at
+    /// most, the quaternion's renormalisation on reading (~1e-16), not by
+    /// [`STORED_POSE_M`] or [`STORED_POSE_RAD`]. A pose is the identity the
+    /// map files give an image beside its path, which two datasets of one
+    /// layout share.
+    pub fn is_stored_copy_of(&self, other: &Pose) -> bool {
+        (self.center - other.center).norm() <= STORED_POSE_M && self.rotation.angle_to(&other.rotation) <= STORED_POSE_RAD
+    }
+
+    /// `at (x, y, z), and <other> at (x, y, z), d m and a deg away`: how a
+    /// message says two poses differ (to the millimetre and 0.01 degree).
+    pub fn apart_text(&self, other: &Pose, other_name: &str) -> String {
+        let at = |p: &Pose| format!("({:.3}, {:.3}, {:.3})", p.center.x, p.center.y, p.center.z);
+        let (moved, turned) = ((self.center - other.center).norm(), self.rotation.angle_to(&other.rotation).to_degrees());
+        format!("at {}, and {other_name} at {}, {moved:.3} m and {turned:.2} deg away", at(self), at(other))
+    }
 }
+
+/// How far one pose stored twice may be apart ([`Pose::is_stored_copy_of`]):
+/// ten orders of magnitude above the rounding, and far below any two
+/// images' poses that a dataset gives.
+pub const STORED_POSE_M: f64 = 1e-6;
+pub const STORED_POSE_RAD: f64 = 1e-6;
 
 /// `(w, x, y, z)` to a unit quaternion; `None` unless finite with a norm
 /// that can be normalised.
