@@ -225,6 +225,11 @@ fn eval_cli_writes_report_and_plot() {
     assert_eq!(overall["pairloc"]["recall"].as_array().unwrap().len(), 3);
     let png = std::fs::read(&plot).unwrap();
     assert_eq!(&png[..4], b"\x89PNG");
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("are map images"), "{}", String::from_utf8_lossy(&out.stderr));
+    // The map's own split: said, as its errors measure the map finding itself.
+    let out = pairloc().args(["eval", "--map", map.to_str().unwrap(), "--weights", WEIGHTS, "--dataset", d.to_str().unwrap(), "--split", "train"]).output().unwrap();
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && said.contains("are map images"), "{said}");
     // A map made with other weights is refused.
     let out = pairloc().args(["eval", "--map", map.to_str().unwrap(), "--weights", "synthetic:resnet18:3", "--dataset", d.to_str().unwrap()]).output().unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("other weights"));

@@ -44,6 +44,14 @@ pub struct EvalArgs {
     pub device: DeviceArgs,
 }
 
+/// How many of `test` the map holds: the same stored path below `root`
+/// and the same pose (as `map add` tells its images apart).
+fn map_images_among(localizer: &Localizer, test: &[pairloc::data::poses::PosedImage], root: &std::path::Path) -> usize {
+    let mapped: std::collections::HashMap<&std::path::Path, &pairloc::geometry::Pose> =
+        (0..localizer.map_poses().len() as u32).map(|i| (localizer.map_path(i), &localizer.map_poses()[i as usize])).collect();
+    test.iter().filter(|t| mapped.get(pairloc::mapping::stored_path(&t.path, root).as_path()).is_some_and(|p| p.is_stored_copy_of(&t.pose))).count()
+}
+
 pub fn run(args: &EvalArgs) -> Result<()> {
     let (split, format) = (crate::parse_split(&args.split)?, crate::parse_format(args.format.as_deref())?);
     let test = dataset::load(&args.dataset, split, format, args.images.as_deref())?;
@@ -52,6 +60,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     crate::report_mode(&localizer, &args.map);
     // The localizer has read the map already.
     let map_poses = localizer.map_poses().to_vec();
+    let mapped = map_images_among(&localizer, &test, &pairloc::mapping::dataset_root(&args.dataset));
+    if mapped > 0 {
+        eprintln!(
+            "warning: {mapped} of the {} {} images are map images (the same path and pose): their errors measure the map finding itself, not localization",
+            test.len(),
+            args.split
+        );
+    }
     let bar = crate::localize::progress_bar(test.len());
     let report = evaluate(&mut localizer, &test, &map_poses, args.fusion.top, args.oracle, args.batch, &mut |done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
