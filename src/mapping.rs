@@ -15,7 +15,7 @@ use crate::nn::model::Model;
 use crate::nn::preprocess::Preprocess;
 use crate::nn::resnet::Engine;
 use std::sync::Arc;
-use std::collections::HashSet;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 /// A path as the map stores it: relative to `root` where it lies inside it.
@@ -34,12 +34,12 @@ pub fn add_images(
     on_bad: OnBadImage<'_>,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<usize> {
-    let known: std::collections::HashMap<PathBuf, Pose> = map.entries.iter().map(|e| (e.path.clone(), e.pose)).collect();
+    let known: HashMap<PathBuf, Pose> = map.entries.iter().map(|e| (e.path.clone(), e.pose)).collect();
     check_same_images(&known, images, root)?;
     let fresh: Vec<&PosedImage> = images.iter().filter(|i| !known.contains_key(&stored_path(&i.path, root))).collect();
     let paths: Vec<PathBuf> = fresh.iter().map(|i| i.path.clone()).collect();
     let (rows, kept) = embed_files(engine, &paths, map.preprocess, batch, on_bad, progress)?;
-    let by_path: std::collections::HashMap<&Path, &PosedImage> = fresh.iter().map(|i| (i.path.as_path(), *i)).collect();
+    let by_path: HashMap<&Path, &PosedImage> = fresh.iter().map(|i| (i.path.as_path(), *i)).collect();
     let d = engine.descriptor_len();
     for (row, path) in rows.chunks(d).zip(&kept) {
         let image = by_path[path.as_path()];
@@ -59,7 +59,7 @@ pub fn add_images(
 /// of one layout: every 7-Scenes scene has a `seq-01/frame-000000.color.png`),
 /// or the dataset's poses have changed since the map was made; adding
 /// would skip it as mapped. An error naming it, before anything is encoded.
-fn check_same_images(known: &std::collections::HashMap<PathBuf, Pose>, images: &[PosedImage], root: &Path) -> Result<()> {
+fn check_same_images(known: &HashMap<PathBuf, Pose>, images: &[PosedImage], root: &Path) -> Result<()> {
     for image in images {
         let stored = stored_path(&image.path, root);
         match known.get(&stored) {
@@ -147,7 +147,7 @@ pub fn build_map_beside_features(
     let map = map?;
     // Each side reads the files itself: one changed during the build may
     // be read by one and not the other, and the features stay the map's.
-    let in_map: HashSet<&Path> = map.entries.iter().map(|e| e.path.as_path()).collect();
+    let in_map: std::collections::HashSet<&Path> = map.entries.iter().map(|e| e.path.as_path()).collect();
     let features = features.map(|all| all.into_iter().flatten().filter(|r| in_map.contains(r.path.as_path())).collect());
     Ok(MapAndFeatures { map, features })
 }
@@ -183,11 +183,14 @@ pub fn extract_features(
     // The records take the map's poses (the binding a feature file's
     // reader checks), which are the dataset's unless the dataset has moved
     // an image since it was mapped.
-    let in_map: std::collections::HashMap<&Path, &Pose> = map.entries.iter().map(|e| (e.path.as_path(), &e.pose)).collect();
+    let in_map: HashMap<&Path, &Pose> = map.entries.iter().map(|e| (e.path.as_path(), &e.pose)).collect();
     let todo: Vec<(&PosedImage, PathBuf, Pose)> = images
         .iter()
         .map(|i| (i, stored_path(&i.path, root)))
-        .filter_map(|(i, stored)| Some((i, stored.clone(), **in_map.get(stored.as_path())?)))
+        .filter_map(|(i, stored)| {
+            let pose = **in_map.get(stored.as_path())?;
+            Some((i, stored, pose))
+        })
         .filter(|(_, stored, _)| !have(stored))
         .collect();
     let job = |extractor: &mut Extractor, (image, stored, pose): &(&PosedImage, PathBuf, Pose)| {

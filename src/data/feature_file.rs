@@ -185,17 +185,19 @@ fn decode_record_of(bytes: &[u8], version: u32) -> std::result::Result<FeatureRe
 /// file to keep, whose records are copied first) then `fresh`. A file to
 /// keep of an older version is rewritten in this one, record by record.
 pub fn write(path: &Path, existing: Option<&Path>, fresh: &[FeatureRecord]) -> Result<()> {
-    // Open the file to keep first, so that an error names it, not `path`.
-    let mut kept = existing.map(FeatureFile::open).transpose()?;
-    // An older file's records, in file order, checked before anything is written.
-    let upgraded = match kept.as_mut() {
-        Some(old) if old.version < FORMAT_VERSION => Some(old.records_in_order()?),
-        _ => None,
-    };
-    let mut copied = match (&kept, &upgraded) {
-        (Some(old), None) => Some(std::fs::File::open(&old.path).map_err(|e| Error::io(&old.path, e))?),
-        _ => None,
-    };
+    // Open the file to keep first, so that an error names it, not `path`;
+    // its header says whether it is copied as it is or upgraded.
+    let (mut copied, mut upgraded) = (None, None);
+    if let Some(old) = existing {
+        let mut file = std::fs::File::open(old).map_err(|e| Error::io(old, e))?;
+        if file_version(&mut file, old)? == FORMAT_VERSION {
+            file.seek(SeekFrom::Start(0)).map_err(|e| Error::io(old, e))?;
+            copied = Some(file);
+        } else {
+            // An older file's records, in file order, read (and checked) before anything is written.
+            upgraded = Some(FeatureFile::open(old)?.records_in_order()?);
+        }
+    }
     write_atomically(path, |out| {
         match copied.as_mut() {
             Some(src) => {
@@ -215,15 +217,37 @@ pub fn write(path: &Path, existing: Option<&Path>, fresh: &[FeatureRecord]) -> R
 trait Source: Read + Seek + Send {}
 impl<T: Read + Seek + Send> Source for T {}
 
+/// A record's place in its file, and the pose its header gives.
+struct Indexed {
+    offset: u64,
+    len: usize,
+    pose: Option<Pose>,
+}
+
+/// The format version of a feature file, from its 16-byte header (read
+/// from the reader's position); an error naming `path` where the header is
+/// not a feature file's or is of a newer version.
+fn file_version(reader: &mut impl Read, path: &Path) -> Result<u32> {
+    let bad = |why: String| Error::Invalid(format!("feature file {}: {why}", path.display()));
+    let mut head = [0u8; 16];
+    reader.read_exact(&mut head).map_err(|_| bad("not a pairloc feature file".into()))?;
+    if &head[..12] != MAGIC {
+        return Err(bad("not a pairloc feature file".into()));
+    }
+    let version = u32::from_le_bytes(head[12..16].try_into().expect("4 bytes"));
+    if version > FORMAT_VERSION {
+        return Err(bad(format!("format version {version} is newer than this pairloc reads ({FORMAT_VERSION}); upgrade pairloc")));
+    }
+    Ok(version)
+}
+
 /// An open feature file: an index of its records, read one at a time.
 pub struct FeatureFile {
     path: PathBuf,
     reader: Box<dyn Source>,
     version: u32,
-    /// Stored path -> (offset, length) of its record.
-    index: HashMap<PathBuf, (u64, usize)>,
-    /// Stored path -> the pose its record was made for, where it says.
-    poses: HashMap<PathBuf, Pose>,
+    /// Stored path -> where its record lies, and the pose it was made for.
+    index: HashMap<PathBuf, Indexed>,
     keypoints: usize,
     /// The most keypoints one record holds.
     max_record_keypoints: usize,
@@ -247,32 +271,20 @@ impl FeatureFile {
     /// Reads every record's header into the index.
     fn index(path: &Path, mut reader: Box<dyn Source>, size: u64) -> Result<Self> {
         let bad = |why: String| Error::Invalid(format!("feature file {}: {why}", path.display()));
-        let mut head = [0u8; 16];
-        reader.read_exact(&mut head).map_err(|_| bad("not a pairloc feature file".into()))?;
-        if &head[..12] != MAGIC {
-            return Err(bad("not a pairloc feature file".into()));
-        }
-        let version = u32::from_le_bytes(head[12..16].try_into().expect("4 bytes"));
-        if version > FORMAT_VERSION {
-            return Err(bad(format!("format version {version} is newer than this pairloc reads ({FORMAT_VERSION}); upgrade pairloc")));
-        }
+        let version = file_version(&mut reader, path)?;
         let (mut index, mut keypoints, mut max_record_keypoints, mut at) = (HashMap::new(), 0usize, 0usize, 16u64);
-        let (mut cameras, mut poses): (Vec<(u32, u32, Intrinsics)>, HashMap<PathBuf, Pose>) = (Vec::new(), HashMap::new());
+        let mut cameras: Vec<(u32, u32, Intrinsics)> = Vec::new();
         while at < size {
             let head = scan_record(&mut reader, size - at, version).map_err(|why| bad(format!("record at byte {at}: {why}")))?;
             if !cameras.contains(&head.camera) {
                 cameras.push(head.camera);
             }
-            match head.pose {
-                Some(pose) => poses.insert(head.path.clone(), pose),
-                None => poses.remove(&head.path),
-            };
-            index.insert(head.path, (at, head.len));
+            index.insert(head.path, Indexed { offset: at, len: head.len, pose: head.pose });
             keypoints += head.keypoints;
             max_record_keypoints = max_record_keypoints.max(head.keypoints);
             at += head.len as u64;
         }
-        Ok(FeatureFile { path: path.to_path_buf(), reader, version, index, poses, keypoints, max_record_keypoints, cameras })
+        Ok(FeatureFile { path: path.to_path_buf(), reader, version, index, keypoints, max_record_keypoints, cameras })
     }
 
     pub fn images(&self) -> usize {
@@ -304,7 +316,7 @@ impl FeatureFile {
 
     /// The record of a stored image path, `None` when the file has none.
     pub fn read(&mut self, image: &Path) -> Result<Option<FeatureRecord>> {
-        let Some(&(offset, len)) = self.index.get(image) else { return Ok(None) };
+        let Some(&Indexed { offset, len, .. }) = self.index.get(image) else { return Ok(None) };
         let mut bytes = vec![0u8; len];
         let io = |e| Error::io(&self.path, e);
         self.reader.seek(SeekFrom::Start(offset)).map_err(io)?;
@@ -313,9 +325,7 @@ impl FeatureFile {
             .map(Some)
             .map_err(|why| Error::Invalid(format!("feature file {}: {}: {why}", self.path.display(), image.display())))
     }
-}
 
-impl FeatureFile {
     /// That the records of `images` (stored path, the map's pose) were made
     /// for them: a record whose pose is another is another map's image of
     /// the same name (see the module's comment), an error naming the file
@@ -323,7 +333,7 @@ impl FeatureFile {
     /// a record are not checked.
     pub fn check_made_for<'a>(&self, images: impl IntoIterator<Item = (&'a Path, &'a Pose)>) -> Result<()> {
         for (image, pose) in images {
-            let Some(made_for) = self.poses.get(image) else { continue };
+            let Some(made_for) = self.index.get(image).and_then(|i| i.pose.as_ref()) else { continue };
             if !made_for.is_stored_copy_of(pose) {
                 return Err(Error::Invalid(format!(
                     "feature file {}: {}: its features were made for an image of that name {}: the feature file belongs to another map. Rebuild it with `pairloc map build`, or remove it and run `pairloc map add` with this map's dataset",
@@ -338,7 +348,7 @@ impl FeatureFile {
 
     /// Every record, in the order the file holds them.
     fn records_in_order(&mut self) -> Result<Vec<FeatureRecord>> {
-        let mut paths: Vec<(u64, PathBuf)> = self.index.iter().map(|(p, &(at, _))| (at, p.clone())).collect();
+        let mut paths: Vec<(u64, PathBuf)> = self.index.iter().map(|(p, i)| (i.offset, p.clone())).collect();
         paths.sort();
         paths.into_iter().map(|(_, p)| Ok(self.read(&p)?.expect("an indexed path has a record"))).collect()
     }
