@@ -230,6 +230,11 @@ impl Verifier {
         self.options
     }
 
+    /// The map's feature file's [`FeatureFile::fingerprint`].
+    pub fn feature_fingerprint(&self) -> u64 {
+        self.file.fingerprint()
+    }
+
     /// The queries' local features and cameras, for any number of
     /// [`Verifier::check`] rounds.
     pub fn extract_queries(&mut self, queries: &[Gray]) -> Result<Vec<QueryFeatures>> {

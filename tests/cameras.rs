@@ -148,6 +148,30 @@ fn record(path: &str, n: usize, seed: u8) -> FeatureRecord {
     }
 }
 
+/// The fingerprint `localize --resume` records: the same records give the
+/// same one, wherever the file lies and however it was opened; one byte of
+/// one descriptor, or the same records in another order, another.
+#[test]
+fn feature_file_fingerprints_follow_every_record_byte() {
+    let dir = temp_dir("feature_file_fingerprint");
+    let (a, b) = (record("seq-01/a.png", 3, 2), record("seq-01/b.png", 2, 5));
+    let fingerprint = |name: &str, records: &[FeatureRecord]| {
+        let path = dir.join(name);
+        feature_file::write(&path, None, records).unwrap();
+        let on_disk = FeatureFile::open(&path).unwrap().fingerprint();
+        assert_eq!(FeatureFile::from_bytes(name, std::fs::read(&path).unwrap()).unwrap().fingerprint(), on_disk);
+        on_disk
+    };
+    let first = fingerprint("one.features", &[a.clone(), b.clone()]);
+    assert_eq!(fingerprint("two.features", &[a.clone(), b.clone()]), first);
+    assert_ne!(fingerprint("swapped.features", &[b.clone(), a.clone()]), first);
+    let mut changed = b.clone();
+    changed.features.descriptors[7] ^= 1;
+    assert_ne!(fingerprint("changed.features", &[a.clone(), changed]), first);
+    assert_ne!(fingerprint("fewer.features", &[a]), first);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn feature_file_round_trip_append_and_damage() {
     let dir = temp_dir("feature_file");

@@ -6,6 +6,7 @@ mod common;
 use common::*;
 use pairloc::data::dataset;
 use pairloc::data::map_file::Map;
+use pairloc::data::run_record;
 use pairloc::data::results::{complete_records, format_record, ConfidenceRecord, NeighbourRecord, Record, ResultFormat};
 use pairloc::data::seven_scenes::Split;
 use pairloc::eval::evaluate;
@@ -157,10 +158,88 @@ fn localize_skips_a_corrupt_image_and_resumes_without_loss_or_duplicates() {
         let cut = dir.join(format!("cut.{format}"));
         let keep = text.len() - text.lines().last().unwrap().len() / 2 - 40.min(text.len() / 3);
         std::fs::write(&cut, &text.as_bytes()[..keep]).unwrap();
+        // The run record the interrupted run would have left beside it.
+        std::fs::copy(run_record::path_for(&full), run_record::path_for(&cut)).unwrap();
         let (ok, err) = run(&["localize", "--map", m, "--weights", WEIGHTS, "--dir", p, "--out", cut.to_str().unwrap(), "--format", format, "--resume"]);
         assert!(ok, "{err}");
+        assert!(!err.contains("warning"), "{err}");
         assert_eq!(std::fs::read_to_string(&cut).unwrap(), text, "{format}: resumed output differs from a full run");
     }
+}
+
+/// `--resume` adds records only to a file the same run began: another
+/// map's contents, other options, another format or (where records number
+/// images) another input list is refused, naming what differs, and the file
+/// is left as it was; the same map moved elsewhere goes on.
+#[test]
+fn resume_goes_on_only_with_the_run_that_began_the_file() {
+    let (dir, map, d) = cli_map("localize_resume_run");
+    let photos = dir.join("photos");
+    std::fs::create_dir_all(&photos).unwrap();
+    let test = dataset::load(&d, Split::Test, None, None).unwrap();
+    for (i, t) in test.iter().enumerate() {
+        std::fs::copy(&t.path, photos.join(format!("f{i}.png"))).unwrap();
+    }
+    let (m, p) = (map.to_str().unwrap(), photos.to_str().unwrap());
+    let localize = |out: &std::path::Path, map: &str, extra: &[&str]| run(&[&["localize", "--map", map, "--weights", WEIGHTS, "--dir", p, "--out", out.to_str().unwrap()], extra].concat());
+    // Cuts the file after its first two records, as an interruption would.
+    let interrupt = |out: &std::path::Path, lines_per_record: usize, header_lines: usize| {
+        let text = std::fs::read_to_string(out).unwrap();
+        let kept: String = text.split_inclusive('\n').take(header_lines + 2 * lines_per_record).collect();
+        std::fs::write(out, &kept).unwrap();
+        kept
+    };
+
+    let out = dir.join("r.csv");
+    let (ok, err) = localize(&out, m, &[]);
+    assert!(ok, "{err}");
+    let full = std::fs::read_to_string(&out).unwrap();
+    let record = std::fs::read_to_string(run_record::path_for(&out)).unwrap();
+    assert!(record.contains("\nrelpose\tlearned\n") && record.contains("\ntop\t5\n") && record.contains("\nformat\tcsv\n"), "{record}");
+
+    let refused = |extra: &[&str], map: &str, what: &str, cut: &str| {
+        let (ok, err) = localize(&out, map, &[&["--resume"], extra].concat());
+        assert!(!ok && err.contains("r.csv") && err.contains(what) && err.contains("Left as it was"), "{extra:?}: {err}");
+        assert_eq!(std::fs::read_to_string(&out).unwrap(), cut, "{extra:?}: the refused file changed");
+    };
+    let cut = interrupt(&out, 1, 1);
+    refused(&["--top", "3"], m, "top: 5 then, 3 now", &cut);
+    refused(&["--threshold", "15"], m, "threshold: 20 then, 15 now", &cut);
+    // A format that does not parse the file found no record in it, and cut it to nothing.
+    refused(&["--format", "jsonl"], m, "are not jsonl records", &cut);
+
+    // The same map in another folder is the same run.
+    let moved = dir.join("elsewhere");
+    std::fs::create_dir_all(&moved).unwrap();
+    let moved = moved.join("m.map");
+    std::fs::copy(&map, &moved).unwrap();
+    let (ok, err) = localize(&out, moved.to_str().unwrap(), &["--resume"]);
+    assert!(ok, "{err}");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), full);
+
+    // The map rebuilt with fewer images is another map.
+    let cut = interrupt(&out, 1, 1);
+    let mut smaller = Map::read(&moved).unwrap();
+    smaller.entries.truncate(5);
+    smaller.write(&moved).unwrap();
+    refused(&[], moved.to_str().unwrap(), "map: ", &cut);
+
+    // A file with no run record (an older pairloc's) is kept as this run's, with a warning.
+    std::fs::remove_file(run_record::path_for(&out)).unwrap();
+    let (ok, err) = localize(&out, m, &["--resume"]);
+    assert!(ok && err.contains("warning") && err.contains("no run record"), "{err}");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), full);
+
+    // TUM numbers images by their place in the input: another list is refused.
+    let out = dir.join("r.tum");
+    let (ok, err) = localize(&out, m, &[]);
+    assert!(ok, "{err}");
+    let cut = interrupt(&out, 2, 1);
+    let list = dir.join("list.txt");
+    std::fs::write(&list, format!("{}\n{}\n", photos.join("f1.png").display(), photos.join("f0.png").display())).unwrap();
+    let (ok, err) = run(&["localize", "--map", m, "--weights", WEIGHTS, "--list", list.to_str().unwrap(), "--out", out.to_str().unwrap(), "--resume"]);
+    assert!(!ok && err.contains("inputs: 4 images") && err.contains("2 images"), "{err}");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), cut);
 }
 
 #[test]

@@ -253,6 +253,8 @@ pub struct FeatureFile {
     max_record_keypoints: usize,
     /// Distinct (width, height, intrinsics) of the records.
     cameras: Vec<(u32, u32, Intrinsics)>,
+    /// [`FeatureFile::fingerprint`].
+    fingerprint: u64,
 }
 
 impl FeatureFile {
@@ -274,6 +276,7 @@ impl FeatureFile {
         let version = file_version(&mut reader, path)?;
         let (mut index, mut keypoints, mut max_record_keypoints, mut at) = (HashMap::new(), 0usize, 0usize, 16u64);
         let mut cameras: Vec<(u32, u32, Intrinsics)> = Vec::new();
+        let mut checksums = version.to_le_bytes().to_vec();
         while at < size {
             let head = scan_record(&mut reader, size - at, version).map_err(|why| bad(format!("record at byte {at}: {why}")))?;
             if !cameras.contains(&head.camera) {
@@ -282,13 +285,24 @@ impl FeatureFile {
             index.insert(head.path, Indexed { offset: at, len: head.len, pose: head.pose });
             keypoints += head.keypoints;
             max_record_keypoints = max_record_keypoints.max(head.keypoints);
+            checksums.extend_from_slice(&head.checksum.to_le_bytes());
             at += head.len as u64;
         }
-        Ok(FeatureFile { path: path.to_path_buf(), reader, version, index, keypoints, max_record_keypoints, cameras })
+        let fingerprint = hash64(&checksums);
+        Ok(FeatureFile { path: path.to_path_buf(), reader, version, index, keypoints, max_record_keypoints, cameras, fingerprint })
     }
 
     pub fn images(&self) -> usize {
         self.index.len()
+    }
+
+    /// A 64-bit identity of the file's contents, from its records'
+    /// checksums in file order (read with the headers, so no payload is
+    /// read for it): another file, or this one rebuilt with other features,
+    /// has another (up to a 64-bit collision). A record's checksum covers
+    /// all of it, so this covers every byte but the file's magic.
+    pub fn fingerprint(&self) -> u64 {
+        self.fingerprint
     }
 
     pub fn keypoints(&self) -> usize {
@@ -360,9 +374,11 @@ struct RecordHead {
     keypoints: usize,
     camera: (u32, u32, Intrinsics),
     pose: Option<Pose>,
+    /// The record's checksum (its last 8 bytes).
+    checksum: u64,
 }
 
-/// Reads one record's header and skips its payload.
+/// Reads one record's header and its checksum, skipping the payload between.
 fn scan_record(reader: &mut dyn Source, left: u64, version: u32) -> std::result::Result<RecordHead, String> {
     let mut word = [0u8; 4];
     reader.read_exact(&mut word).map_err(|_| "truncated")?;
@@ -387,11 +403,12 @@ fn scan_record(reader: &mut dyn Source, left: u64, version: u32) -> std::result:
     if len as u64 > left {
         return Err("truncated".into());
     }
-    let rest = (n * BYTES_PER_KEYPOINT + 8) as i64;
-    reader.seek(SeekFrom::Current(rest)).map_err(|e| e.to_string())?;
+    reader.seek(SeekFrom::Current((n * BYTES_PER_KEYPOINT) as i64)).map_err(|e| e.to_string())?;
+    let mut checksum = [0u8; 8];
+    reader.read_exact(&mut checksum).map_err(|_| "truncated")?;
     let u32_at = |i: usize| u32::from_le_bytes(fixed[i..i + 4].try_into().expect("4 bytes"));
     let f64_at = |i: usize| f64::from_le_bytes(fixed[i..i + 8].try_into().expect("8 bytes"));
     let k = Intrinsics { fx: f64_at(8), fy: f64_at(16), cx: f64_at(24), cy: f64_at(32) };
     let pose = if version >= 2 { pose_of_words(std::array::from_fn(|i| f64_at(40 + 8 * i)))? } else { None };
-    Ok(RecordHead { path: PathBuf::from(path), len, keypoints: n, camera: (u32_at(0), u32_at(4), k), pose })
+    Ok(RecordHead { path: PathBuf::from(path), len, keypoints: n, camera: (u32_at(0), u32_at(4), k), pose, checksum: u64::from_le_bytes(checksum) })
 }

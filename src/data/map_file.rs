@@ -182,6 +182,19 @@ impl Map {
         Self::decode(&bytes).map_err(|reason| Error::Invalid(format!("map {}: {reason}", path.display())))
     }
 
+    /// The checksum a map file ends with (of everything before it): a
+    /// 64-bit identity of its contents. Reads the last 8 bytes only; that
+    /// they match the contents is checked when the map is read.
+    pub fn stored_checksum(path: &Path) -> Result<u64> {
+        use std::io::{Read, Seek, SeekFrom};
+        let err = |e| Error::io(path, e);
+        let mut file = std::fs::File::open(path).map_err(err)?;
+        file.seek(SeekFrom::End(-8)).map_err(|_| Error::Invalid(format!("map {}: not a pairloc map file", path.display())))?;
+        let mut sum = [0u8; 8];
+        file.read_exact(&mut sum).map_err(err)?;
+        Ok(u64::from_le_bytes(sum))
+    }
+
     /// Writes atomically ([`write_atomically`]).
     pub fn write(&self, path: &Path) -> Result<()> {
         let bytes = self.encode()?;

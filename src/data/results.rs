@@ -47,6 +47,32 @@ impl ResultFormat {
         }
     }
 
+    /// The name `--format` takes.
+    pub fn name(&self) -> &'static str {
+        match self {
+            ResultFormat::Csv => "csv",
+            ResultFormat::Jsonl => "jsonl",
+            ResultFormat::Tum => "tum",
+            ResultFormat::Colmap => "colmap",
+        }
+    }
+
+    /// Lines one image's record takes.
+    pub fn lines_per_record(&self) -> usize {
+        match self {
+            ResultFormat::Csv | ResultFormat::Jsonl => 1,
+            ResultFormat::Tum => 2,
+            ResultFormat::Colmap => 3,
+        }
+    }
+
+    /// Whether records number images by their place in the input (TUM
+    /// timestamps, COLMAP image ids), so that a file's records hold
+    /// together only when every run that wrote them had the same input.
+    pub fn numbers_images(&self) -> bool {
+        matches!(self, ResultFormat::Tum | ResultFormat::Colmap)
+    }
+
     /// Text at the top of a new file.
     pub fn header(&self) -> &'static str {
         match self {
@@ -198,11 +224,7 @@ pub fn complete_records(format: ResultFormat, text: &str) -> (usize, HashSet<Str
         if !line.ends_with('\n') {
             break;
         }
-        let per_record = match format {
-            ResultFormat::Csv | ResultFormat::Jsonl => 1,
-            ResultFormat::Tum => 2,
-            ResultFormat::Colmap => 3,
-        };
+        let per_record = format.lines_per_record();
         let is_header = (format == ResultFormat::Csv && line.starts_with("image,"))
             || (matches!(format, ResultFormat::Tum | ResultFormat::Colmap) && line.starts_with("# pairloc"));
         if is_header {

@@ -3,9 +3,13 @@
 use crate::{DeviceArgs, FusionArgs, RelPoseArgs};
 use clap::Args;
 use pairloc::batch::{for_each_batch, OnBadImage, Prepare};
+use pairloc::data::feature_file;
+use pairloc::data::map_file::Map;
 use pairloc::data::results::{complete_records, format_record, ResultFormat};
+use pairloc::data::run_record::{self, RunRecord};
 use pairloc::features::Gray;
-use pairloc::localizer::{Localization, Localizer};
+use pairloc::hash::hash64;
+use pairloc::localizer::{Localization, Localizer, LocalizerOptions, RelPoseMode};
 use pairloc::{Error, Result};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -52,10 +56,11 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
             .ok_or_else(|| Error::Invalid(format!("{}: cannot tell the format from the extension; pass --format", args.out.display())))?,
     };
     let all = args.inputs.paths()?;
-    let (mut file, done) = open_output(&args.out, format, args.resume)?;
-    let todo: Vec<(usize, PathBuf)> = all.iter().cloned().enumerate().filter(|(_, p)| !done.contains(&p.display().to_string())).collect();
     let options = args.relpose.apply(args.fusion.options())?;
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
+    let run = run_record(args, format, &options, &localizer, &all)?;
+    let (mut file, done) = open_output(&args.out, format, args.resume, &run)?;
+    let todo: Vec<(usize, PathBuf)> = all.iter().cloned().enumerate().filter(|(_, p)| !done.contains(&p.display().to_string())).collect();
     crate::report_mode(&localizer, &args.map);
 
     let bar = progress_bar(todo.len());
@@ -108,24 +113,107 @@ fn localize_batch<'p>(localizer: &mut Localizer, tensors: &[f32], grays: &[Gray]
     Ok(kept)
 }
 
+/// What makes this run's records ([`RunRecord`]): the map's and its
+/// features' contents, the relative-pose mode as resolved, every option
+/// that changes a record, the format, and, where records number images by
+/// their place in the input (TUM, COLMAP), the input list.
+fn run_record(args: &LocalizeArgs, format: ResultFormat, options: &LocalizerOptions, localizer: &Localizer, inputs: &[PathBuf]) -> Result<RunRecord> {
+    let mut run = RunRecord::new();
+    run.set("format", format.name());
+    run.set("map file", args.map.display());
+    run.set("map", format!("{:016x}", Map::stored_checksum(&args.map)?));
+    match localizer.verifier() {
+        Some(v) => {
+            run.set("feature file", feature_file::path_for_map(&args.map).display());
+            run.set("features", format!("{:016x}", v.feature_fingerprint()));
+        }
+        None => run.set("features", "none"),
+    }
+    run.set("relpose", localizer.mode().name());
+    run.set("top", args.fusion.top);
+    run.set("threshold", args.fusion.threshold);
+    run.set("matlab-compat", args.fusion.matlab_compat);
+    if localizer.mode() != RelPoseMode::Learned {
+        let camera = options.geometry.query_camera;
+        run.set("intrinsics", camera.map_or("the map's camera".to_string(), |c| format!("{c:?}")));
+        run.set("candidates", options.geometry.candidates);
+        run.set("pose", &args.relpose.pose);
+        run.set("good-sigma", options.good_sigma_m);
+        run.set("good-min-inliers", options.good_min_inliers);
+        run.set("sift", format!("{:?}", options.geometry.features.backend));
+        run.set("two-view", format!("{:?}", options.geometry.twoview.solver));
+    }
+    if format.numbers_images() {
+        let list: String = inputs.iter().map(|p| format!("{}\n", p.display())).collect();
+        run.set("inputs", format!("{} images, list {:016x}", inputs.len(), hash64(list.as_bytes())));
+    }
+    Ok(run)
+}
+
 /// Opens the output for appending after its whole records (`--resume`), or
-/// creates it with its header.
-fn open_output(path: &Path, format: ResultFormat, resume: bool) -> Result<(std::fs::File, std::collections::HashSet<String>)> {
+/// creates it with its header; either way `run` is written beside it.
+/// Resuming a file that holds records another run made (its run record
+/// differs from `run`) is an error, and so is one whose lines past the
+/// whole records are more than one record cut short (not this format's
+/// file): the file is left as it was.
+fn open_output(path: &Path, format: ResultFormat, resume: bool, run: &RunRecord) -> Result<(std::fs::File, std::collections::HashSet<String>)> {
     let err = |e: std::io::Error| Error::io(path, e);
     if resume && path.exists() {
         let text = std::fs::read_to_string(path).map_err(err)?;
         let (valid, done) = complete_records(format, &text);
+        check_resumable(path, format, &text[valid..], &done, run)?;
         let file = std::fs::OpenOptions::new().write(true).open(path).map_err(err)?;
         file.set_len(valid as u64).map_err(err)?;
         let mut file = std::fs::OpenOptions::new().append(true).open(path).map_err(err)?;
         if valid == 0 {
             file.write_all(format.header().as_bytes()).map_err(err)?;
         }
+        if done.is_empty() {
+            run.write(path)?;
+        }
         return Ok((file, done));
     }
+    run.write(path)?;
     let mut file = std::fs::File::create(path).map_err(err)?;
     file.write_all(format.header().as_bytes()).map_err(err)?;
     Ok((file, Default::default()))
+}
+
+/// That the records `done` of results file `path` may be added to by
+/// `run`, and that `cut` (what follows them) is a record cut short.
+fn check_resumable(path: &Path, format: ResultFormat, cut: &str, done: &std::collections::HashSet<String>, run: &RunRecord) -> Result<()> {
+    if cut.lines().count() > format.lines_per_record() {
+        return Err(Error::Invalid(format!(
+            "{}: {} lines past its {} whole records are not {} records; is it another format's file (--format)? Left as it was",
+            path.display(),
+            cut.lines().count(),
+            done.len(),
+            format.name()
+        )));
+    }
+    if done.is_empty() {
+        return Ok(()); // nothing of another run's to mix with
+    }
+    let Some(then) = RunRecord::read(path)? else {
+        eprintln!(
+            "warning: {} has no run record {} (pairloc writes one beside every results file it begins; this one it did not), so nothing tells what made its {} records: they are kept as this run's",
+            path.display(),
+            run_record::path_for(path).display(),
+            done.len()
+        );
+        return Ok(());
+    };
+    let differences = run.differences(&then);
+    if differences.is_empty() {
+        return Ok(());
+    }
+    Err(Error::Invalid(format!(
+        "{}: its {} records were made by another run ({}: {}); --resume adds records only to a file the same run began. Run without --resume to start again (it overwrites the file), or write to another --out. Left as it was",
+        path.display(),
+        done.len(),
+        run_record::path_for(path).display(),
+        differences.join("; ")
+    )))
 }
 
 /// The `progress(done, all)` callback the library's long steps take,
