@@ -32,6 +32,11 @@ def version():
     return _pairloc.version()
 
 
+def _count(n):
+    """An optional count as the engine takes it: None (its default) or an int."""
+    return None if n is None else int(n)
+
+
 def _rgb(image):
     """An HxWx3 uint8 array as (bytes, width, height); ValueError otherwise."""
     if not isinstance(image, np.ndarray):
@@ -57,16 +62,21 @@ class Localizer:
         (default: the map's camera at the photo's size).
     adapter: a substring of the Vulkan adapter's name (default: the best).
     candidates: map images retrieved and verified per query in the
-        geometric modes (as `--candidates`).
+        geometric modes (as `--candidates`; default: the CLI's).
     """
 
-    def __init__(self, weights, map, relpose=None, intrinsics=None, adapter=None, candidates=10):
-        self._inner = _pairloc.Localizer(os.fspath(weights), os.fspath(map), relpose, intrinsics, adapter, int(candidates))
+    def __init__(self, weights, map, relpose=None, intrinsics=None, adapter=None, candidates=None):
+        self._inner = _pairloc.Localizer(os.fspath(weights), os.fspath(map), relpose, intrinsics, adapter, _count(candidates))
 
     @property
     def relpose(self):
         """learned, geometric or hybrid: where this localizer's relative poses come from."""
         return self._inner.relpose
+
+    @property
+    def candidates(self):
+        """Map images verified per query in the geometric modes; None in learned mode."""
+        return self._inner.candidates
 
     def localize(self, image, name=None, index=0):
         """The pose of one image: a dict, `pairloc localize --format jsonl`'s record.
@@ -144,9 +154,9 @@ def fuse(record, neighbours=5, translation_threshold=20.0, rotation_threshold=20
     return json.loads(_pairloc.fuse(line, int(neighbours), float(translation_threshold), float(rotation_threshold)))
 
 
-def evaluate(weights, map, dataset, split="test", relpose=None, intrinsics=None, candidates=10, top=5, adapter=None):
+def evaluate(weights, map, dataset, split="test", relpose=None, intrinsics=None, candidates=None, top=5, adapter=None):
     """`pairloc eval --report`: localizes a dataset split with ground-truth
     poses against `map` and returns the report (per scene: median errors,
     recall, the retrieval-only baseline, pose sources) as a dict."""
     return json.loads(_pairloc.evaluate(os.fspath(weights), os.fspath(map), os.fspath(dataset), split, relpose, intrinsics,
-                                        int(candidates), int(top), adapter))
+                                        _count(candidates), int(top), adapter))

@@ -17,10 +17,12 @@ class Localizer:
         relpose: Optional[str] = ...,
         intrinsics: Optional[str] = ...,
         adapter: Optional[str] = ...,
-        candidates: int = ...,
+        candidates: Optional[int] = ...,
     ) -> None: ...
     @property
     def relpose(self) -> str: ...
+    @property
+    def candidates(self) -> Optional[int]: ...
     def localize(self, image: Image, name: Optional[str] = ..., index: int = ...) -> Dict[str, Any]: ...
     def localize_batch(self, images: Sequence[Image], batch: int = ...) -> List[Dict[str, Any]]: ...
 
@@ -63,7 +65,7 @@ def evaluate(
     split: str = ...,
     relpose: Optional[str] = ...,
     intrinsics: Optional[str] = ...,
-    candidates: int = ...,
+    candidates: Optional[int] = ...,
     top: int = ...,
     adapter: Optional[str] = ...,
 ) -> Dict[str, Any]: ...

@@ -78,7 +78,7 @@ class _Worker:
 
 
 def localize(address, weights, map, images, out, workers=1, gpus_per_worker=0.0, resume=False,
-             relpose=None, intrinsics=None, candidates=10, batch_size=8, progress=None):
+             relpose=None, intrinsics=None, candidates=None, batch_size=8, progress=None):
     """Localizes `images` (paths) on the Ray cluster at `address` into
     `out` (JSON Lines); returns (written, skipped, already done).
 
@@ -133,7 +133,7 @@ def main(argv=None):
     run.add_argument("--resume", action="store_true", help="skip the images already in --out")
     run.add_argument("--relpose", default=None, help="learned, geometric or hybrid (as pairloc localize)")
     run.add_argument("--intrinsics", default=None, help="the query camera (as pairloc localize)")
-    run.add_argument("--candidates", type=int, default=10)
+    run.add_argument("--candidates", type=int, default=None, help="map images verified per query in the geometric modes (default: as pairloc localize)")
     run.add_argument("--batch-size", type=int, default=8, help="images per batch handed to a worker")
     args = parser.parse_args(argv)
     images = read_list(args.list) if args.list else images_in(args.dir)

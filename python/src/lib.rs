@@ -26,15 +26,18 @@ fn to_py(e: pairloc::Error) -> PyErr {
     }
 }
 
-/// `pairloc localize`'s options from the keyword arguments.
-fn options(relpose: Option<&str>, intrinsics: Option<&str>, candidates: usize) -> pairloc::Result<LocalizerOptions> {
+/// `pairloc localize`'s options from the keyword arguments; `None` is the
+/// library's default, as the CLI's omitted option is.
+fn options(relpose: Option<&str>, intrinsics: Option<&str>, candidates: Option<usize>) -> pairloc::Result<LocalizerOptions> {
     let mut options = LocalizerOptions::default();
     if let Some(m) = relpose {
         let mode = RelPoseMode::parse(m).ok_or_else(|| pairloc::Error::Invalid(format!("relpose must be learned, geometric or hybrid, not {m:?}")))?;
         options.relpose = Some(mode);
     }
     options.geometry.query_camera = intrinsics.map(Camera::parse_arg).transpose()?;
-    options.geometry.candidates = pairloc::relpose::checked_candidates("candidates", candidates)?;
+    if let Some(n) = candidates {
+        options.geometry.candidates = pairloc::relpose::checked_candidates("candidates", n)?;
+    }
     Ok(options)
 }
 
@@ -61,8 +64,8 @@ impl Localizer {
 #[pymethods]
 impl Localizer {
     #[new]
-    #[pyo3(signature = (weights, map, relpose=None, intrinsics=None, adapter=None, candidates=10))]
-    fn new(py: Python<'_>, weights: String, map: PathBuf, relpose: Option<String>, intrinsics: Option<String>, adapter: Option<String>, candidates: usize) -> PyResult<Self> {
+    #[pyo3(signature = (weights, map, relpose=None, intrinsics=None, adapter=None, candidates=None))]
+    fn new(py: Python<'_>, weights: String, map: PathBuf, relpose: Option<String>, intrinsics: Option<String>, adapter: Option<String>, candidates: Option<usize>) -> PyResult<Self> {
         py.detach(|| {
             let options = options(relpose.as_deref(), intrinsics.as_deref(), candidates)?;
             Engine::open(&weights, &map, adapter.as_deref(), options)
@@ -136,6 +139,15 @@ impl Localizer {
     fn relpose(&self) -> PyResult<&'static str> {
         let engine = self.engine.lock().map_err(|_| PyRuntimeError::new_err("an earlier call panicked inside this Localizer"))?;
         Ok(engine.mode().name())
+    }
+
+    /// Map images retrieved and verified per query in the geometric modes;
+    /// `None` in learned mode.
+    #[getter]
+    fn candidates(&self) -> PyResult<Option<usize>> {
+        let engine = self.engine.lock().map_err(|_| PyRuntimeError::new_err("an earlier call panicked inside this Localizer"))?;
+        let geometric = engine.mode() != RelPoseMode::Learned;
+        Ok(engine.verifier().filter(|_| geometric).map(|v| v.options().candidates))
     }
 }
 
@@ -250,7 +262,7 @@ fn fuse(line: &str, neighbours: usize, translation_threshold: f64, rotation_thre
 /// `pairloc eval --report`: the report of localizing a dataset split with
 /// ground truth against a map, as JSON text.
 #[pyfunction]
-#[pyo3(signature = (weights, map, dataset, split="test", relpose=None, intrinsics=None, candidates=10, top=5, adapter=None))]
+#[pyo3(signature = (weights, map, dataset, split="test", relpose=None, intrinsics=None, candidates=None, top=5, adapter=None))]
 #[allow(clippy::too_many_arguments)]
 fn evaluate(
     py: Python<'_>,
@@ -260,7 +272,7 @@ fn evaluate(
     split: &str,
     relpose: Option<String>,
     intrinsics: Option<String>,
-    candidates: usize,
+    candidates: Option<usize>,
     top: usize,
     adapter: Option<String>,
 ) -> PyResult<String> {
@@ -268,6 +280,8 @@ fn evaluate(
     py.detach(|| {
         let test = dataset_images(&dataset, &split)?;
         let mut options = options(relpose.as_deref(), intrinsics.as_deref(), candidates)?;
+        // As `pairloc eval --top`: retrieved (learned mode), chosen and fused.
+        options.top_n = top.max(1);
         options.fusion.neighbours = top.max(1);
         let mut localizer = Engine::open(&weights, &map, adapter.as_deref(), options)?;
         let poses = localizer.map_poses().to_vec();

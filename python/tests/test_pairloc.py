@@ -8,6 +8,7 @@ scripts/test.sh after `pip install ./python`.
 """
 import json
 import os
+import re
 import shutil
 import subprocess
 
@@ -87,6 +88,17 @@ def test_localize_matches_the_cli(built):
     assert loc.relpose == "hybrid"
     for image in images:
         assert_same_record(loc.localize(image), by_image[image])
+
+
+def test_options_left_out_are_the_clis_defaults(built):
+    """(They once were not: 10 candidates here against the CLI's 30.)"""
+    map_path, _, _ = built
+    help_text = cli("localize", "--help").stdout
+    found = re.search(r"--candidates <CANDIDATES>.*?\[default: (\d+)\]", help_text, re.S)
+    assert found, help_text
+    assert localizer(map_path).candidates == int(found.group(1))
+    assert pairloc.Localizer(MODEL, map_path, relpose="hybrid", intrinsics="7scenes", candidates=7).candidates == 7
+    assert pairloc.Localizer(MODEL, map_path, relpose="learned").candidates is None
 
 
 def test_paths_bytes_and_arrays_give_one_pose(built):
@@ -294,12 +306,13 @@ def test_fuse_as_the_cli(tmp_path):
         pairloc.fuse("not json")
 
 
-def test_evaluate_as_the_cli(built, tmp_path):
+@pytest.mark.parametrize("top", [5, 3])
+def test_evaluate_as_the_cli(built, tmp_path, top):
     map_path, _, _ = built
-    ours = pairloc.evaluate(MODEL, map_path, DATASET, relpose="hybrid", intrinsics="7scenes")
+    ours = pairloc.evaluate(MODEL, map_path, DATASET, relpose="hybrid", intrinsics="7scenes", top=top)
     report = tmp_path / "report.json"
     cli("eval", "--weights", MODEL, "--map", map_path, "--dataset", DATASET, "--relpose", "hybrid", "--intrinsics", "7scenes",
-        "--report", str(report))
+        "--top", str(top), "--report", str(report))
     theirs = json.load(open(report))
     # Stage times differ from run to run (their names do not); the rest is the same.
     assert [s["stage"] for s in ours.pop("stage_ms")] == [s["stage"] for s in theirs.pop("stage_ms")]
