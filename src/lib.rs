@@ -63,6 +63,7 @@ pub mod multiview;
 pub mod nn;
 pub mod par;
 pub mod relpose;
+pub mod resume;
 pub mod retrieval;
 pub mod rng;
 pub mod synth;

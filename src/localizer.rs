@@ -165,6 +165,18 @@ impl Default for LocalizerOptions {
     }
 }
 
+/// The relative-pose mode a localizer runs: the one asked for, else hybrid
+/// where the map has local features and the model a head, geometric with
+/// features and no head, learned without features.
+pub fn resolve_mode(requested: Option<RelPoseMode>, has_features: bool, has_head: bool) -> RelPoseMode {
+    match (requested, has_features, has_head) {
+        (Some(m), _, _) => m,
+        (None, true, true) => RelPoseMode::Hybrid,
+        (None, true, false) => RelPoseMode::Geometric,
+        (None, false, _) => RelPoseMode::Learned,
+    }
+}
+
 /// Time spent per stage for one frame (a batch's shared stages divided
 /// evenly among its frames).
 #[derive(Clone, Copy, Debug, Default)]
@@ -400,12 +412,7 @@ impl Localizer {
     }
 
     fn with_mode(mut self) -> Self {
-        self.mode = match (self.options.relpose, self.verifier.is_some(), self.head.is_some()) {
-            (Some(m), _, _) => m,
-            (None, true, true) => RelPoseMode::Hybrid,
-            (None, true, false) => RelPoseMode::Geometric,
-            (None, false, _) => RelPoseMode::Learned,
-        };
+        self.mode = resolve_mode(self.options.relpose, self.verifier.is_some(), self.head.is_some());
         self
     }
 

@@ -9,7 +9,9 @@ loaded once per worker, from paths every node can read); each batch's
 records come back to this process and are appended to the output as they
 arrive, so a crash or Ctrl-C loses at most the batches in flight, and
 `--resume` skips the images already written, as `pairloc localize
---resume` does. A worker that dies is restarted by Ray and its batch run
+--resume` does, and as it goes on only where the run record beside the
+file (`O.jsonl.run`) is this run's: a file either began, the other may
+resume. A worker that dies is restarted by Ray and its batch run
 again; a batch's records are written only once it has come back whole, so
 nothing is lost or written twice.
 
@@ -24,6 +26,8 @@ import os
 import sys
 
 import ray
+
+from pairloc import _pairloc
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 
@@ -44,16 +48,37 @@ def read_list(path):
 
 
 def complete_records(out):
-    """The images already in `out` (whole lines only); cuts a partial last line."""
+    """(the images already in `out`, the bytes their whole lines take); a
+    partial last line is not counted (`resume_file` cuts it). A line that is
+    not a JSON Lines record raises ValueError naming the file and the line."""
     if not os.path.exists(out):
-        return set()
+        return set(), 0
     with open(out, "rb") as f:
         data = f.read()
     whole = data[: data.rfind(b"\n") + 1]
-    if len(whole) != len(data):
+    done = set()
+    for number, line in enumerate(whole.decode(errors="replace").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            done.add(json.loads(line)["image"])
+        except (ValueError, KeyError, TypeError):
+            raise ValueError(f"{out}: line {number} is not a pairloc JSON Lines record; left as it was") from None
+    return done, len(whole)
+
+
+def resume_file(out, weights, map, relpose, intrinsics, candidates):
+    """The images `out` holds, for a run resumed with these options: its
+    run record must be the run's (ValueError naming what differs, and the
+    file left as it was); then a partial last line is cut."""
+    done, whole = complete_records(out)
+    warning = _pairloc.begin_results(os.fspath(out), os.fspath(weights), os.fspath(map), len(done), relpose, intrinsics, candidates)
+    if warning:
+        print(warning, file=sys.stderr)
+    if os.path.exists(out) and os.path.getsize(out) != whole:
         with open(out, "r+b") as f:
-            f.truncate(len(whole))
-    return {json.loads(line)["image"] for line in whole.decode().splitlines() if line.strip()}
+            f.truncate(whole)
+    return done
 
 
 class _Worker:
@@ -83,8 +108,14 @@ def localize(address, weights, map, images, out, workers=1, gpus_per_worker=0.0,
     `out` (JSON Lines); returns (written, skipped, already done).
 
     progress(done, all), if given, is called as batches arrive."""
+    if candidates is not None:
+        candidates = int(candidates)
+    if resume:
+        done = resume_file(out, weights, map, relpose, intrinsics, candidates)
+    else:
+        done = set()
+        _pairloc.begin_results(os.fspath(out), os.fspath(weights), os.fspath(map), 0, relpose, intrinsics, candidates)
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-    done = complete_records(out) if resume else set()
     todo = [(i, p) for i, p in enumerate(images) if p not in done]
     mode = "a" if resume else "w"
     written = skipped = 0
@@ -143,8 +174,11 @@ def main(argv=None):
     def progress(done, total):
         print(f"\r{done}/{total} images", end="", file=sys.stderr, flush=True)
 
-    written, skipped, before = localize(args.address, args.weights, args.map, images, args.out, args.workers, args.gpus_per_worker,
-                                        args.resume, args.relpose, args.intrinsics, args.candidates, args.batch_size, progress)
+    try:
+        written, skipped, before = localize(args.address, args.weights, args.map, images, args.out, args.workers, args.gpus_per_worker,
+                                            args.resume, args.relpose, args.intrinsics, args.candidates, args.batch_size, progress)
+    except (ValueError, OSError) as e:
+        parser.exit(1, f"error: {e}\n")
     print(f"\nlocalized {written} images, skipped {skipped}, {before} already done", file=sys.stderr)
 
 

@@ -9,6 +9,7 @@ use pairloc::data::results::{format_record, ResultFormat};
 use pairloc::geometry::camera::Camera;
 use pairloc::localizer::{Localizer as Engine, LocalizerOptions, RelPoseMode};
 use pairloc::nn::preprocess::{decode, Rgb8};
+use pairloc::resume::{check_resume, localize_run_record, unrecorded_warning, Resumed};
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use std::path::PathBuf;
@@ -291,6 +292,44 @@ fn evaluate(
     .map_err(to_py)
 }
 
+/// A JSON Lines results file about to be written by `pairloc.ray`: its run
+/// record, as `pairloc localize` writes it (`out` + `.run`), for the
+/// weights, map and options the workers will localize with. `records`: the
+/// whole records `out` holds already, being resumed (0: a file begun, its
+/// record written). A resumed file another run began raises ValueError
+/// naming what differs; one with no record returns the warning to print.
+#[pyfunction]
+#[pyo3(signature = (out, weights, map, records, relpose=None, intrinsics=None, candidates=None))]
+#[allow(clippy::too_many_arguments)]
+fn begin_results(
+    py: Python<'_>,
+    out: PathBuf,
+    weights: String,
+    map: PathBuf,
+    records: usize,
+    relpose: Option<String>,
+    intrinsics: Option<String>,
+    candidates: Option<usize>,
+) -> PyResult<Option<String>> {
+    py.detach(|| {
+        let options = options(relpose.as_deref(), intrinsics.as_deref(), candidates)?;
+        // The mode the workers' localizers resolve to, without a device.
+        let has_head = pairloc::nn::model::Model::load(&weights)?.head.is_some();
+        let has_features = pairloc::data::feature_file::path_for_map(&map).is_file();
+        let mode = pairloc::localizer::resolve_mode(options.relpose, has_features, has_head);
+        let run = localize_run_record(&map, ResultFormat::Jsonl, &options, mode, &[])?;
+        if records == 0 {
+            run.write(&out)?;
+            return Ok(None);
+        }
+        Ok(match check_resume(&out, records, &run)? {
+            Resumed::SameRun => None,
+            Resumed::Unrecorded => Some(unrecorded_warning(&out, records)),
+        })
+    })
+    .map_err(to_py)
+}
+
 /// The library's version.
 #[pyfunction]
 fn version() -> &'static str {
@@ -304,6 +343,7 @@ fn _pairloc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(build_map, m)?)?;
     m.add_function(wrap_pyfunction!(fuse, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
+    m.add_function(wrap_pyfunction!(begin_results, m)?)?;
     m.add_function(wrap_pyfunction!(version, m)?)?;
     Ok(())
 }

@@ -39,7 +39,7 @@ def free_port():
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    """(map, image list file, images, the CLI's lines by image)."""
+    """(map, image list file, images, the CLI's lines by image, the CLI's output)."""
     work = tmp_path_factory.mktemp("ray-scene")
     run(BIN, "synth", "--out", str(work / "scene"), "--rooms", "1", "--frames", "400", "--size", "160x120",
         "--train-sequences", "1", "--test-sequences", "1")
@@ -53,7 +53,7 @@ def scene(tmp_path_factory):
     out = work / "cli.jsonl"
     run(BIN, "localize", "--weights", MODEL, "--map", map_path, "--list", str(listing), "--out", str(out))
     lines = out.read_text().splitlines(keepends=True)
-    return map_path, str(listing), images, {json.loads(line)["image"]: line for line in lines}
+    return map_path, str(listing), images, {json.loads(line)["image"]: line for line in lines}, out
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +77,7 @@ def cluster(tmp_path_factory):
 
 
 def job(scene, cluster, out, *extra):
-    map_path, listing, _, _ = scene
+    map_path, listing, _, _, _ = scene
     address, env = cluster
     return subprocess.Popen(
         [sys.executable, "-m", "pairloc.ray", "localize", "--address", address, "--weights", MODEL, "--map", map_path,
@@ -103,7 +103,7 @@ def lines_of(out):
 
 
 def assert_equal_to_cli(scene, out):
-    _, _, images, cli = scene
+    _, _, images, cli, _ = scene
     lines = lines_of(out)
     names = [json.loads(line)["image"] for line in lines]
     assert len(names) == len(set(names)), "an image written twice"
@@ -128,14 +128,42 @@ def test_a_killed_worker_loses_nothing(scene, cluster, tmp_path):
 
 
 def test_resume_finishes_a_cut_run(scene, cluster, tmp_path):
-    _, _, images, cli = scene
+    _, _, images, cli, _ = scene
     out = tmp_path / "resumed.jsonl"
     # A run cut after 50 records, in the middle of the 51st.
     kept = [cli[p] for p in images[:50]]
     out.write_text("".join(kept) + cli[images[50]][:40])
+    # Begun by `pairloc localize` (its run record beside it), resumed on Ray.
+    shutil.copy(str(scene[4]) + ".run", str(out) + ".run")
     process = job(scene, cluster, out, "--resume")
     _, stderr = process.communicate(timeout=240)
     assert process.returncode == 0, stderr[-3000:]
-    assert "50 already done" in stderr
+    assert "50 already done" in stderr and "warning" not in stderr, stderr[-3000:]
     assert lines_of(out)[:50] == kept
     assert_equal_to_cli(scene, out)
+
+
+def test_resume_refuses_a_file_another_run_began(scene, tmp_path):
+    """Before any cluster is asked: a file `pairloc localize --top 3` began
+    is not this run's (top 5), and another format's file is not JSON Lines;
+    both are named and left as they were."""
+    import pairloc.ray
+
+    map_path, _, images, _, _ = scene
+    out = tmp_path / "top3.jsonl"
+    listing = tmp_path / "three.txt"
+    listing.write_text("".join(f"{p}\n" for p in images[:3]))
+    run(BIN, "localize", "--weights", MODEL, "--map", map_path, "--list", str(listing), "--out", str(out), "--top", "3")
+    before = out.read_bytes()
+    with pytest.raises(ValueError, match=r"top: 3 then, 5 now"):
+        pairloc.ray.localize(None, MODEL, map_path, images, str(out), resume=True)
+    assert out.read_bytes() == before
+    done = subprocess.run([sys.executable, "-m", "pairloc.ray", "localize", "--weights", MODEL, "--map", map_path, "--list", str(listing),
+                           "--out", str(out), "--resume"], capture_output=True, text=True)
+    assert done.returncode == 1 and done.stderr.startswith("error: ") and "top: 3 then, 5 now" in done.stderr, done.stderr[-3000:]
+    csv = tmp_path / "top3.csv"
+    run(BIN, "localize", "--weights", MODEL, "--map", map_path, "--list", str(listing), "--out", str(csv))
+    text = csv.read_bytes()
+    with pytest.raises(ValueError, match="line 1 is not a pairloc JSON Lines record"):
+        pairloc.ray.localize(None, MODEL, map_path, images, str(csv), resume=True)
+    assert csv.read_bytes() == text

@@ -3,13 +3,11 @@
 use crate::{DeviceArgs, FusionArgs, RelPoseArgs};
 use clap::Args;
 use pairloc::batch::{for_each_batch, OnBadImage, Prepare};
-use pairloc::data::feature_file;
-use pairloc::data::map_file::Map;
 use pairloc::data::results::{complete_records, format_record, ResultFormat};
-use pairloc::data::run_record::{self, RunRecord};
+use pairloc::data::run_record::RunRecord;
 use pairloc::features::Gray;
-use pairloc::hash::hash64;
-use pairloc::localizer::{Localization, Localizer, LocalizerOptions, RelPoseMode};
+use pairloc::localizer::{Localization, Localizer};
+use pairloc::resume::{check_resume, localize_run_record, unrecorded_warning, Resumed};
 use pairloc::{Error, Result};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -58,7 +56,7 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
     let all = args.inputs.paths()?;
     let options = args.relpose.apply(args.fusion.options())?;
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
-    let run = run_record(args, format, &options, &localizer, &all)?;
+    let run = localize_run_record(&args.map, format, &options, localizer.mode(), &all)?;
     let (mut file, done) = open_output(&args.out, format, args.resume, &run)?;
     let todo: Vec<(usize, PathBuf)> = all.iter().cloned().enumerate().filter(|(_, p)| !done.contains(&p.display().to_string())).collect();
     crate::report_mode(&localizer, &args.map);
@@ -113,43 +111,6 @@ fn localize_batch<'p>(localizer: &mut Localizer, tensors: &[f32], grays: &[Gray]
     Ok(kept)
 }
 
-/// What makes this run's records ([`RunRecord`]): the map's and its
-/// features' contents, the relative-pose mode as resolved, every option
-/// that changes a record, the format, and, where records number images by
-/// their place in the input (TUM, COLMAP), the input list.
-fn run_record(args: &LocalizeArgs, format: ResultFormat, options: &LocalizerOptions, localizer: &Localizer, inputs: &[PathBuf]) -> Result<RunRecord> {
-    let mut run = RunRecord::new();
-    run.set("format", format.name());
-    run.set("map file", args.map.display());
-    run.set("map", format!("{:016x}", Map::stored_checksum(&args.map)?));
-    match localizer.verifier() {
-        Some(v) => {
-            run.set("feature file", feature_file::path_for_map(&args.map).display());
-            run.set("features", format!("{:016x}", v.feature_fingerprint()));
-        }
-        None => run.set("features", "none"),
-    }
-    run.set("relpose", localizer.mode().name());
-    run.set("top", args.fusion.top);
-    run.set("threshold", args.fusion.threshold);
-    run.set("matlab-compat", args.fusion.matlab_compat);
-    if localizer.mode() != RelPoseMode::Learned {
-        let camera = options.geometry.query_camera;
-        run.set("intrinsics", camera.map_or("the map's camera".to_string(), |c| format!("{c:?}")));
-        run.set("candidates", options.geometry.candidates);
-        run.set("pose", &args.relpose.pose);
-        run.set("good-sigma", options.good_sigma_m);
-        run.set("good-min-inliers", options.good_min_inliers);
-        run.set("sift", format!("{:?}", options.geometry.features.backend));
-        run.set("two-view", format!("{:?}", options.geometry.twoview.solver));
-    }
-    if format.numbers_images() {
-        let list: String = inputs.iter().map(|p| format!("{}\n", p.display())).collect();
-        run.set("inputs", format!("{} images, list {:016x}", inputs.len(), hash64(list.as_bytes())));
-    }
-    Ok(run)
-}
-
 /// Opens the output for appending after its whole records (`--resume`), or
 /// creates it with its header; either way `run` is written beside it.
 /// Resuming a file that holds records another run made (its run record
@@ -180,7 +141,8 @@ fn open_output(path: &Path, format: ResultFormat, resume: bool, run: &RunRecord)
 }
 
 /// That the records `done` of results file `path` may be added to by
-/// `run`, and that `cut` (what follows them) is a record cut short.
+/// `run` ([`check_resume`]), and that `cut` (what follows them) is a record
+/// cut short.
 fn check_resumable(path: &Path, format: ResultFormat, cut: &str, done: &std::collections::HashSet<String>, run: &RunRecord) -> Result<()> {
     if cut.lines().count() > format.lines_per_record() {
         return Err(Error::Invalid(format!(
@@ -191,29 +153,10 @@ fn check_resumable(path: &Path, format: ResultFormat, cut: &str, done: &std::col
             format.name()
         )));
     }
-    if done.is_empty() {
-        return Ok(()); // nothing of another run's to mix with
+    if check_resume(path, done.len(), run)? == Resumed::Unrecorded {
+        eprintln!("{}", unrecorded_warning(path, done.len()));
     }
-    let Some(then) = RunRecord::read(path)? else {
-        eprintln!(
-            "warning: {} has no run record {} (pairloc writes one beside every results file it begins; this one it did not), so nothing tells what made its {} records: they are kept as this run's",
-            path.display(),
-            run_record::path_for(path).display(),
-            done.len()
-        );
-        return Ok(());
-    };
-    let differences = run.differences(&then);
-    if differences.is_empty() {
-        return Ok(());
-    }
-    Err(Error::Invalid(format!(
-        "{}: its {} records were made by another run ({}: {}); --resume adds records only to a file the same run began. Run without --resume to start again (it overwrites the file), or write to another --out. Left as it was",
-        path.display(),
-        done.len(),
-        run_record::path_for(path).display(),
-        differences.join("; ")
-    )))
+    Ok(())
 }
 
 /// The `progress(done, all)` callback the library's long steps take,

@@ -1,0 +1,103 @@
+//! Resuming a results file: the run record ([`RunRecord`]) of a
+//! localization run, made of what changes its records, and the check that
+//! a resumed run is the one that began the file. `pairloc localize` and the
+//! Ray driver (`python -m pairloc.ray`) share both, so that either may
+//! resume a JSON Lines file the other began.
+
+use crate::data::feature_file::{self, FeatureFile};
+use crate::data::map_file::Map;
+use crate::data::results::ResultFormat;
+use crate::data::run_record::{self, RunRecord};
+use crate::error::{Error, Result};
+use crate::fusion::Compat;
+use crate::hash::hash64;
+use crate::localizer::{LocalizerOptions, RelPoseMode};
+use std::path::{Path, PathBuf};
+
+/// The run record of localizing `inputs` against the map file `map` with
+/// `options` into a `format` file, `mode` being the relative-pose mode the
+/// options resolve to there ([`crate::localizer::resolve_mode`]): the map's
+/// checksum, its feature file's fingerprint, the mode, the options a user
+/// sets (the geometric ones only where the mode is geometric) and, where
+/// records number images by their place in the input, the input list.
+pub fn localize_run_record(map: &Path, format: ResultFormat, options: &LocalizerOptions, mode: RelPoseMode, inputs: &[PathBuf]) -> Result<RunRecord> {
+    let mut run = RunRecord::new();
+    run.set("format", format.name());
+    run.set("map file", absolute(map).display());
+    run.set("map", format!("{:016x}", Map::stored_checksum(map)?));
+    let features = feature_file::path_for_map(map);
+    if features.is_file() {
+        run.set("feature file", absolute(&features).display());
+        run.set("features", format!("{:016x}", FeatureFile::open(&features)?.fingerprint()));
+    } else {
+        run.set("features", "none");
+    }
+    run.set("relpose", mode.name());
+    let fusion = &options.fusion;
+    // One value where the CLI's one option sets both.
+    let one_or_both = |a: String, b: String, what: &str| if a == b { a } else { format!("{a} / {b} ({what})") };
+    run.set("top", one_or_both(options.top_n.to_string(), fusion.neighbours.to_string(), "retrieved / fused"));
+    let (t, r) = (fusion.translation_threshold_deg, fusion.rotation_threshold_deg);
+    run.set("threshold", one_or_both(t.to_string(), r.to_string(), "translation / rotation, degrees"));
+    run.set("matlab-compat", fusion.compat == Compat::Matlab);
+    if mode != RelPoseMode::Learned {
+        let geometry = &options.geometry;
+        run.set("intrinsics", geometry.query_camera.map_or("the map's camera".to_string(), |c| format!("{c:?}")));
+        run.set("candidates", geometry.candidates);
+        run.set("pose", format!("{:?}", options.pose));
+        run.set("good-sigma", options.good_sigma_m);
+        run.set("good-min-inliers", options.good_min_inliers);
+        run.set("sift", format!("{:?}", geometry.features.backend));
+        run.set("two-view", format!("{:?}", geometry.twoview.solver));
+    }
+    if format.numbers_images() {
+        let list: String = inputs.iter().map(|p| format!("{}\n", p.display())).collect();
+        run.set("inputs", format!("{} images, list {:016x}", inputs.len(), hash64(list.as_bytes())));
+    }
+    Ok(run)
+}
+
+/// A path as the reader of a run record can find it from anywhere: made
+/// absolute where it can be (else as given).
+fn absolute(path: &Path) -> PathBuf {
+    std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf())
+}
+
+/// What [`check_resume`] found beside a results file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Resumed {
+    /// Its run record is this run's: its records are this run's too.
+    SameRun,
+    /// It has none (an older pairloc began it, or it was deleted): nothing
+    /// tells what made its records, which are taken as this run's.
+    Unrecorded,
+}
+
+/// That `run` may add records to results file `out`, which holds
+/// `records` whole records (none: nothing to mix with); an error naming
+/// every difference where another run began the file.
+pub fn check_resume(out: &Path, records: usize, run: &RunRecord) -> Result<Resumed> {
+    if records == 0 {
+        return Ok(Resumed::SameRun);
+    }
+    let Some(then) = RunRecord::read(out)? else { return Ok(Resumed::Unrecorded) };
+    let differences = run.differences(&then);
+    if differences.is_empty() {
+        return Ok(Resumed::SameRun);
+    }
+    Err(Error::Invalid(format!(
+        "{}: its {records} records were made by another run ({}: {}); a resumed run adds records only to a file the same run began. Start again without resuming (that overwrites the file), or write to another file. Left as it was",
+        out.display(),
+        run_record::path_for(out).display(),
+        differences.join("; ")
+    )))
+}
+
+/// The warning for [`Resumed::Unrecorded`].
+pub fn unrecorded_warning(out: &Path, records: usize) -> String {
+    format!(
+        "warning: {} has no run record {} (pairloc writes one beside every results file it begins; this one it did not), so nothing tells what made its {records} records: they are kept as this run's",
+        out.display(),
+        run_record::path_for(out).display()
+    )
+}
