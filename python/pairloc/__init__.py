@@ -122,7 +122,7 @@ def embed(weights, images, adapter=None, batch=8, resize=None, crop=None):
     return np.frombuffer(bytes(data), dtype="<f4").reshape(rows, cols).copy()
 
 
-def build_map(weights, dataset, out, split="train", intrinsics=None, features=True, max_keypoints=1024, sift="auto", adapter=None):
+def build_map(weights, dataset, out, split="train", intrinsics=None, features=True, max_keypoints=None, sift="auto", adapter=None):
     """`pairloc map build`: encodes a dataset's `split` into the map `out`
     and, with features (and intrinsics from the dataset or `intrinsics`),
     their SIFT features beside it (`out` with extension .features). A map
@@ -130,18 +130,18 @@ def build_map(weights, dataset, out, split="train", intrinsics=None, features=Tr
 
     dataset: a 7-Scenes root or scene, a Cambridge folder or dataset_*.txt,
     a COLMAP images.txt or a CSV (as the CLI). sift: "auto", "gpu" or
-    "cpu". Returns {"added", "images", "with_features"}."""
+    "cpu"; max_keypoints: None for the CLI's default. Returns {"added", "images", "with_features"}."""
     added, images, described = _pairloc.build_map(os.fspath(weights), os.fspath(dataset), os.fspath(out), split, False, intrinsics,
-                                                  bool(features), int(max_keypoints), sift, adapter)
+                                                  bool(features), _count(max_keypoints), sift, adapter)
     return {"added": added, "images": images, "with_features": described}
 
 
-def add_to_map(weights, dataset, map, split="train", intrinsics=None, features=True, max_keypoints=1024, sift="auto", adapter=None):
+def add_to_map(weights, dataset, map, split="train", intrinsics=None, features=True, max_keypoints=None, sift="auto", adapter=None):
     """`pairloc map add`: encodes the images of the dataset that `map`
     lacks (the weights must be the map's) and the features its feature
     file lacks. Returns {"added", "images", "with_features"}."""
     added, images, described = _pairloc.build_map(os.fspath(weights), os.fspath(dataset), os.fspath(map), split, True, intrinsics,
-                                                  bool(features), int(max_keypoints), sift, adapter)
+                                                  bool(features), _count(max_keypoints), sift, adapter)
     return {"added": added, "images": images, "with_features": described}
 
 

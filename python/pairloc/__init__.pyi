@@ -42,7 +42,7 @@ def build_map(
     split: str = ...,
     intrinsics: Optional[str] = ...,
     features: bool = ...,
-    max_keypoints: int = ...,
+    max_keypoints: Optional[int] = ...,
     sift: str = ...,
     adapter: Optional[str] = ...,
 ) -> Dict[str, int]: ...
@@ -53,7 +53,7 @@ def add_to_map(
     split: str = ...,
     intrinsics: Optional[str] = ...,
     features: bool = ...,
-    max_keypoints: int = ...,
+    max_keypoints: Optional[int] = ...,
     sift: str = ...,
     adapter: Optional[str] = ...,
 ) -> Dict[str, int]: ...

@@ -190,7 +190,7 @@ fn map_images(
     extend: bool,
     intrinsics: Option<&str>,
     features: bool,
-    max_keypoints: usize,
+    max_keypoints: Option<usize>,
     sift: &str,
     adapter: Option<&str>,
 ) -> pairloc::Result<(usize, usize, usize)> {
@@ -216,7 +216,8 @@ fn map_images(
     }
     let mut described = 0;
     if features {
-        let options = pairloc::features::FeatureOptions { max_keypoints, backend, ..Default::default() };
+        let defaults = pairloc::features::FeatureOptions::default();
+        let options = pairloc::features::FeatureOptions { max_keypoints: max_keypoints.unwrap_or(defaults.max_keypoints), backend, ..defaults };
         if let MapFeatures::Written { images, .. } = add_map_features(&gpu, &map, out, &images, dataset, camera, options, extend, &mut |_, _| {})? {
             described = images;
         }
@@ -226,7 +227,7 @@ fn map_images(
 
 /// `pairloc map build` (extend=False) and `pairloc map add` (extend=True).
 #[pyfunction]
-#[pyo3(signature = (weights, dataset, out, split="train", extend=false, intrinsics=None, features=true, max_keypoints=1024, sift="auto", adapter=None))]
+#[pyo3(signature = (weights, dataset, out, split="train", extend=false, intrinsics=None, features=true, max_keypoints=None, sift="auto", adapter=None))]
 #[allow(clippy::too_many_arguments)]
 fn build_map(
     py: Python<'_>,
@@ -237,7 +238,7 @@ fn build_map(
     extend: bool,
     intrinsics: Option<String>,
     features: bool,
-    max_keypoints: usize,
+    max_keypoints: Option<usize>,
     sift: &str,
     adapter: Option<String>,
 ) -> PyResult<(usize, usize, usize)> {
