@@ -151,7 +151,7 @@ pub struct LocalizerOptions {
 impl Default for LocalizerOptions {
     fn default() -> Self {
         LocalizerOptions {
-            top_n: 5,
+            top_n: FusionOptions::default().neighbours,
             fusion: FusionOptions::default(),
             precision: Precision::F32,
             relpose: None,

@@ -37,6 +37,11 @@ def _count(n):
     return None if n is None else int(n)
 
 
+def _degrees(v):
+    """An optional angle as the engine takes it: None (its default) or a float."""
+    return None if v is None else float(v)
+
+
 def _rgb(image):
     """An HxWx3 uint8 array as (bytes, width, height); ValueError otherwise."""
     if not isinstance(image, np.ndarray):
@@ -145,18 +150,19 @@ def add_to_map(weights, dataset, map, split="train", intrinsics=None, features=T
     return {"added": added, "images": images, "with_features": described}
 
 
-def fuse(record, neighbours=5, translation_threshold=20.0, rotation_threshold=20.0):
+def fuse(record, neighbours=None, translation_threshold=None, rotation_threshold=None):
     """`pairloc fuse` of one query: `record` is one input line of its JSON
     Lines format (a dict or its JSON text: the neighbours' poses and the
     relative poses of the pairs; docs/formats.md), the result its output
-    line as a dict. A malformed record raises ValueError."""
+    line as a dict. A malformed record raises ValueError. Options left
+    None are `pairloc fuse`'s defaults (5 neighbours, 20 degrees)."""
     line = record if isinstance(record, str) else json.dumps(record)
-    return json.loads(_pairloc.fuse(line, int(neighbours), float(translation_threshold), float(rotation_threshold)))
+    return json.loads(_pairloc.fuse(line, _count(neighbours), _degrees(translation_threshold), _degrees(rotation_threshold)))
 
 
-def evaluate(weights, map, dataset, split="test", relpose=None, intrinsics=None, candidates=None, top=5, adapter=None):
+def evaluate(weights, map, dataset, split="test", relpose=None, intrinsics=None, candidates=None, top=None, adapter=None):
     """`pairloc eval --report`: localizes a dataset split with ground-truth
     poses against `map` and returns the report (per scene: median errors,
     recall, the retrieval-only baseline, pose sources) as a dict."""
     return json.loads(_pairloc.evaluate(os.fspath(weights), os.fspath(map), os.fspath(dataset), split, relpose, intrinsics,
-                                        _count(candidates), int(top), adapter))
+                                        _count(candidates), _count(top), adapter))

@@ -57,7 +57,7 @@ def add_to_map(
     sift: str = ...,
     adapter: Optional[str] = ...,
 ) -> Dict[str, int]: ...
-def fuse(record: Union[str, Dict[str, Any]], neighbours: int = ..., translation_threshold: float = ..., rotation_threshold: float = ...) -> Dict[str, Any]: ...
+def fuse(record: Union[str, Dict[str, Any]], neighbours: Optional[int] = ..., translation_threshold: Optional[float] = ..., rotation_threshold: Optional[float] = ...) -> Dict[str, Any]: ...
 def evaluate(
     weights: Union[str, os.PathLike],
     map: Union[str, os.PathLike],
@@ -66,6 +66,6 @@ def evaluate(
     relpose: Optional[str] = ...,
     intrinsics: Optional[str] = ...,
     candidates: Optional[int] = ...,
-    top: int = ...,
+    top: Optional[int] = ...,
     adapter: Optional[str] = ...,
 ) -> Dict[str, Any]: ...

@@ -250,13 +250,15 @@ fn build_map(
 /// `pairloc fuse` of one JSON Lines record (the query's neighbours and
 /// their relative poses): the output line, or ValueError with the reason.
 #[pyfunction]
-#[pyo3(signature = (line, neighbours=5, translation_threshold=20.0, rotation_threshold=20.0))]
-fn fuse(line: &str, neighbours: usize, translation_threshold: f64, rotation_threshold: f64) -> PyResult<String> {
+#[pyo3(signature = (line, neighbours=None, translation_threshold=None, rotation_threshold=None))]
+fn fuse(line: &str, neighbours: Option<usize>, translation_threshold: Option<f64>, rotation_threshold: Option<f64>) -> PyResult<String> {
+    // None: `pairloc fuse`'s defaults, which are these.
+    let defaults = pairloc::fusion::FusionOptions::default();
     let options = pairloc::fusion::FusionOptions {
-        neighbours: neighbours.max(1),
-        translation_threshold_deg: translation_threshold,
-        rotation_threshold_deg: rotation_threshold,
-        ..Default::default()
+        neighbours: neighbours.unwrap_or(defaults.neighbours).max(1),
+        translation_threshold_deg: translation_threshold.unwrap_or(defaults.translation_threshold_deg),
+        rotation_threshold_deg: rotation_threshold.unwrap_or(defaults.rotation_threshold_deg),
+        ..defaults
     };
     pairloc::data::fuse_jsonl::fuse_line(line, &options).map_err(PyValueError::new_err)
 }
@@ -264,7 +266,7 @@ fn fuse(line: &str, neighbours: usize, translation_threshold: f64, rotation_thre
 /// `pairloc eval --report`: the report of localizing a dataset split with
 /// ground truth against a map, as JSON text.
 #[pyfunction]
-#[pyo3(signature = (weights, map, dataset, split="test", relpose=None, intrinsics=None, candidates=None, top=5, adapter=None))]
+#[pyo3(signature = (weights, map, dataset, split="test", relpose=None, intrinsics=None, candidates=None, top=None, adapter=None))]
 #[allow(clippy::too_many_arguments)]
 fn evaluate(
     py: Python<'_>,
@@ -275,7 +277,7 @@ fn evaluate(
     relpose: Option<String>,
     intrinsics: Option<String>,
     candidates: Option<usize>,
-    top: usize,
+    top: Option<usize>,
     adapter: Option<String>,
 ) -> PyResult<String> {
     let split = split.to_string();
@@ -283,11 +285,12 @@ fn evaluate(
         let test = dataset_images(&dataset, &split)?;
         let mut options = options(relpose.as_deref(), intrinsics.as_deref(), candidates)?;
         // As `pairloc eval --top`: retrieved (learned mode), chosen and fused.
-        options.top_n = top.max(1);
-        options.fusion.neighbours = top.max(1);
+        let top = top.unwrap_or(options.top_n).max(1);
+        options.top_n = top;
+        options.fusion.neighbours = top;
         let mut localizer = Engine::open(&weights, &map, adapter.as_deref(), options)?;
         let poses = localizer.map_poses().to_vec();
-        let report = pairloc::eval::evaluate(&mut localizer, &test, &poses, top.max(1), false, 8, &mut |_, _| {})?;
+        let report = pairloc::eval::evaluate(&mut localizer, &test, &poses, top, false, 8, &mut |_, _| {})?;
         serde_json::to_string(&report).map_err(|e| pairloc::Error::Invalid(e.to_string()))
     })
     .map_err(to_py)

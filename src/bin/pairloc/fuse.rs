@@ -16,13 +16,13 @@ pub struct FuseArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Neighbours used per query (the first ones).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = pairloc::fusion::FusionOptions::default().neighbours)]
     pub neighbours: usize,
     /// Translation vote threshold, degrees (a line's `threshold_deg` overrides both).
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = pairloc::fusion::FusionOptions::default().translation_threshold_deg)]
     pub translation_threshold: f64,
     /// Rotation consensus threshold, degrees.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = pairloc::fusion::FusionOptions::default().rotation_threshold_deg)]
     pub rotation_threshold: f64,
     /// Reproduce the authors' MATLAB fusion (rays as lines, 2 acos(|cos|) test,
     /// quaternion-mean ties) to compare with published figures.

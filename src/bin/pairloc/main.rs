@@ -65,10 +65,10 @@ pub struct DeviceArgs {
 #[derive(Args, Clone)]
 pub struct FusionArgs {
     /// Neighbours retrieved and fused.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = pairloc::fusion::FusionOptions::default().neighbours)]
     pub top: usize,
     /// Fusion threshold for both stages, degrees.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = pairloc::fusion::FusionOptions::default().translation_threshold_deg)]
     pub threshold: f64,
     /// The authors' MATLAB fusion (rays as lines, 2 acos(|cos|) test,
     /// quaternion-mean ties), to set results beside published ones.
