@@ -17,21 +17,14 @@ use std::path::{Path, PathBuf};
 /// The run record of localizing `inputs` against the map file `map` with
 /// `options` into a `format` file, `mode` being the relative-pose mode the
 /// options resolve to there ([`crate::localizer::resolve_mode`]): the map's
-/// checksum, its feature file's fingerprint, the mode, the options a user
-/// sets (the geometric ones only where the mode is geometric) and, where
+/// checksum, the mode, the options a user sets, in the geometric modes the
+/// feature file's fingerprint and the geometric options, and, where
 /// records number images by their place in the input, the input list.
 pub fn localize_run_record(map: &Path, format: ResultFormat, options: &LocalizerOptions, mode: RelPoseMode, inputs: &[PathBuf]) -> Result<RunRecord> {
     let mut run = RunRecord::new();
     run.set("format", format.name());
     run.set("map file", absolute(map).display());
     run.set("map", format!("{:016x}", Map::stored_checksum(map)?));
-    let features = feature_file::path_for_map(map);
-    if features.is_file() {
-        run.set("feature file", absolute(&features).display());
-        run.set("features", format!("{:016x}", FeatureFile::open(&features)?.fingerprint()));
-    } else {
-        run.set("features", "none");
-    }
     run.set("relpose", mode.name());
     let fusion = &options.fusion;
     // One value where the CLI's one option sets both.
@@ -41,6 +34,11 @@ pub fn localize_run_record(map: &Path, format: ResultFormat, options: &Localizer
     run.set("threshold", one_or_both(t.to_string(), r.to_string(), "translation / rotation, degrees"));
     run.set("matlab-compat", fusion.compat == Compat::Matlab);
     if mode != RelPoseMode::Learned {
+        // Learned records do not read the features: adding them to the
+        // map's images leaves its learned results as they were.
+        let features = feature_file::path_for_map(map);
+        run.set("feature file", absolute(&features).display());
+        run.set("features", format!("{:016x}", FeatureFile::open(&features)?.fingerprint()));
         let geometry = &options.geometry;
         run.set("intrinsics", geometry.query_camera.map_or("the map's camera".to_string(), |c| format!("{c:?}")));
         run.set("candidates", geometry.candidates);

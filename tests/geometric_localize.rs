@@ -195,6 +195,21 @@ fn another_datasets_images_under_the_same_paths_are_refused() {
     let localize = || run(&["localize", "--relpose", "geometric", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&dir.join("a/room0/seq-02")), "--out", s(&dir.join("r.csv"))]);
     let (ok, _, err) = localize();
     assert!(ok, "{err}");
+    // Resuming in a geometric mode: the feature file's contents and the
+    // geometric options are the run's too.
+    let out = dir.join("r.csv");
+    let record = std::fs::read_to_string(pairloc::data::run_record::path_for(&out)).unwrap();
+    assert!(record.contains("\nrelpose\tgeometric\n") && record.contains("\ncandidates\t30\n") && record.contains("\nfeatures\t"), "{record}");
+    let cut: String = std::fs::read_to_string(&out).unwrap().split_inclusive('\n').take(2).collect();
+    std::fs::write(&out, &cut).unwrap();
+    let resume = |extra: &[&str]| run(&[&["localize", "--relpose", "geometric", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&dir.join("a/room0/seq-02")), "--out", s(&out), "--resume"], extra].concat());
+    let (ok, _, err) = resume(&["--candidates", "10"]);
+    assert!(!ok && err.contains("candidates: 30 then, 10 now"), "{err}");
+    let (ok, _, err) = run(&["map", "build", "--weights", WEIGHTS, "--dataset", s(&dir.join("a")), "--out", s(&map), "--max-keypoints", "300"]);
+    assert!(ok, "{err}");
+    let (ok, _, err) = resume(&[]);
+    assert!(!ok && err.contains("features: ") && err.contains("Left as it was"), "{err}");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), cut);
     std::fs::copy(dir.join("b.features"), &features).unwrap();
     let (ok, _, err) = localize();
     assert!(!ok && err.contains("a.features") && err.contains("another map"), "{err}");

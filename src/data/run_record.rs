@@ -58,26 +58,35 @@ impl RunRecord {
     }
 
     /// The compared entries that differ between `then` (the record of the
-    /// run that began the file) and this one, as `key: then ..., now ...`,
-    /// in this record's order and then `then`'s entries this one lacks.
+    /// run that began the file) and this one: `key: then ..., now ...` for
+    /// each value that changed, in this record's order, then the keys only
+    /// one of the two records has (a mode's own options), in one clause each.
     pub fn differences(&self, then: &RunRecord) -> Vec<String> {
         let compared = |k: &str| !NOT_COMPARED.contains(&k);
         let mut out: Vec<String> = self
             .entries
             .iter()
             .filter(|(k, _)| compared(k))
-            .filter_map(|(k, now)| match then.get(k) {
-                Some(v) if v == now => None,
-                Some(v) => Some(format!("{k}: {v} then, {now} now")),
-                None => Some(format!("{k}: not recorded then, {now} now")),
-            })
+            .filter_map(|(k, now)| then.get(k).filter(|v| v != now).map(|v| format!("{k}: {v} then, {now} now")))
             .collect();
-        out.extend(then.entries.iter().filter(|(k, _)| compared(k) && self.get(k).is_none()).map(|(k, v)| format!("{k}: {v} then, not set now")));
+        let only = |a: &RunRecord, b: &RunRecord| -> Vec<String> { a.entries.iter().map(|(k, _)| k.clone()).filter(|k| compared(k) && b.get(k).is_none()).collect() };
+        let (then_only, now_only) = (only(then, self), only(self, then));
+        if !then_only.is_empty() {
+            out.push(format!("set then, not now: {}", then_only.join(", ")));
+        }
+        if !now_only.is_empty() {
+            out.push(format!("set now, not then: {}", now_only.join(", ")));
+        }
         out
     }
 
-    /// Writes the record of results file `out` ([`path_for`]), atomically.
+    /// Writes the record of results file `out` ([`path_for`]), atomically;
+    /// nothing where `out` is there and not a file: a stream (`--out
+    /// /dev/stdout`) has nothing to resume and no folder for a record.
     pub fn write(&self, out: &Path) -> Result<()> {
+        if std::fs::metadata(out).is_ok_and(|m| !m.is_file()) {
+            return Ok(());
+        }
         let mut text = format!("# pairloc: what made the records of {}; `--resume` adds to it only with the same\n", out.display());
         for (k, v) in &self.entries {
             text.push_str(&format!("{k}\t{v}\n"));
@@ -139,8 +148,8 @@ mod tests {
         let mut fewer = then.clone();
         fewer.entries.retain(|(k, _)| k != "map");
         now.entries.retain(|(k, _)| k != "map");
-        assert_eq!(now.differences(&then), ["top: 5 then, 3 now", "relpose: not recorded then, hybrid now", "map: 0123 then, not set now"]);
-        assert_eq!(fewer.differences(&then), ["map: 0123 then, not set now"]);
+        assert_eq!(now.differences(&then), ["top: 5 then, 3 now", "set then, not now: map", "set now, not then: relpose"]);
+        assert_eq!(fewer.differences(&then), ["set then, not now: map"]);
 
         assert!(RunRecord::read(&dir.path().join("other.csv")).unwrap().is_none());
         std::fs::write(path_for(&out), "# x\nno tab here\n").unwrap();

@@ -130,24 +130,14 @@ fn open_output(path: &Path, format: ResultFormat, resume: bool, run: &RunRecord)
             file.write_all(format.header().as_bytes()).map_err(err)?;
         }
         if done.is_empty() {
-            write_run_record(run, path)?;
+            run.write(path)?;
         }
         return Ok((file, done));
     }
-    write_run_record(run, path)?;
+    run.write(path)?;
     let mut file = std::fs::File::create(path).map_err(err)?;
     file.write_all(format.header().as_bytes()).map_err(err)?;
     Ok((file, Default::default()))
-}
-
-/// Writes `run` beside results file `path`, where that is a file: a
-/// stream (`--out /dev/stdout`) has nothing to resume and no folder to
-/// hold a record.
-fn write_run_record(run: &RunRecord, path: &Path) -> Result<()> {
-    match std::fs::metadata(path) {
-        Ok(m) if !m.is_file() => Ok(()),
-        _ => run.write(path),
-    }
 }
 
 /// That the records `done` of results file `path` may be added to by
