@@ -12,6 +12,7 @@ use crate::error::{Error, Result};
 use crate::fusion::Compat;
 use crate::hash::hash64;
 use crate::localizer::{LocalizerOptions, RelPoseMode};
+use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 /// The run record of localizing `inputs` against the map file `map` with
@@ -88,6 +89,26 @@ pub fn check_resume(out: &Path, records: usize, run: &RunRecord) -> Result<Resum
         out.display(),
         run_record::path_for(out).display(),
         differences.join("; ")
+    )))
+}
+
+/// That a resumed file's records (`done`, the images they name) name
+/// images as this run names its `inputs`: an error where none of them is
+/// one of the inputs. A record names its image as the run that wrote it was
+/// given it, and a relative path names it from the folder that run started
+/// in: resumed from another folder, or with `--dir` given another way
+/// (`photos` then, `/data/photos` now), no image would be found done and
+/// every one localized and written again beside its record.
+pub fn check_inputs_named_alike(out: &Path, done: &HashSet<String>, inputs: &[String]) -> Result<()> {
+    if done.is_empty() || inputs.iter().any(|i| done.contains(i)) {
+        return Ok(());
+    }
+    let then = done.iter().min().map_or("", String::as_str);
+    let now = inputs.first().map_or("", String::as_str);
+    Err(Error::Invalid(format!(
+        "{}: none of its {} records names an image of this run as this run names it (a record: {then:?}; this run: {now:?}). Relative paths name images from the folder a run starts in: resume from the folder the run began in, naming the images as it did. Left as it was",
+        out.display(),
+        done.len()
     )))
 }
 

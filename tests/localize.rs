@@ -224,6 +224,20 @@ fn resume_goes_on_only_with_the_run_that_began_the_file() {
     smaller.write(&moved).unwrap();
     refused(&[], moved.to_str().unwrap(), "map: ", &cut);
 
+    // The images named another way (relative to the folder the run starts
+    // in): none would be found done, every one written twice.
+    let cut = interrupt(&out, 1, 1);
+    let relative = pairloc()
+        .current_dir(&dir)
+        .args(["localize", "--map", m, "--weights", WEIGHTS, "--dir", "photos", "--out", out.to_str().unwrap(), "--resume"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&relative.stderr);
+    assert!(!relative.status.success() && err.contains("none of its 2 records names an image of this run") && err.contains("photos/f0.png"), "{err}");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), cut);
+    let (ok, err) = localize(&out, m, &["--resume"]);
+    assert!(ok, "{err}");
+
     // A file with no run record (an older pairloc's) is kept as this run's, with a warning.
     std::fs::remove_file(run_record::path_for(&out)).unwrap();
     let (ok, err) = localize(&out, m, &["--resume"]);

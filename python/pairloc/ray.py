@@ -67,12 +67,14 @@ def complete_records(out):
     return done, len(whole)
 
 
-def resume_file(out, weights, map, relpose, intrinsics, candidates):
-    """The images `out` holds, for a run resumed with these options: its
-    run record must be the run's (ValueError naming what differs, and the
-    file left as it was); then a partial last line is cut."""
+def resume_file(out, weights, map, images, relpose, intrinsics, candidates):
+    """The images `out` holds, for a run of `images` resumed with these
+    options: its run record must be the run's, and its records must name
+    images as `images` does (ValueError naming why, and the file left as it
+    was); then a partial last line is cut."""
     done, whole = complete_records(out)
-    warning = _pairloc.begin_results(os.fspath(out), os.fspath(weights), os.fspath(map), len(done), relpose, intrinsics, candidates)
+    warning = _pairloc.begin_results(os.fspath(out), os.fspath(weights), os.fspath(map), sorted(done), [os.fspath(p) for p in images], relpose, intrinsics,
+                                     candidates)
     if warning:
         print(warning, file=sys.stderr)
     if os.path.exists(out) and os.path.getsize(out) != whole:
@@ -111,10 +113,10 @@ def localize(address, weights, map, images, out, workers=1, gpus_per_worker=0.0,
     if candidates is not None:
         candidates = int(candidates)
     if resume:
-        done = resume_file(out, weights, map, relpose, intrinsics, candidates)
+        done = resume_file(out, weights, map, images, relpose, intrinsics, candidates)
     else:
         done = set()
-        _pairloc.begin_results(os.fspath(out), os.fspath(weights), os.fspath(map), 0, relpose, intrinsics, candidates)
+        _pairloc.begin_results(os.fspath(out), os.fspath(weights), os.fspath(map), [], [], relpose, intrinsics, candidates)
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
     todo = [(i, p) for i, p in enumerate(images) if p not in done]
     mode = "a" if resume else "w"

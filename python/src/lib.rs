@@ -9,7 +9,7 @@ use pairloc::data::results::{format_record, ResultFormat};
 use pairloc::geometry::camera::Camera;
 use pairloc::localizer::{Localizer as Engine, LocalizerOptions, RelPoseMode};
 use pairloc::nn::preprocess::{decode, Rgb8};
-use pairloc::resume::{check_resume, localize_run_record, unrecorded_warning, Resumed};
+use pairloc::resume::{check_inputs_named_alike, check_resume, localize_run_record, unrecorded_warning, Resumed};
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use std::path::PathBuf;
@@ -298,19 +298,21 @@ fn evaluate(
 
 /// A JSON Lines results file about to be written by `pairloc.ray`: its run
 /// record, as `pairloc localize` writes it (`out` + `.run`), for the
-/// weights, map and options the workers will localize with. `records`: the
-/// whole records `out` holds already, being resumed (0: a file begun, its
-/// record written). A resumed file another run began raises ValueError
-/// naming what differs; one with no record returns the warning to print.
+/// weights, map and options the workers will localize with. `done`: the
+/// images the whole records of `out` name, being resumed (none: a file
+/// begun, its record written); `images`: this run's, as named. A resumed
+/// file another run began, or whose records name none of `images`, raises
+/// ValueError naming why; one with no record returns the warning to print.
 #[pyfunction]
-#[pyo3(signature = (out, weights, map, records, relpose=None, intrinsics=None, candidates=None))]
+#[pyo3(signature = (out, weights, map, done, images, relpose=None, intrinsics=None, candidates=None))]
 #[allow(clippy::too_many_arguments)]
 fn begin_results(
     py: Python<'_>,
     out: PathBuf,
     weights: String,
     map: PathBuf,
-    records: usize,
+    done: Vec<String>,
+    images: Vec<String>,
     relpose: Option<String>,
     intrinsics: Option<String>,
     candidates: Option<usize>,
@@ -322,11 +324,14 @@ fn begin_results(
         let has_features = pairloc::data::feature_file::path_for_map(&map).is_file();
         let mode = pairloc::localizer::resolve_mode(options.relpose, has_features, has_head);
         let run = localize_run_record(&map, ResultFormat::Jsonl, &options, mode, &[])?;
-        if records == 0 {
+        if done.is_empty() {
             run.write(&out)?;
             return Ok(None);
         }
-        Ok(match check_resume(&out, records, &run)? {
+        let resumed = check_resume(&out, done.len(), &run)?;
+        check_inputs_named_alike(&out, &done.iter().cloned().collect(), &images)?;
+        let records = done.len();
+        Ok(match resumed {
             Resumed::SameRun => None,
             Resumed::Unrecorded => Some(unrecorded_warning(&out, records)),
         })

@@ -161,6 +161,15 @@ def test_resume_refuses_a_file_another_run_began(scene, tmp_path):
     done = subprocess.run([sys.executable, "-m", "pairloc.ray", "localize", "--weights", MODEL, "--map", map_path, "--list", str(listing),
                            "--out", str(out), "--resume"], capture_output=True, text=True)
     assert done.returncode == 1 and done.stderr.startswith("error: ") and "top: 3 then, 5 now" in done.stderr, done.stderr[-3000:]
+    # The same run's file, its images named another way (relative to
+    # another folder): none would be found done, all written twice.
+    same = tmp_path / "same.jsonl"
+    run(BIN, "localize", "--weights", MODEL, "--map", map_path, "--list", str(listing), "--out", str(same))
+    text = same.read_bytes()
+    elsewhere = [os.path.relpath(p, str(tmp_path)) for p in images[:3]]
+    with pytest.raises(ValueError, match="none of its 3 records names an image of this run"):
+        pairloc.ray.localize(None, MODEL, map_path, elsewhere, str(same), resume=True)
+    assert same.read_bytes() == text
     csv = tmp_path / "top3.csv"
     run(BIN, "localize", "--weights", MODEL, "--map", map_path, "--list", str(listing), "--out", str(csv))
     text = csv.read_bytes()

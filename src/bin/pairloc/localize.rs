@@ -7,7 +7,7 @@ use pairloc::data::results::{complete_records, format_record, ResultFormat};
 use pairloc::data::run_record::RunRecord;
 use pairloc::features::Gray;
 use pairloc::localizer::{Localization, Localizer};
-use pairloc::resume::{check_resume, localize_run_record, unrecorded_warning, Resumed};
+use pairloc::resume::{check_inputs_named_alike, check_resume, localize_run_record, unrecorded_warning, Resumed};
 use pairloc::{Error, Result};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -57,8 +57,9 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
     let options = args.relpose.apply(args.fusion.options())?;
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
     let run = localize_run_record(&args.map, format, &options, localizer.mode(), &all)?;
-    let (mut file, done) = open_output(&args.out, format, args.resume, &run)?;
-    let todo: Vec<(usize, PathBuf)> = all.iter().cloned().enumerate().filter(|(_, p)| !done.contains(&p.display().to_string())).collect();
+    let names: Vec<String> = all.iter().map(|p| p.display().to_string()).collect();
+    let (mut file, done) = open_output(&args.out, format, args.resume, &run, &names)?;
+    let todo: Vec<(usize, PathBuf)> = all.iter().cloned().enumerate().filter(|(i, _)| !done.contains(&names[*i])).collect();
     crate::report_mode(&localizer, &args.map);
 
     let bar = progress_bar(todo.len());
@@ -116,13 +117,15 @@ fn localize_batch<'p>(localizer: &mut Localizer, tensors: &[f32], grays: &[Gray]
 /// Resuming a file that holds records another run made (its run record
 /// differs from `run`) is an error, and so is one whose lines past the
 /// whole records are more than one record cut short (not this format's
-/// file): the file is left as it was.
-fn open_output(path: &Path, format: ResultFormat, resume: bool, run: &RunRecord) -> Result<(std::fs::File, std::collections::HashSet<String>)> {
+/// file), or whose records name none of the `inputs` as this run names them
+/// ([`check_inputs_named_alike`]): the file is left as it was.
+fn open_output(path: &Path, format: ResultFormat, resume: bool, run: &RunRecord, inputs: &[String]) -> Result<(std::fs::File, std::collections::HashSet<String>)> {
     let err = |e: std::io::Error| Error::io(path, e);
     if resume && path.exists() {
         let text = std::fs::read_to_string(path).map_err(err)?;
         let (valid, done) = complete_records(format, &text);
         check_resumable(path, format, &text[valid..], &done, run)?;
+        check_inputs_named_alike(path, &done, inputs)?;
         let file = std::fs::OpenOptions::new().write(true).open(path).map_err(err)?;
         file.set_len(valid as u64).map_err(err)?;
         let mut file = std::fs::OpenOptions::new().append(true).open(path).map_err(err)?;
