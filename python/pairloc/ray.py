@@ -9,9 +9,9 @@ loaded once per worker, from paths every node can read); each batch's
 records come back to this process and are appended to the output as they
 arrive, so a crash or Ctrl-C loses at most the batches in flight, and
 `--resume` skips the images already written, as `pairloc localize
---resume` does, and as it goes on only where the run record beside the
-file (`O.jsonl.run`) is this run's: a file either began, the other may
-resume. A worker that dies is restarted by Ray and its batch run
+--resume` does, and like it goes on only where the run record beside the
+file (`O.jsonl.run`) is this run's (a file either began, the other may
+resume). A worker that dies is restarted by Ray and its batch run
 again; a batch's records are written only once it has come back whole, so
 nothing is lost or written twice.
 
@@ -118,7 +118,7 @@ def localize(address, weights, map, images, out, workers=1, gpus_per_worker=0.0,
         done = set()
         _pairloc.begin_results(os.fspath(out), os.fspath(weights), os.fspath(map), [], [], relpose, intrinsics, candidates)
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-    todo = [(i, p) for i, p in enumerate(images) if p not in done]
+    todo = [(i, p) for i, p in enumerate(images) if os.fspath(p) not in done]
     mode = "a" if resume else "w"
     written = skipped = 0
     with open(out, mode) as f:
