@@ -230,9 +230,9 @@ impl Verifier {
         self.options
     }
 
-    /// The map's feature file's [`FeatureFile::fingerprint`].
-    pub fn feature_fingerprint(&self) -> u64 {
-        self.file.fingerprint()
+    /// The map's feature file, as opened.
+    pub fn feature_file(&self) -> &FeatureFile {
+        &self.file
     }
 
     /// The queries' local features and cameras, for any number of

@@ -17,11 +17,13 @@ use std::path::{Path, PathBuf};
 
 /// The run record of localizing `inputs` against the map file `map` with
 /// `options` into a `format` file, `mode` being the relative-pose mode the
-/// options resolve to there ([`crate::localizer::resolve_mode`]): the map's
+/// options resolve to there ([`crate::localizer::resolve_mode`]), `features`
+/// the map's feature file as the run opened it (needed in the geometric
+/// modes; its index is not read again): the map's
 /// checksum, the mode, the options a user sets, in the geometric modes the
 /// feature file's fingerprint and the geometric options, and, where
 /// records number images by their place in the input, the input list.
-pub fn localize_run_record(map: &Path, format: ResultFormat, options: &LocalizerOptions, mode: RelPoseMode, inputs: &[PathBuf]) -> Result<RunRecord> {
+pub fn localize_run_record(map: &Path, format: ResultFormat, options: &LocalizerOptions, mode: RelPoseMode, features: Option<&FeatureFile>, inputs: &[PathBuf]) -> Result<RunRecord> {
     let mut run = RunRecord::new();
     run.set("format", format.name());
     run.set("map file", absolute(map).display());
@@ -37,9 +39,10 @@ pub fn localize_run_record(map: &Path, format: ResultFormat, options: &Localizer
     if mode != RelPoseMode::Learned {
         // Learned records do not read the features: adding them to the
         // map's images leaves its learned results as they were.
-        let features = feature_file::path_for_map(map);
-        run.set("feature file", absolute(&features).display());
-        run.set("features", format!("{:016x}", FeatureFile::open(&features)?.fingerprint()));
+        let path = feature_file::path_for_map(map);
+        let features = features.ok_or_else(|| Error::Invalid(format!("{}: {} relative poses need the map's feature file {}", map.display(), mode.name(), path.display())))?;
+        run.set("feature file", absolute(&path).display());
+        run.set("features", format!("{:016x}", features.fingerprint()));
         let geometry = &options.geometry;
         run.set("intrinsics", geometry.query_camera.map_or("the map's camera".to_string(), |c| format!("{c:?}")));
         run.set("candidates", geometry.candidates);
@@ -62,27 +65,36 @@ fn absolute(path: &Path) -> PathBuf {
     std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf())
 }
 
-/// What [`check_resume`] found beside a results file.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Resumed {
-    /// Its run record is this run's: its records are this run's too.
-    SameRun,
-    /// It has none (an older pairloc began it, or it was deleted): nothing
-    /// tells what made its records, which are taken as this run's.
-    Unrecorded,
+/// Begins or resumes results file `out` for `run`, before anything in it
+/// is changed. `done`: the images its whole records name (none: a file
+/// begun, or one holding no record yet), then `run` is written beside it;
+/// `inputs`: this run's images as it names them. A file with records is
+/// this run's to add to only where the run that began it had the same
+/// record ([`RunRecord::differences`], each named in the error) and its
+/// records name images as `inputs` does ([`check_inputs_named_alike`]).
+/// Returns the warning to print where the file has no record to check.
+pub fn begin_results(out: &Path, run: &RunRecord, done: &HashSet<String>, inputs: &[String]) -> Result<Option<String>> {
+    if done.is_empty() {
+        run.write(out)?;
+        return Ok(None);
+    }
+    let warning = match RunRecord::read(out)? {
+        Some(then) => {
+            check_same_run(out, done.len(), run, &then)?;
+            None
+        }
+        None => Some(unrecorded_warning(out, done.len())),
+    };
+    check_inputs_named_alike(out, done, inputs)?;
+    Ok(warning)
 }
 
-/// That `run` may add records to results file `out`, which holds
-/// `records` whole records (none: nothing to mix with); an error naming
-/// every difference where another run began the file.
-pub fn check_resume(out: &Path, records: usize, run: &RunRecord) -> Result<Resumed> {
-    if records == 0 {
-        return Ok(Resumed::SameRun);
-    }
-    let Some(then) = RunRecord::read(out)? else { return Ok(Resumed::Unrecorded) };
-    let differences = run.differences(&then);
+/// An error naming every difference where `then` (the record beside `out`,
+/// whose `records` records it made) is not `run`.
+fn check_same_run(out: &Path, records: usize, run: &RunRecord, then: &RunRecord) -> Result<()> {
+    let differences = run.differences(then);
     if differences.is_empty() {
-        return Ok(Resumed::SameRun);
+        return Ok(());
     }
     Err(Error::Invalid(format!(
         "{}: its {records} records were made by another run ({}: {}); a resumed run adds records only to a file the same run began. Start again without resuming (that overwrites the file), or write to another file. Left as it was",
@@ -99,7 +111,7 @@ pub fn check_resume(out: &Path, records: usize, run: &RunRecord) -> Result<Resum
 /// in: resumed from another folder, or with `--dir` given another way
 /// (`photos` then, `/data/photos` now), no image would be found done and
 /// every one localized and written again beside its record.
-pub fn check_inputs_named_alike(out: &Path, done: &HashSet<String>, inputs: &[String]) -> Result<()> {
+fn check_inputs_named_alike(out: &Path, done: &HashSet<String>, inputs: &[String]) -> Result<()> {
     if done.is_empty() || inputs.iter().any(|i| done.contains(i)) {
         return Ok(());
     }
@@ -112,8 +124,9 @@ pub fn check_inputs_named_alike(out: &Path, done: &HashSet<String>, inputs: &[St
     )))
 }
 
-/// The warning for [`Resumed::Unrecorded`].
-pub fn unrecorded_warning(out: &Path, records: usize) -> String {
+/// The warning for a file with records and no run record: an older
+/// pairloc began it, or the record was deleted.
+fn unrecorded_warning(out: &Path, records: usize) -> String {
     format!(
         "warning: {} has no run record {} (pairloc writes one beside every results file it begins; this one it did not), so nothing tells what made its {records} records: they are kept as this run's",
         out.display(),

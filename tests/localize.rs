@@ -127,6 +127,17 @@ fn cli_map(name: &str) -> (std::path::PathBuf, std::path::PathBuf, std::path::Pa
     (dir, map, d)
 }
 
+/// `dir/photos`, the test split of dataset `d` as `f0.png`, `f1.png`, ...
+fn test_photos(dir: &std::path::Path, d: &std::path::Path) -> std::path::PathBuf {
+    let photos = dir.join("photos");
+    std::fs::create_dir_all(&photos).unwrap();
+    let test = dataset::load(d, Split::Test, None, None).unwrap();
+    for (i, t) in test.iter().enumerate() {
+        std::fs::copy(&t.path, photos.join(format!("f{i}.png"))).unwrap();
+    }
+    photos
+}
+
 fn run(args: &[&str]) -> (bool, String) {
     let out = pairloc().args(args).output().unwrap();
     (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
@@ -136,12 +147,7 @@ fn run(args: &[&str]) -> (bool, String) {
 fn localize_skips_a_corrupt_image_and_resumes_without_loss_or_duplicates() {
     let (dir, map, d) = cli_map("localize_cli");
     // A folder of 4 test frames and one corrupt file.
-    let photos = dir.join("photos");
-    std::fs::create_dir_all(&photos).unwrap();
-    let test = dataset::load(&d, Split::Test, None, None).unwrap();
-    for (i, t) in test.iter().enumerate() {
-        std::fs::copy(&t.path, photos.join(format!("f{i}.png"))).unwrap();
-    }
+    let photos = test_photos(&dir, &d);
     std::fs::write(photos.join("f9_broken.png"), b"\x89PNG broken").unwrap();
     let m = map.to_str().unwrap();
     let p = photos.to_str().unwrap();
@@ -174,12 +180,7 @@ fn localize_skips_a_corrupt_image_and_resumes_without_loss_or_duplicates() {
 #[test]
 fn resume_goes_on_only_with_the_run_that_began_the_file() {
     let (dir, map, d) = cli_map("localize_resume_run");
-    let photos = dir.join("photos");
-    std::fs::create_dir_all(&photos).unwrap();
-    let test = dataset::load(&d, Split::Test, None, None).unwrap();
-    for (i, t) in test.iter().enumerate() {
-        std::fs::copy(&t.path, photos.join(format!("f{i}.png"))).unwrap();
-    }
+    let photos = test_photos(&dir, &d);
     let (m, p) = (map.to_str().unwrap(), photos.to_str().unwrap());
     let localize = |out: &std::path::Path, map: &str, extra: &[&str]| run(&[&["localize", "--map", map, "--weights", WEIGHTS, "--dir", p, "--out", out.to_str().unwrap()], extra].concat());
     // Cuts the file after its first two records, as an interruption would.

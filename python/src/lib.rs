@@ -9,7 +9,7 @@ use pairloc::data::results::{format_record, ResultFormat};
 use pairloc::geometry::camera::Camera;
 use pairloc::localizer::{Localizer as Engine, LocalizerOptions, RelPoseMode};
 use pairloc::nn::preprocess::{decode, Rgb8};
-use pairloc::resume::{check_inputs_named_alike, check_resume, localize_run_record, unrecorded_warning, Resumed};
+use pairloc::resume::localize_run_record;
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use std::path::PathBuf;
@@ -323,18 +323,11 @@ fn begin_results(
         let has_head = pairloc::nn::model::Model::load(&weights)?.head.is_some();
         let has_features = pairloc::data::feature_file::path_for_map(&map).is_file();
         let mode = pairloc::localizer::resolve_mode(options.relpose, has_features, has_head);
-        let run = localize_run_record(&map, ResultFormat::Jsonl, &options, mode, &[])?;
-        if done.is_empty() {
-            run.write(&out)?;
-            return Ok(None);
-        }
-        let resumed = check_resume(&out, done.len(), &run)?;
-        check_inputs_named_alike(&out, &done.iter().cloned().collect(), &images)?;
-        let records = done.len();
-        Ok(match resumed {
-            Resumed::SameRun => None,
-            Resumed::Unrecorded => Some(unrecorded_warning(&out, records)),
-        })
+        let features = (mode != RelPoseMode::Learned && has_features)
+            .then(|| pairloc::data::feature_file::FeatureFile::open(&pairloc::data::feature_file::path_for_map(&map)))
+            .transpose()?;
+        let run = localize_run_record(&map, ResultFormat::Jsonl, &options, mode, features.as_ref(), &[])?;
+        pairloc::resume::begin_results(&out, &run, &done.into_iter().collect(), &images)
     })
     .map_err(to_py)
 }

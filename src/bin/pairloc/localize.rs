@@ -7,7 +7,8 @@ use pairloc::data::results::{complete_records, format_record, ResultFormat};
 use pairloc::data::run_record::RunRecord;
 use pairloc::features::Gray;
 use pairloc::localizer::{Localization, Localizer};
-use pairloc::resume::{check_inputs_named_alike, check_resume, localize_run_record, unrecorded_warning, Resumed};
+use pairloc::relpose::Verifier;
+use pairloc::resume::{begin_results, localize_run_record};
 use pairloc::{Error, Result};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -56,7 +57,7 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
     let all = args.inputs.paths()?;
     let options = args.relpose.apply(args.fusion.options())?;
     let mut localizer = Localizer::open(&args.weights, &args.map, args.device.adapter.as_deref(), options)?;
-    let run = localize_run_record(&args.map, format, &options, localizer.mode(), &all)?;
+    let run = localize_run_record(&args.map, format, &options, localizer.mode(), localizer.verifier().map(Verifier::feature_file), &all)?;
     let names: Vec<String> = all.iter().map(|p| p.display().to_string()).collect();
     let (mut file, done) = open_output(&args.out, format, args.resume, &run, &names)?;
     let todo: Vec<(usize, PathBuf)> = all.iter().cloned().enumerate().filter(|(i, _)| !done.contains(&names[*i])).collect();
@@ -118,46 +119,40 @@ fn localize_batch<'p>(localizer: &mut Localizer, tensors: &[f32], grays: &[Gray]
 /// differs from `run`) is an error, and so is one whose lines past the
 /// whole records are more than one record cut short (not this format's
 /// file), or whose records name none of the `inputs` as this run names them
-/// ([`check_inputs_named_alike`]): the file is left as it was.
+/// ([`begin_results`]): the file is left as it was.
 fn open_output(path: &Path, format: ResultFormat, resume: bool, run: &RunRecord, inputs: &[String]) -> Result<(std::fs::File, std::collections::HashSet<String>)> {
     let err = |e: std::io::Error| Error::io(path, e);
     if resume && path.exists() {
         let text = std::fs::read_to_string(path).map_err(err)?;
         let (valid, done) = complete_records(format, &text);
-        check_resumable(path, format, &text[valid..], &done, run)?;
-        check_inputs_named_alike(path, &done, inputs)?;
+        check_cut_short(path, format, &text[valid..], done.len())?;
+        if let Some(warning) = begin_results(path, run, &done, inputs)? {
+            eprintln!("{warning}");
+        }
         let file = std::fs::OpenOptions::new().write(true).open(path).map_err(err)?;
         file.set_len(valid as u64).map_err(err)?;
         let mut file = std::fs::OpenOptions::new().append(true).open(path).map_err(err)?;
         if valid == 0 {
             file.write_all(format.header().as_bytes()).map_err(err)?;
         }
-        if done.is_empty() {
-            run.write(path)?;
-        }
         return Ok((file, done));
     }
-    run.write(path)?;
+    begin_results(path, run, &Default::default(), inputs)?;
     let mut file = std::fs::File::create(path).map_err(err)?;
     file.write_all(format.header().as_bytes()).map_err(err)?;
     Ok((file, Default::default()))
 }
 
-/// That the records `done` of results file `path` may be added to by
-/// `run` ([`check_resume`]), and that `cut` (what follows them) is a record
-/// cut short.
-fn check_resumable(path: &Path, format: ResultFormat, cut: &str, done: &std::collections::HashSet<String>, run: &RunRecord) -> Result<()> {
+/// That `cut`, what follows the `records` whole records of results file
+/// `path`, is at most one record cut short, not lines of another format.
+fn check_cut_short(path: &Path, format: ResultFormat, cut: &str, records: usize) -> Result<()> {
     if cut.lines().count() > format.lines_per_record() {
         return Err(Error::Invalid(format!(
-            "{}: {} lines past its {} whole records are not {} records; is it another format's file (--format)? Left as it was",
+            "{}: {} lines past its {records} whole records are not {} records; is it another format's file (--format)? Left as it was",
             path.display(),
             cut.lines().count(),
-            done.len(),
             format.name()
         )));
-    }
-    if check_resume(path, done.len(), run)? == Resumed::Unrecorded {
-        eprintln!("{}", unrecorded_warning(path, done.len()));
     }
     Ok(())
 }
