@@ -33,11 +33,19 @@ IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 
 
 def images_in(folder):
-    """Image files under `folder`, recursively, in sorted order (the CLI's --dir)."""
+    """Image files under `folder`, recursively, in the CLI's --dir order:
+    each folder's entries sorted by name, a subfolder's images where its
+    name falls among them, symbolic links to folders followed. The same
+    order matters beyond the same set: a run begun by one and resumed by
+    the other names its inputs alike. A folder that cannot be read raises
+    OSError naming it, as the CLI's error does."""
     found = []
-    for root, dirs, files in os.walk(folder):
-        dirs.sort()
-        found += [os.path.join(root, f) for f in sorted(files) if f.lower().endswith(IMAGE_EXTENSIONS)]
+    for entry in sorted(os.listdir(folder)):
+        path = os.path.join(folder, entry)
+        if os.path.isdir(path):
+            found += images_in(path)
+        elif os.path.splitext(entry)[1].lower() in IMAGE_EXTENSIONS:
+            found.append(path)
     return found
 
 
@@ -169,7 +177,10 @@ def main(argv=None):
     run.add_argument("--candidates", type=int, default=None, help="map images verified per query in the geometric modes (default: as pairloc localize)")
     run.add_argument("--batch-size", type=int, default=8, help="images per batch handed to a worker")
     args = parser.parse_args(argv)
-    images = read_list(args.list) if args.list else images_in(args.dir)
+    try:
+        images = read_list(args.list) if args.list else images_in(args.dir)
+    except OSError as e:
+        parser.exit(1, f"error: {e}\n")
     if not images:
         parser.error("no images given")
 

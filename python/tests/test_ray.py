@@ -176,3 +176,27 @@ def test_resume_refuses_a_file_another_run_began(scene, tmp_path):
     with pytest.raises(ValueError, match="line 1 is not a pairloc JSON Lines record"):
         pairloc.ray.localize(None, MODEL, map_path, images, str(csv), resume=True)
     assert csv.read_bytes() == text
+
+
+def test_a_folder_is_read_in_the_clis_order(scene, tmp_path):
+    """--dir: the same images in the same order as `pairloc localize --dir`
+    (a subfolder's where its name sorts, upper case first, a link to a
+    folder followed, no extension-only names), and a folder that is not
+    there is named in an error, not a traceback."""
+    import pairloc.ray
+
+    map_path, _, images, _, _ = scene
+    tree = tmp_path / "tree"
+    for name in ["c.png", "b/x.png", "a.png", "B/y.PNG", "b/sub/z.jpg", "d.txt", ".png"]:
+        (tree / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(images[0], tree / name)
+    (tree / "l").symlink_to(tree / "b" / "sub", target_is_directory=True)
+    out = tmp_path / "tree.jsonl"
+    run(BIN, "localize", "--weights", MODEL, "--map", map_path, "--dir", str(tree), "--out", str(out))
+    cli = [json.loads(line)["image"] for line in lines_of(out)]
+    assert cli == [str(tree / n) for n in ["B/y.PNG", "a.png", "b/sub/z.jpg", "b/x.png", "c.png", "l/z.jpg"]]
+    assert pairloc.ray.images_in(str(tree)) == cli
+    missing = tmp_path / "nowhere"
+    done = subprocess.run([sys.executable, "-m", "pairloc.ray", "localize", "--weights", MODEL, "--map", map_path, "--dir", str(missing),
+                           "--out", str(tmp_path / "x.jsonl")], capture_output=True, text=True)
+    assert done.returncode == 1 and done.stderr.startswith("error: ") and str(missing) in done.stderr, done.stderr[-3000:]
