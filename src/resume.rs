@@ -73,7 +73,10 @@ fn absolute(path: &Path) -> PathBuf {
 /// record ([`RunRecord::differences`], each named in the error) and its
 /// records name images as `inputs` does ([`check_inputs_named_alike`]).
 /// Returns the warning to print where the file has no record to check.
+/// Inputs that name an image twice are refused first
+/// ([`check_each_named_once`]).
 pub fn begin_results(out: &Path, run: &RunRecord, done: &HashSet<String>, inputs: &[String]) -> Result<Option<String>> {
+    check_each_named_once(inputs)?;
     if done.is_empty() {
         run.write(out)?;
         return Ok(None);
@@ -87,6 +90,20 @@ pub fn begin_results(out: &Path, run: &RunRecord, done: &HashSet<String>, inputs
     };
     check_inputs_named_alike(out, done, inputs)?;
     Ok(warning)
+}
+
+/// That no image is named twice in `inputs`: a results file names each
+/// image once. Twice, it was localized twice and both records numbered as
+/// the later (TUM's timestamps and COLMAP's image ids repeated), and a
+/// resumed run took both for done after the first.
+fn check_each_named_once(inputs: &[String]) -> Result<()> {
+    let mut first = std::collections::HashMap::with_capacity(inputs.len());
+    for (i, name) in inputs.iter().enumerate() {
+        if let Some(j) = first.insert(name.as_str(), i) {
+            return Err(Error::Invalid(format!("{name} is given twice (inputs {} and {}): a results file names each image once; give each image once", j + 1, i + 1)));
+        }
+    }
+    Ok(())
 }
 
 /// An error naming every difference where `then` (the record beside `out`,

@@ -255,6 +255,18 @@ fn resume_goes_on_only_with_the_run_that_began_the_file() {
     let (ok, err) = run(&["localize", "--map", m, "--weights", WEIGHTS, "--list", list.to_str().unwrap(), "--out", out.to_str().unwrap(), "--resume"]);
     assert!(!ok && err.contains("inputs: 4 images") && err.contains("2 images"), "{err}");
     assert_eq!(std::fs::read_to_string(&out).unwrap(), cut);
+
+    // An image given twice would be numbered twice as the later place
+    // (COLMAP ids, TUM timestamps repeated): refused, the file untouched,
+    // begun or resumed.
+    let twice = photos.join("f0.png").display().to_string();
+    let (f1, f2) = (photos.join("f1.png").display().to_string(), photos.join("f2.png").display().to_string());
+    for (out, extra) in [(dir.join("images.txt"), &["--format", "colmap"][..]), (out.clone(), &["--resume"][..])] {
+        let before = std::fs::read(&out).ok();
+        let (ok, err) = run(&[&["localize", "--map", m, "--weights", WEIGHTS, &twice, &f1, &f2, &twice, "--out", out.to_str().unwrap()], extra].concat());
+        assert!(!ok && err.contains(&format!("{twice} is given twice (inputs 1 and 4)")), "{err}");
+        assert_eq!(std::fs::read(&out).ok(), before, "{}", out.display());
+    }
 }
 
 #[test]
