@@ -73,10 +73,11 @@ fn absolute(path: &Path) -> PathBuf {
 /// record ([`RunRecord::differences`], each named in the error) and its
 /// records name images as `inputs` does ([`check_inputs_named_alike`]).
 /// Returns the warning to print where the file has no record to check.
-/// Inputs that name an image twice are refused first
-/// ([`check_each_named_once`]).
+/// Inputs that name an image twice ([`check_each_named_once`]) and an
+/// `out` in a folder that is not there are refused first.
 pub fn begin_results(out: &Path, run: &RunRecord, done: &HashSet<String>, inputs: &[String]) -> Result<Option<String>> {
     check_each_named_once(inputs)?;
+    check_folder_is_there(out)?;
     if done.is_empty() {
         run.write(out)?;
         return Ok(None);
@@ -102,6 +103,16 @@ fn check_each_named_once(inputs: &[String]) -> Result<()> {
         if let Some(j) = first.insert(name.as_str(), i) {
             return Err(Error::Invalid(format!("{name} is given twice (inputs {} and {}): a results file names each image once; give each image once", j + 1, i + 1)));
         }
+    }
+    Ok(())
+}
+
+/// That the folder `out` goes in is there: otherwise the first write
+/// (the run record's temporary file) failed naming neither `out` nor why.
+fn check_folder_is_there(out: &Path) -> Result<()> {
+    let folder = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    if !folder.is_dir() {
+        return Err(Error::Invalid(format!("{}: there is no folder {} to write it in", out.display(), folder.display())));
     }
     Ok(())
 }

@@ -267,6 +267,9 @@ fn resume_goes_on_only_with_the_run_that_began_the_file() {
         assert!(!ok && err.contains(&format!("{twice} is given twice (inputs 1 and 4)")), "{err}");
         assert_eq!(std::fs::read(&out).ok(), before, "{}", out.display());
     }
+    let nowhere = dir.join("no-such-folder").join("r.csv");
+    let (ok, err) = localize(&nowhere, m, &[]);
+    assert!(!ok && err.contains(&format!("{}: there is no folder {}", nowhere.display(), dir.join("no-such-folder").display())), "{err}");
 }
 
 #[test]
