@@ -74,10 +74,10 @@ fn absolute(path: &Path) -> PathBuf {
 /// records name images as `inputs` does ([`check_inputs_named_alike`]).
 /// Returns the warning to print where the file has no record to check.
 /// Inputs that name an image twice ([`check_each_named_once`]) and an
-/// `out` in a folder that is not there are refused first.
+/// `out` that cannot be a file ([`check_out_path`]) are refused first.
 pub fn begin_results(out: &Path, run: &RunRecord, done: &HashSet<String>, inputs: &[String]) -> Result<Option<String>> {
     check_each_named_once(inputs)?;
-    check_folder_is_there(out)?;
+    check_out_path(out)?;
     if done.is_empty() {
         run.write(out)?;
         return Ok(None);
@@ -107,9 +107,14 @@ fn check_each_named_once(inputs: &[String]) -> Result<()> {
     Ok(())
 }
 
-/// That the folder `out` goes in is there: otherwise the first write
-/// (the run record's temporary file) failed naming neither `out` nor why.
-fn check_folder_is_there(out: &Path) -> Result<()> {
+/// That `out` can be a results file: not a folder (its run record went
+/// beside the folder, and then the file failed), and in a folder that is
+/// there (the first write, the run record's temporary file, failed naming
+/// neither `out` nor why).
+fn check_out_path(out: &Path) -> Result<()> {
+    if out.is_dir() {
+        return Err(Error::Invalid(format!("{}: is a folder; name the results file to write", out.display())));
+    }
     let folder = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     if !folder.is_dir() {
         return Err(Error::Invalid(format!("{}: there is no folder {} to write it in", out.display(), folder.display())));

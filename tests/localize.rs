@@ -270,6 +270,12 @@ fn resume_goes_on_only_with_the_run_that_began_the_file() {
     let nowhere = dir.join("no-such-folder").join("r.csv");
     let (ok, err) = localize(&nowhere, m, &[]);
     assert!(!ok && err.contains(&format!("{}: there is no folder {}", nowhere.display(), dir.join("no-such-folder").display())), "{err}");
+    // A folder as --out: its run record went beside the folder, then the file failed.
+    let folder = dir.join("a-folder.csv");
+    std::fs::create_dir_all(&folder).unwrap();
+    let (ok, err) = localize(&folder, m, &[]);
+    assert!(!ok && err.contains(&format!("{}: is a folder", folder.display())), "{err}");
+    assert!(!run_record::path_for(&folder).exists());
 }
 
 #[test]
