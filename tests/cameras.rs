@@ -270,6 +270,8 @@ fn feature_records_bind_to_their_map_poses_and_version_1_files_still_read() {
     let upgraded = std::fs::read(&old).unwrap();
     assert_eq!(upgraded[12..16], feature_file::FORMAT_VERSION.to_le_bytes());
     let mut file = FeatureFile::open(&old).unwrap();
+    // The old record's pose stays unknown, said so (the CLI warns).
+    assert_eq!((file.records_without_pose(), file.images()), (1, 2));
     assert_eq!(file.read(Path::new("seq-01/a.png")).unwrap().unwrap(), read);
     assert_eq!(file.read(&fresh.path).unwrap().unwrap(), fresh);
 

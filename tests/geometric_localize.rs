@@ -194,7 +194,7 @@ fn another_datasets_images_under_the_same_paths_are_refused() {
     let (map, features) = (dir.join("a.map"), dir.join("a.features"));
     let localize = || run(&["localize", "--relpose", "geometric", "--map", s(&map), "--weights", WEIGHTS, "--dir", s(&dir.join("a/room0/seq-02")), "--out", s(&dir.join("r.csv"))]);
     let (ok, _, err) = localize();
-    assert!(ok, "{err}");
+    assert!(ok && !err.contains("hold no pose"), "{err}");
     // Resuming in a geometric mode: the feature file's contents and the
     // geometric options are the run's too.
     let out = dir.join("r.csv");
@@ -210,6 +210,13 @@ fn another_datasets_images_under_the_same_paths_are_refused() {
     let (ok, _, err) = resume(&[]);
     assert!(!ok && err.contains("features: ") && err.contains("Left as it was"), "{err}");
     assert_eq!(std::fs::read_to_string(&out).unwrap(), cut);
+    // Records of an older pairloc hold no pose, so nothing can check them: said so.
+    let mut file = pairloc::data::feature_file::FeatureFile::open(&features).unwrap();
+    let entries = pairloc::data::map_file::Map::read(&map).unwrap().entries;
+    let unposed: Vec<_> = entries.iter().map(|e| pairloc::data::feature_file::FeatureRecord { pose: None, ..file.read(&e.path).unwrap().unwrap() }).collect();
+    pairloc::data::feature_file::write(&features, None, &unposed).unwrap();
+    let (ok, _, err) = localize();
+    assert!(ok && err.contains(&format!("warning: feature file {}: {n} of its {n} records hold no pose", features.display(), n = entries.len())), "{err}");
     std::fs::copy(dir.join("b.features"), &features).unwrap();
     let (ok, _, err) = localize();
     assert!(!ok && err.contains("a.features") && err.contains("another map"), "{err}");

@@ -296,6 +296,11 @@ impl FeatureFile {
         self.index.len()
     }
 
+    /// The file as opened (a browser's download: the name it was given).
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     /// A 64-bit identity of the file's contents, from its records'
     /// checksums in file order (read with the headers, so no payload is
     /// read for it): another file, or this one rebuilt with other features,
@@ -307,6 +312,13 @@ impl FeatureFile {
 
     pub fn keypoints(&self) -> usize {
         self.keypoints
+    }
+
+    /// Records that hold no pose of their image (made by a pairloc before
+    /// format version 2, kept through `map add`'s upgrade): nothing can
+    /// check that they are this map's ([`FeatureFile::check_made_for`]).
+    pub fn records_without_pose(&self) -> usize {
+        self.index.values().filter(|i| i.pose.is_none()).count()
     }
 
     /// The most keypoints of one image.
