@@ -124,7 +124,7 @@ def localize(address, weights, map, images, out, workers=1, gpus_per_worker=0.0,
         done = resume_file(out, weights, map, images, relpose, intrinsics, candidates)
     else:
         done = set()
-        _pairloc.begin_results(os.fspath(out), os.fspath(weights), os.fspath(map), [], [], relpose, intrinsics, candidates)
+        _pairloc.begin_results(os.fspath(out), os.fspath(weights), os.fspath(map), [], [os.fspath(p) for p in images], relpose, intrinsics, candidates)
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
     todo = [(i, p) for i, p in enumerate(images) if os.fspath(p) not in done]
     mode = "a" if resume else "w"

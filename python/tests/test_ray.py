@@ -200,3 +200,8 @@ def test_a_folder_is_read_in_the_clis_order(scene, tmp_path):
     done = subprocess.run([sys.executable, "-m", "pairloc.ray", "localize", "--weights", MODEL, "--map", map_path, "--dir", str(missing),
                            "--out", str(tmp_path / "x.jsonl")], capture_output=True, text=True)
     assert done.returncode == 1 and done.stderr.startswith("error: ") and str(missing) in done.stderr, done.stderr[-3000:]
+    # An image given twice is refused before any cluster is asked, nothing written.
+    twice = tmp_path / "twice.jsonl"
+    with pytest.raises(ValueError, match=r"is given twice \(inputs 1 and 3\)"):
+        pairloc.ray.localize(None, MODEL, map_path, [images[0], images[1], images[0]], str(twice))
+    assert not twice.exists() and not os.path.exists(str(twice) + ".run")
