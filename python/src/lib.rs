@@ -321,11 +321,10 @@ fn begin_results(
         let options = options(relpose.as_deref(), intrinsics.as_deref(), candidates)?;
         // The mode the workers' localizers resolve to, without a device.
         let has_head = pairloc::nn::model::Model::load(&weights)?.head.is_some();
-        let has_features = pairloc::data::feature_file::path_for_map(&map).is_file();
+        let features_path = pairloc::data::feature_file::path_for_map(&map);
+        let has_features = features_path.is_file();
         let mode = pairloc::localizer::resolve_mode(options.relpose, has_features, has_head);
-        let features = (mode != RelPoseMode::Learned && has_features)
-            .then(|| pairloc::data::feature_file::FeatureFile::open(&pairloc::data::feature_file::path_for_map(&map)))
-            .transpose()?;
+        let features = (mode != RelPoseMode::Learned && has_features).then(|| pairloc::data::feature_file::FeatureFile::open(&features_path)).transpose()?;
         let run = localize_run_record(&map, ResultFormat::Jsonl, &options, mode, features.as_ref(), &[])?;
         pairloc::resume::begin_results(&out, &run, &done.into_iter().collect(), &images)
     })

@@ -198,12 +198,12 @@ pub fn report_mode(localizer: &pairloc::localizer::Localizer, map: &std::path::P
     } else {
         eprintln!("relative poses: {}", localizer.mode().name());
     }
-    let file = localizer.verifier().map(pairloc::relpose::Verifier::feature_file);
-    if let Some(file) = file.filter(|f| f.records_without_pose() > 0) {
+    let Some(file) = localizer.verifier().map(pairloc::relpose::Verifier::feature_file) else { return };
+    let unposed = file.records_without_pose();
+    if unposed > 0 {
         eprintln!(
-            "warning: feature file {}: {} of its {} records hold no pose (an older pairloc made them), so nothing checks that they are this map's images and not another map's of the same names; `pairloc map build` rebuilds them",
+            "warning: feature file {}: {unposed} of its {} records hold no pose (an older pairloc made them), so nothing checks that they are this map's images and not another map's of the same names; `pairloc map build` rebuilds them",
             file.path().display(),
-            file.records_without_pose(),
             file.images()
         );
     }
