@@ -30,6 +30,11 @@ struct Task {
     pair: u32,         // the task's pair
     b_slot_first: u32, // the pair's first slot in the per-B-row lists
     a_start: u32,      // the task's first A row within its pair
+    // Read by the subgroup kernel's mutual check only (match_subgroup.wgsl):
+    key_first: u32,    // where the task's reverse keys start (one per B row)
+    pair_a_rows: u32,  // A rows of the task's pair (its tasks: these / task_rows)
+    _pad0: u32,
+    _pad1: u32,
 }
 
 struct Nearest {
@@ -55,6 +60,12 @@ struct Params {
 @group(0) @binding(1) var<storage, read> tasks: array<Task>;
 @group(0) @binding(2) var<storage, read_write> nearest: array<Nearest>;
 @group(0) @binding(3) var<uniform> params: Params;
+// The subgroup kernel's reverse keys (match_subgroup.wgsl): for each task
+// and B row, the best of the task's A rows for that B row, as
+// score << REVERSE_ROW_BITS | (REVERSE_ROW_MASK - row within the task),
+// so that the larger key is the higher score, then the lower row. Written
+// by the subgroup forward kernel, read by keep_matches_by_keys.
+@group(0) @binding(13) var<storage, read_write> reverse_keys: array<u32>;
 
 // Four packed words (16 bytes) a vec4; a descriptor is 8 of them. Kept
 // in named registers (not an array indexed in a loop: llvmpipe turns such

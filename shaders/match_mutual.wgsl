@@ -4,6 +4,11 @@
 // word per row of A comes back (its match in B, or NO_INDEX), instead of
 // every row's two nearest and a second submission for the way back.
 //
+// The subgroup kernel needs no way back: its forward pass writes each B
+// row's best A row as reverse keys (match.wgsl), and keep_matches_by_keys
+// (at the end) checks against them. The way back below serves the tiled
+// kernel:
+//
 //   nearest_two ─→ pick_rows ─→ plan_back ─→ nearest_two ─→ keep_matches
 //   all of A       B rows that   the way-back   (indirect)      ratio + mutual,
 //   against B      pass the      tasks and      those rows      one word
@@ -108,7 +113,7 @@ fn plan_back(@builtin(local_invocation_index) lane: u32) {
     var base = 0u; // tasks of the earlier chunks (the same in every lane)
     for (var first = 0u; first < params.pairs; first += ROW_GROUP) {
         let i = first + lane;
-        var p = Task(0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u);
+        var p = Task(0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u);
         var count = 0u;
         if (i < params.pairs) {
             p = pair_table[i];
@@ -130,7 +135,7 @@ fn plan_back(@builtin(local_invocation_index) lane: u32) {
         var n = base + tasks_before[lane] - mine;
         for (var start = 0u; start < count; start += params.task_rows) {
             let first_slot = p.b_slot_first + start;
-            back_tasks[n] = Task(params.slot_row_first + first_slot, min(params.task_rows, count - start), p.a_first, p.a_rows, first_slot, p.pair, p.b_slot_first, start);
+            back_tasks[n] = Task(params.slot_row_first + first_slot, min(params.task_rows, count - start), p.a_first, p.a_rows, first_slot, p.pair, p.b_slot_first, start, 0u, 0u, 0u, 0u);
             n++;
         }
         base += tasks_before[ROW_GROUP - 1u];
@@ -170,4 +175,46 @@ fn keep_matches(
 fn mutual(task: Task, b: u32, a: u32) -> bool {
     let slot = atomicLoad(&picked[task.b_slot_first + b]);
     return slot != 0u && back_nearest[slot - 1u].index == a;
+}
+
+// The mutual check where the forward kernel wrote reverse keys (the
+// subgroup kernel, match_subgroup.wgsl): one word per A row, as
+// keep_matches, without a way back. Dispatched over the forward tasks.
+@compute @workgroup_size(ROW_GROUP)
+fn keep_matches_by_keys(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) groups: vec3<u32>,
+    @builtin(local_invocation_index) lane: u32,
+) {
+    let at = row_of(wg, groups, lane);
+    if (!is_row(at)) {
+        return;
+    }
+    let task = tasks[at.x];
+    let n = nearest[task.out_first + at.y];
+    var m = NO_INDEX;
+    if (passes_ratio(n) && best_of_b_row(task, n.index) == task.a_start + at.y) {
+        m = n.index;
+    }
+    matched[task.out_first + at.y] = m;
+}
+
+// The best A row (within the pair) of B row `b`: the highest score over
+// the pair's tasks' keys, ties to the lower row (an earlier task's, or
+// within a task the key's own order), as the way back's nearest_two.
+fn best_of_b_row(task: Task, b: u32) -> u32 {
+    // The pair's tasks are consecutive, their keys b_rows apart.
+    let first_key = task.key_first - (task.a_start / params.task_rows) * task.b_rows;
+    let pair_tasks = (task.pair_a_rows + params.task_rows - 1u) / params.task_rows;
+    var best_score = 0u;
+    var best_row = NO_INDEX;
+    for (var t = 0u; t < pair_tasks; t++) {
+        let key = reverse_keys[first_key + t * task.b_rows + b];
+        let score = key >> REVERSE_ROW_BITS;
+        if (best_row == NO_INDEX || score > best_score) {
+            best_score = score;
+            best_row = t * params.task_rows + REVERSE_ROW_MASK - (key & REVERSE_ROW_MASK);
+        }
+    }
+    return best_row;
 }

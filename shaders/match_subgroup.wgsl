@@ -67,6 +67,17 @@ fn set_texel(row: u32, q: u32) -> vec4<u32> {
     return textureLoad(set_texels, at, 0);
 }
 
+// The largest `v` of the subgroup's lanes, from a broadcast of each: llvmpipe
+// turns subgroupMax into a loop over the lanes, a broadcast from a
+// constant lane into an extract.
+fn subgroup_max(v: u32) -> u32 {
+    var m = v;
+    //#unroll l SUBGROUP_WIDTH
+    m = max(m, subgroupBroadcast(v, {l}u));
+    //#end
+    return m;
+}
+
 // acc + dot(a, b), as four multiply-adds (exact here: see above).
 fn fma4(a: vec4<f32>, b: vec4<f32>, acc: f32) -> f32 {
     return fma(a.w, b.w, fma(a.z, b.z, fma(a.y, b.y, fma(a.x, b.x, acc))));
@@ -83,9 +94,6 @@ fn nearest_two_subgroup(
         return; // whole workgroups past the last task
     }
     let task = tasks[task_id];
-    if (task.a_rows == 0u) {
-        return; // a way-back task past those planned (match_mutual.wgsl)
-    }
     // The lane's A rows, unpacked once, as named values (llvmpipe turns
     // an indexed array into per-lane memory gathers).
     //#unroll r LANE_ROWS
@@ -99,10 +107,17 @@ fn nearest_two_subgroup(
     var best{r} = -1;
     var second{r} = -1;
     var index{r} = NO_INDEX;
+    // The row's part of its reverse keys (match.wgsl). A lane's rows past
+    // the task's end are its last row again (a_row clamps), with the same
+    // score and a smaller tag: they never win a key.
+    let tag{r} = REVERSE_ROW_MASK - (lane + {r}u * SUBGROUP_WIDTH);
     //#end
     for (var start = 0u; start < task.b_rows; start += SUBGROUP_WIDTH) {
         let own = task.b_first + min(start + lane, task.b_rows - 1u);
         let rows = min(SUBGROUP_WIDTH, task.b_rows - start);
+        // The reverse key of B row (start + lane): the best of the task's
+        // A rows for it, formed in the pass that scores it.
+        var reverse_key = 0u;
         //#unroll h PASSES
         {
             //#unroll k PASS_ROWS
@@ -143,8 +158,25 @@ fn nearest_two_subgroup(
             }
             //#end
             //#end
+            // The mutual check's direction back in the same pass: the
+            // subgroup's best row for each B row scored, one reduction a
+            // B row where the way back (match_mutual.wgsl) scored the
+            // picked B rows against all of A again.
+            //#unroll k PASS_ROWS
+            {
+                var top = 0u;
+                //#unroll r LANE_ROWS
+                top = max(top, (u32(s{k}_{r}) << REVERSE_ROW_BITS) | tag{r});
+                //#end
+                top = subgroup_max(top);
+                reverse_key = select(reverse_key, top, lane == {h}u * PASS_ROWS + {k}u);
+            }
+            //#end
         }
         //#end
+        if (params.mutual != 0u && start + lane < task.b_rows) {
+            reverse_keys[task.key_first + start + lane] = reverse_key;
+        }
     }
     //#unroll r LANE_ROWS
     if (lane + {r}u * SUBGROUP_WIDTH < task.a_rows) {

@@ -157,8 +157,19 @@ fn match_pairs_equal_both_full_directions() {
         keypoints: crowd.iter().flat_map(|c| c.keypoints.iter().copied()).collect(),
         ..query.clone()
     });
+    // Exact copies of query row 9 at rows 5, 50 and 100, in different
+    // tasks of every kernel: query row 9's best is a three-way tie, which
+    // goes to row 5 (the way back's order, and the reverse keys' across tasks).
+    let mut copies = random_features(&mut rng, 130);
+    for row in [5, 50, 100] {
+        copies.descriptors[row * DESCRIPTOR_LEN..(row + 1) * DESCRIPTOR_LEN].copy_from_slice(query.descriptor(9));
+    }
+    sets.push(copies);
     let refs: Vec<&Features> = sets.iter().collect();
     let pairs: Vec<(usize, usize)> = (1..sets.len()).flat_map(|m| [(m, 0), (0, m)]).collect();
+    let tie = pairs.len() - 2; // (copies, query)
+    let cpu = select_matches(&nearest_two_cpu(&sets[pairs[tie].0], &sets[0]), &nearest_two_cpu(&sets[0], &sets[pairs[tie].0]), &MatchOptions::default());
+    assert!(cpu.contains(&(5, 9)) && !cpu.iter().any(|&(a, _)| a == 50 || a == 100), "the tie goes to row 5: {cpu:?}");
     for options in [MatchOptions::default(), MatchOptions { ratio: 0.95, mutual: true }, MatchOptions { ratio: 0.8, mutual: false }] {
         let want: Vec<_> = pairs.iter().map(|&(a, b)| select_matches(&nearest_two_cpu(&sets[a], &sets[b]), &nearest_two_cpu(&sets[b], &sets[a]), &options)).collect();
         let kept: usize = want.iter().map(Vec::len).sum();

@@ -1,8 +1,10 @@
 //! Feature matching on the GPU (`shaders/match.wgsl`, and
 //! `shaders/match_subgroup.wgsl` on adapters with 8-wide subgroups): for every keypoint
 //! of one image, its two nearest descriptors in another; then Lowe's ratio
-//! test and the mutual check (`shaders/match_mutual.wgsl`), whose way back
-//! scores only the rows the forward pass picked. Every pair of a batch in
+//! test and the mutual check (`shaders/match_mutual.wgsl`): the subgroup
+//! kernel forms each B row's best A row in its forward pass (reverse
+//! keys), the tiled kernel's way back scores only the rows the forward
+//! pass picked. Every pair of a batch in
 //! one submission, one word per keypoint read back; where the batch's
 //! descriptors and the check's slots pass one storage binding (128 MiB on
 //! lavapipe and WebGPU's default: about 500 pairs of 1024-keypoint
@@ -129,6 +131,11 @@ const FULL_SCORE: f32 = FULL_SCORE_U32 as f32;
 // the subgroup kernel's f32 multiply-adds) holds exactly: the GPU's scores
 // equal the CPU reference's bit for bit.
 const _: () = assert!((DESCRIPTOR_LEN as u32) * FULL_SCORE_U32 < 1 << f32::MANTISSA_DIGITS, "scores must stay exact in f32");
+/// Bits of a reverse key (shaders/match.wgsl, `reverse_keys`) that name
+/// the row within its task, below the score's: a task's rows must fit,
+/// and with them every score.
+const REVERSE_ROW_BITS: u32 = 6;
+const _: () = assert!((DESCRIPTOR_LEN as u32) * FULL_SCORE_U32 < 1 << (32 - REVERSE_ROW_BITS), "a score and a task's row must share one u32 key");
 
 /// The WGSL as the matcher compiles it: the shared constants, then the
 /// tiled kernel; with a subgroup tile, the subgroup kernel after it; then
@@ -148,10 +155,13 @@ pub fn shader_source(subgroup_tile: Option<SubgroupTile>) -> String {
         ("DESCRIPTOR_TEXELS", DESCRIPTOR_TEXELS as u32),
         ("TEXTURE_ROW_DESCRIPTORS", TEXTURE_ROW_DESCRIPTORS as u32),
         ("MAX_WORKGROUPS_PER_DIM", crate::gpu::MAX_WORKGROUPS_PER_DIM),
+        ("REVERSE_ROW_BITS", REVERSE_ROW_BITS),
+        ("REVERSE_ROW_MASK", (1 << REVERSE_ROW_BITS) - 1),
     ];
     let tiled = include_str!("../../shaders/match.wgsl");
     let mutual = include_str!("../../shaders/match_mutual.wgsl");
     assert!((SUBGROUP_WIDTH as usize).is_multiple_of(tile.pass_rows), "a block of SUBGROUP_WIDTH B rows takes whole passes of {tile:?}");
+    assert!(tile.task_rows() <= 1 << REVERSE_ROW_BITS, "the reverse keys name a row of a task of {tile:?} in {REVERSE_ROW_BITS} bits");
     if subgroup_tile.is_some() {
         crate::gpu::wgsl::assemble(&constants, &[tiled, include_str!("../../shaders/match_subgroup.wgsl"), mutual])
     } else {
@@ -193,6 +203,9 @@ struct Task {
     pair: u32,
     b_slot_first: u32,
     a_start: u32,
+    key_first: u32,
+    pair_a_rows: u32,
+    _pad: [u32; 2],
 }
 
 #[repr(C)]
@@ -273,6 +286,27 @@ pub fn select_matches(forward: &[NearestTwo], backward: &[NearestTwo], options: 
         .collect()
 }
 
+/// How a submission checks that its matches are mutual, which decides
+/// what it holds beside the sets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum MutualCheck {
+    /// No check ([`MatchOptions::mutual`] off).
+    Off,
+    /// The way back (the tiled kernel): the B rows that the ratio test
+    /// picked, each copied to a slot after the sets in the descriptor
+    /// buffer, scored against A again.
+    WayBack,
+    /// The subgroup kernel's reverse keys (shaders/match.wgsl), written by
+    /// its forward pass: a word per task and B row, in a buffer of their
+    /// own. Measured against the way back on llvmpipe: docs/performance.md.
+    ReverseKeys,
+}
+
+/// Reverse keys of a batch's tasks: one per task and B row.
+fn reverse_key_count(tasks: &[Task]) -> usize {
+    tasks.last().map_or(0, |t| (t.key_first + t.b_rows) as usize)
+}
+
 /// The GPU matcher: its pipelines, built once.
 pub struct Matcher {
     gpu: Arc<Gpu>,
@@ -285,6 +319,7 @@ pub struct Matcher {
     pick_rows: wgpu::ComputePipeline,
     plan_back: wgpu::ComputePipeline,
     keep_matches: wgpu::ComputePipeline,
+    keep_matches_by_keys: wgpu::ComputePipeline,
 }
 
 /// A batch's descriptors on the device and its forward tasks.
@@ -313,8 +348,9 @@ impl Matcher {
         let pick_rows = gpu.pipeline(&module, "pick_rows");
         let plan_back = gpu.pipeline(&module, "plan_back");
         let keep_matches = gpu.pipeline(&module, "keep_matches");
+        let keep_matches_by_keys = gpu.pipeline(&module, "keep_matches_by_keys");
         let tile = tile.unwrap_or(SubgroupTile::WIDE);
-        Matcher { gpu, tiled, subgroup, use_subgroup: true, tile, pick_rows, plan_back, keep_matches }
+        Matcher { gpu, tiled, subgroup, use_subgroup: true, tile, pick_rows, plan_back, keep_matches, keep_matches_by_keys }
     }
 
     /// Whether the subgroup kernel runs where the adapter has it (default
@@ -346,6 +382,26 @@ impl Matcher {
         }
     }
 
+    /// How the active kernel checks that matches are mutual under `options`.
+    fn mutual_check(&self, options: &MatchOptions) -> MutualCheck {
+        match (options.mutual, self.kernel()) {
+            (false, _) => MutualCheck::Off,
+            (true, MatchKernel::Tiled) => MutualCheck::WayBack,
+            (true, MatchKernel::Subgroup) => MutualCheck::ReverseKeys,
+        }
+    }
+
+    /// Bytes one storage binding holds on this adapter.
+    fn binding_bytes(&self) -> u64 {
+        let limits = &self.gpu.limits;
+        limits.max_storage_buffer_binding_size.min(limits.max_buffer_size)
+    }
+
+    /// Whether the reverse keys of `tasks` (where `options` need them) fit one binding.
+    fn reverse_keys_fit(&self, tasks: &[Task], options: &MatchOptions) -> bool {
+        self.mutual_check(options) != MutualCheck::ReverseKeys || 4 * reverse_key_count(tasks) as u64 <= self.binding_bytes()
+    }
+
     /// The kernel that scores the pairs now.
     pub fn kernel(&self) -> MatchKernel {
         self.active().0
@@ -368,12 +424,12 @@ impl Matcher {
     /// [`Matcher::match_pairs`], awaiting the device (a browser's readback).
     ///
     /// One submission: every row of `a` against `b`; the ratio test; for
-    /// the mutual check, only the rows of `b` that some row of `a` picked
-    /// and kept through it, against `a`; then one word per row of `a` read
-    /// back. The check reads the backward best of no other row, so the
-    /// matches equal those of both full directions (tests/matching.rs),
-    /// and the way back scores a fraction of `b` (the rows a wrong
-    /// candidate image leaves are few) instead of all of it.
+    /// the mutual check, the subgroup kernel's reverse keys (each row of
+    /// `b`'s best in `a`, formed while the forward pass scores it), or
+    /// with the tiled kernel a way back: only the rows of `b` that some
+    /// row of `a` picked and kept through the ratio test, against `a`;
+    /// then one word per row of `a` read back. Either way the matches
+    /// equal those of both full directions (tests/matching.rs).
     pub async fn match_pairs_async(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
         check_pairs(sets.len(), pairs)?;
         self.match_pairs_within(sets, pairs, options, u64::MAX).await
@@ -384,11 +440,10 @@ impl Matcher {
     /// as many sets' rows as its texture's rows hold (counting the slots
     /// too, which only errs on the safe side).
     fn submission_bytes(&self) -> u64 {
-        let limits = &self.gpu.limits;
-        let binding = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let binding = self.binding_bytes();
         match self.kernel() {
             MatchKernel::Tiled => binding,
-            MatchKernel::Subgroup => binding.min(limits.max_texture_dimension_2d as u64 * (TEXTURE_ROW_DESCRIPTORS * DESCRIPTOR_LEN) as u64),
+            MatchKernel::Subgroup => binding.min(self.gpu.limits.max_texture_dimension_2d as u64 * (TEXTURE_ROW_DESCRIPTORS * DESCRIPTOR_LEN) as u64),
         }
     }
 
@@ -397,7 +452,7 @@ impl Matcher {
     /// and never more than the adapter holds ([`Matcher::submission_bytes`]).
     async fn match_pairs_within(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions, limit: u64) -> Result<Vec<Matches>> {
         let limit = limit.min(self.submission_bytes());
-        let chunks = fitting_chunks(sets, pairs, options.mutual, limit);
+        let chunks = fitting_chunks(sets, pairs, self.mutual_check(options), self.rows_per_task(), limit);
         if chunks.len() == 1 {
             return self.match_in_one_submission(sets, pairs, options).await;
         }
@@ -414,7 +469,7 @@ impl Matcher {
     /// [`Matcher::match_pairs_async`] for pairs whose descriptors (and the
     /// mutual check's slots) fit one storage binding.
     async fn match_in_one_submission(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
-        let batch = self.upload(sets, pairs, options.mutual)?;
+        let batch = self.upload(sets, pairs, self.mutual_check(options) == MutualCheck::WayBack)?;
         self.matches_of(&batch, sets, pairs, options).await
     }
 
@@ -551,8 +606,9 @@ impl Matcher {
         }
     }
 
-    /// The forward kernel over `tasks` of a batch, writing `nearest`.
-    fn forward(&self, batch: &Batch, tasks: usize, task_buffer: &wgpu::Buffer, nearest: &wgpu::Buffer, params: &wgpu::Buffer) -> Dispatch {
+    /// The forward kernel over `tasks` of a batch, writing `nearest` (and
+    /// the subgroup kernel `reverse_keys`, where `params` ask for mutual matches).
+    fn forward(&self, batch: &Batch, tasks: usize, task_buffer: &wgpu::Buffer, nearest: &wgpu::Buffer, params: &wgpu::Buffer, reverse_keys: &wgpu::Buffer) -> Dispatch {
         let (y, z) = split_blocks(tasks as u32);
         let (_, pipeline) = self.active();
         let mut resources = vec![
@@ -563,6 +619,7 @@ impl Matcher {
         ];
         if let Some(texels) = &batch.set_texels {
             resources.push((12, wgpu::BindingResource::TextureView(texels)));
+            resources.push((13, reverse_keys.as_entire_binding()));
         }
         Dispatch {
             bind_group: bind_resources(&self.gpu, pipeline, resources),
@@ -576,9 +633,11 @@ impl Matcher {
         let task_buffer = task_buffer(gpu, "match tasks", &batch.tasks)?;
         let out_bytes = (batch.outputs * 16) as u64;
         let out = gpu.storage("match nearest", out_bytes)?;
+        // Not mutual: the subgroup kernel writes no reverse keys.
         let params = gpu.uniform("match params", &Params { tasks: batch.tasks.len() as u32, ..Params::default() });
+        let no_keys = gpu.storage("match reverse keys (none)", 4)?;
         let staging = gpu.readback_buffer(out_bytes);
-        submit(gpu, &[self.forward(batch, batch.tasks.len(), &task_buffer, &out, &params)], |encoder| {
+        submit(gpu, &[self.forward(batch, batch.tasks.len(), &task_buffer, &out, &params, &no_keys)], |encoder| {
             encoder.copy_buffer_to_buffer(&out, 0, &staging, 0, out_bytes.next_multiple_of(16).min(out.size()))
         });
         let raw = gpu.read_f32_async(&staging, batch.outputs * 4).await?;
@@ -588,8 +647,9 @@ impl Matcher {
             .collect())
     }
 
-    /// Forward, ratio test, way back and the mutual check in one
-    /// submission: per row of A (pairs in order), its match in B or [`NO_MATCH`].
+    /// Forward, ratio test, way back (or reverse keys) and the mutual
+    /// check in one submission: per row of A (pairs in order), its match
+    /// in B or [`NO_MATCH`].
     async fn run_matching(&self, batch: &Batch, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<u32>> {
         let gpu = &self.gpu;
         let task_rows = self.rows_per_task();
@@ -614,11 +674,18 @@ impl Matcher {
             let (y, z) = split_blocks((batch.tasks.len() * task_rows).div_ceil(ROW_GROUP) as u32);
             Launch::Direct(Dispatch { bind_group: bind_numbered(gpu, pipeline, buffers), pipeline: pipeline.clone(), workgroups: [1, y, z] })
         };
-        let mut launches = vec![Launch::Direct(self.forward(batch, batch.tasks.len(), &tasks, &nearest, &forward_params))];
+        let check = self.mutual_check(options);
+        let key_count = if check == MutualCheck::ReverseKeys { reverse_key_count(&batch.tasks) } else { 1 };
+        let reverse_keys = gpu.storage("match reverse keys", (key_count * 4) as u64)?;
+        let mut launches = vec![Launch::Direct(self.forward(batch, batch.tasks.len(), &tasks, &nearest, &forward_params, &reverse_keys))];
+        if check == MutualCheck::ReverseKeys {
+            launches.push(per_row(&self.keep_matches_by_keys, &[(1, &tasks), (2, &nearest), (3, &forward_params), (9, &matched), (13, &reverse_keys)]));
+            return self.read_matched(&launches, &matched, batch.outputs).await;
+        }
         // Created zeroed: nothing picked yet. Bound, if unused, where !mutual.
         let picked = gpu.storage("match picked", (batch.slots * 4) as u64)?;
         let back_nearest = gpu.storage("match back nearest", (batch.slots * 16) as u64)?;
-        if options.mutual && back_capacity > 0 {
+        if check == MutualCheck::WayBack && back_capacity > 0 {
             let counts = gpu.storage("match picked counts", (pairs.len() * 4) as u64)?;
             let table = task_buffer(gpu, "match pair table", &table)?;
             let back_tasks = gpu.storage("match back tasks", (back_capacity * std::mem::size_of::<Task>()) as u64)?;
@@ -632,13 +699,20 @@ impl Matcher {
             launches.push(per_row(&self.pick_rows, &[(1, &tasks), (2, &nearest), (3, &forward_params), (4, &picked), (5, &counts), (6, &batch.descriptors)]));
             let plan = [(3, &forward_params), (5, &counts), (7, &back_tasks), (10, &back_grid), (11, &table)];
             launches.push(Launch::Direct(Dispatch { bind_group: bind_numbered(gpu, &self.plan_back, &plan), pipeline: self.plan_back.clone(), workgroups: [1, 1, 1] }));
-            let back = self.forward(batch, back_capacity, &back_tasks, &back_nearest, &back_params);
+            let back = self.forward(batch, back_capacity, &back_tasks, &back_nearest, &back_params, &reverse_keys);
             launches.push(Launch::Indirect { pipeline: back.pipeline, bind_group: back.bind_group, grid: back_grid, offset: 0 });
         }
         launches.push(per_row(&self.keep_matches, &[(1, &tasks), (2, &nearest), (3, &forward_params), (4, &picked), (8, &back_nearest), (9, &matched)]));
-        let staging = gpu.readback_buffer(out_bytes);
-        submit_launches(gpu, &launches, |encoder| encoder.copy_buffer_to_buffer(&matched, 0, &staging, 0, out_bytes.next_multiple_of(16).min(matched.size())));
-        let raw = gpu.read_f32_async(&staging, batch.outputs).await?;
+        self.read_matched(&launches, &matched, batch.outputs).await
+    }
+
+    /// Runs `launches` in one submission and reads back `matched`'s `rows` words.
+    async fn read_matched(&self, launches: &[Launch], matched: &wgpu::Buffer, rows: usize) -> Result<Vec<u32>> {
+        let gpu = &self.gpu;
+        let bytes = (rows * 4) as u64;
+        let staging = gpu.readback_buffer(bytes);
+        submit_launches(gpu, launches, |encoder| encoder.copy_buffer_to_buffer(matched, 0, &staging, 0, bytes.next_multiple_of(16).min(matched.size())));
+        let raw = gpu.read_f32_async(&staging, rows).await?;
         Ok(raw.iter().map(|w| w.to_bits()).collect())
     }
 
@@ -658,14 +732,20 @@ fn check_pairs(sets: usize, pairs: &[(usize, usize)]) -> Result<()> {
     }
 }
 
-/// Consecutive runs of `pairs` whose sets' descriptors and slots (see
-/// [`plan_tasks`]) fit `limit` bytes, as many pairs to a run as fit (one
-/// run where all do: the usual case; a pair too large alone is a run of
-/// its own, which the upload then refuses with the sizes).
-fn fitting_chunks(sets: &[&Features], pairs: &[(usize, usize)], slots: bool, limit: u64) -> Vec<std::ops::Range<usize>> {
+/// Consecutive runs of `pairs` whose sets' descriptors and slots, and
+/// apart from them their reverse keys (see [`plan_tasks`]; what `check`
+/// needs, tasks of `task_rows`), fit `limit` bytes, as many pairs to a
+/// run as fit (one run where all do: the usual case; a pair too large
+/// alone is a run of its own, which the upload then refuses with the sizes).
+fn fitting_chunks(sets: &[&Features], pairs: &[(usize, usize)], check: MutualCheck, task_rows: usize, limit: u64) -> Vec<std::ops::Range<usize>> {
     let row_bytes = DESCRIPTOR_LEN as u64;
+    let slots = check == MutualCheck::WayBack;
+    let key_bytes = |a: usize, b: usize| match check {
+        MutualCheck::ReverseKeys if !sets[b].is_empty() => (sets[a].len().div_ceil(task_rows) * sets[b].len() * 4) as u64,
+        _ => 0,
+    };
     let mut chunks = Vec::new();
-    let (mut start, mut bytes) = (0usize, 0u64);
+    let (mut start, mut bytes, mut keys) = (0usize, 0u64, 0u64);
     let mut uploaded = vec![false; sets.len()];
     for (i, &(a, b)) in pairs.iter().enumerate() {
         // Rows this pair adds: its sets not uploaded yet (a set paired
@@ -680,13 +760,15 @@ fn fitting_chunks(sets: &[&Features], pairs: &[(usize, usize)], slots: bool, lim
             }
             rows as u64 * row_bytes
         };
-        if i > start && bytes + cost(&uploaded) > limit {
+        if i > start && (bytes + cost(&uploaded) > limit || keys + key_bytes(a, b) > limit) {
             chunks.push(start..i);
             start = i;
             bytes = 0;
+            keys = 0;
             uploaded.iter_mut().for_each(|u| *u = false);
         }
         bytes += cost(&uploaded);
+        keys += key_bytes(a, b);
         uploaded[a] = true;
         uploaded[b] = true;
     }
@@ -718,11 +800,12 @@ fn empty_nearest() -> NearestTwo {
 
 /// One task per `rows_per_task` rows of A, for every directed pair with
 /// both sets non-empty; results laid out pair after pair, and each such
-/// pair's B rows given slots (for the mutual check) after the last's.
-/// Returns the tasks, the results and the slots.
+/// pair's B rows given slots (for the way back) after the last's, and
+/// each task a reverse key per B row (for the subgroup kernel's check)
+/// after the last task's. Returns the tasks, the results and the slots.
 fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32], rows_per_task: usize) -> (Vec<Task>, usize, usize) {
     let mut tasks = Vec::new();
-    let (mut out_first, mut b_slot_first) = (0usize, 0usize);
+    let (mut out_first, mut b_slot_first, mut key_first) = (0usize, 0usize, 0usize);
     for (p, &(a, b)) in pairs.iter().enumerate() {
         let (rows_a, rows_b) = (sets[a].len(), sets[b].len());
         if rows_b == 0 {
@@ -738,7 +821,11 @@ fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32], r
                 pair: p as u32,
                 b_slot_first: b_slot_first as u32,
                 a_start: start as u32,
+                key_first: key_first as u32,
+                pair_a_rows: rows_a as u32,
+                _pad: [0; 2],
             });
+            key_first += rows_b;
         }
         out_first += rows_a;
         if rows_a > 0 {
@@ -782,16 +869,32 @@ mod tests {
         let pairs = [(1, 0), (3, 0), (0, 1), (2, 0), (1, 3)];
         let row = DESCRIPTOR_LEN as u64;
         // All at once: 35 rows of sets, slots 10 + 10 + 20 + 5 (the empty set's pair has none).
-        assert_eq!(fitting_chunks(&refs, &pairs, true, 80 * row), vec![0..5]);
-        assert_eq!(fitting_chunks(&refs, &pairs, true, 79 * row), vec![0..4, 4..5]);
+        assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::WayBack, 64, 80 * row), vec![0..5]);
+        assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::WayBack, 64, 79 * row), vec![0..4, 4..5]);
         // (1, 0): 30 rows and 10 slots; (3, 0): 15 and 10, then (0, 1) would
         // add 20 and 20; alone it is 50, over; (2, 0) (10, no slots: an empty
         // A) and (1, 3) (25 and 5) fit together.
-        assert_eq!(fitting_chunks(&refs, &pairs, true, 40 * row), vec![0..1, 1..2, 2..3, 3..5]);
-        assert_eq!(fitting_chunks(&refs, &pairs, false, 10 * row), vec![0..1, 1..2, 2..3, 3..4, 4..5]);
+        assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::WayBack, 64, 40 * row), vec![0..1, 1..2, 2..3, 3..5]);
+        assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::Off, 64, 10 * row), vec![0..1, 1..2, 2..3, 3..4, 4..5]);
+        // No slots for the reverse keys; theirs (20 and 5 rows of A in
+        // tasks of 4: 5 x 10 + 2 x 10 + 3 x 20 + 0 + 5 x 5 keys) fit too.
+        assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::ReverseKeys, 4, 35 * row), vec![0..5]);
         let (named, renumbered_pairs) = renumbered(&refs, &pairs[3..5]);
         assert_eq!(renumbered_pairs, vec![(0, 1), (2, 3)]);
         assert_eq!(named.iter().map(|s| s.len()).collect::<Vec<_>>(), vec![0, 10, 20, 5]);
+    }
+
+    /// Reverse keys count apart from the descriptors: two sets of 40 rows
+    /// (80 rows of descriptors) in tasks of one row hold 40 x 40 keys a pair.
+    #[test]
+    fn reverse_keys_split_chunks_of_their_own() {
+        let sets = [set(40, 1), set(40, 2)];
+        let refs: Vec<&Features> = sets.iter().collect();
+        let pairs = [(0, 1), (1, 0)];
+        let limit = 80 * DESCRIPTOR_LEN as u64;
+        assert!(2 * 40 * 40 * 4 > limit && 40 * 40 * 4 <= limit);
+        assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::Off, 1, limit), vec![0..2]);
+        assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::ReverseKeys, 1, limit), vec![0..1, 1..2]);
     }
 
     /// Chunked submissions give the matches of one.
@@ -814,7 +917,7 @@ mod tests {
         let whole = crate::gpu::block_on(matcher.match_pairs_within(&refs, &pairs, &options, u64::MAX)).unwrap();
         assert!(whole.iter().all(|m| m.len() >= 40), "{:?}", whole.iter().map(Vec::len).collect::<Vec<_>>());
         let limit = 200 * DESCRIPTOR_LEN as u64;
-        assert!(fitting_chunks(&refs, &pairs, true, limit).len() > 2);
+        assert!(fitting_chunks(&refs, &pairs, matcher.mutual_check(&options), matcher.rows_per_task(), limit).len() > 2);
         assert_eq!(crate::gpu::block_on(matcher.match_pairs_within(&refs, &pairs, &options, limit)).unwrap(), whole);
     }
 }

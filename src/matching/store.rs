@@ -14,7 +14,7 @@
 //! The kernels are the ones of [`Matcher::match_pairs`], on the same rows
 //! at other offsets: the matches are the same (tests/matching.rs).
 
-use super::{plan_tasks, Batch, MatchKernel, MatchOptions, Matcher, Matches, TEXTURE_ROW_DESCRIPTORS};
+use super::{plan_tasks, Batch, MatchKernel, MatchOptions, Matcher, Matches, MutualCheck, TEXTURE_ROW_DESCRIPTORS};
 use crate::error::{Error, Result};
 use crate::gpu::Gpu;
 use crate::features::{Features, DESCRIPTOR_LEN};
@@ -282,8 +282,8 @@ impl Matcher {
             (fresh, plan_tasks(&features, pairs, &first_row, self.rows_per_task()))
         };
         let fresh_rows = fresh.len() / DESCRIPTOR_LEN;
-        let slots = if options.mutual { slot_count } else { 0 };
-        let fits = store.reserve_tail(self, fresh_rows + slots)?;
+        let slots = if self.mutual_check(options) == MutualCheck::WayBack { slot_count } else { 0 };
+        let fits = self.reverse_keys_fit(&tasks, options) && store.reserve_tail(self, fresh_rows + slots)?;
         let store = &*store;
         let features = store.features_of(sets)?;
         if !fits {
