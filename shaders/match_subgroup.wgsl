@@ -67,9 +67,10 @@ fn set_texel(row: u32, q: u32) -> vec4<u32> {
     return textureLoad(set_texels, at, 0);
 }
 
-// The largest `v` of the subgroup's lanes, from a broadcast of each: llvmpipe
-// turns subgroupMax into a loop over the lanes, a broadcast from a
-// constant lane into an extract.
+// The largest `v` of the subgroup's lanes, from a broadcast of each (a
+// constant lane: an extract on llvmpipe). Slightly faster there than
+// subgroupMax: 30 neighbouring pairs of 640x480 renders, fastest of 10,
+// 48.6 / 49.0 ms against 49.7 / 50.0 (2026-12-24, the 2-core EPYC).
 fn subgroup_max(v: u32) -> u32 {
     var m = v;
     //#unroll l SUBGROUP_WIDTH
