@@ -48,7 +48,7 @@ struct Params {
     tasks: u32,
     // Read by the mutual check only (match_mutual.wgsl):
     ratio_sq: f32,       // Lowe's ratio, squared on the host (the same f32 as its test)
-    mutual: u32,         // 1: keep only matches that are each other's best
+    mutual: u32,         // keep only matches that are each other's best, by: MUTUAL_OFF, MUTUAL_WAY_BACK or MUTUAL_BY_KEYS
     slot_row_first: u32, // descriptor index of slot 0 (past the sets)
     task_rows: u32,      // A rows a forward task holds at most
     pairs: u32,          // entries of the pair table
@@ -64,7 +64,8 @@ struct Params {
 // and B row, the best of the task's A rows for that B row, as
 // score << REVERSE_ROW_BITS | (REVERSE_ROW_MASK - row within the task),
 // so that the larger key is the higher score, then the lower row. Written
-// by the subgroup forward kernel, read by keep_matches_by_keys.
+// by the subgroup forward kernel where params.mutual == MUTUAL_BY_KEYS,
+// read by keep_matches.
 @group(0) @binding(13) var<storage, read_write> reverse_keys: array<u32>;
 
 // Four packed words (16 bytes) a vec4; a descriptor is 8 of them. Kept

@@ -5,9 +5,9 @@
 // every row's two nearest and a second submission for the way back.
 //
 // The subgroup kernel needs no way back: its forward pass writes each B
-// row's best A row as reverse keys (match.wgsl), and keep_matches_by_keys
-// (at the end) checks against them. The way back below serves the tiled
-// kernel:
+// row's best A row as reverse keys (match.wgsl), and keep_matches checks
+// against them (params.mutual == MUTUAL_BY_KEYS). The way back below
+// serves the tiled kernel (MUTUAL_WAY_BACK):
 //
 //   nearest_two ─→ pick_rows ─→ plan_back ─→ nearest_two ─→ keep_matches
 //   all of A       B rows that   the way-back   (indirect)      ratio + mutual,
@@ -165,38 +165,27 @@ fn keep_matches(
     let task = tasks[at.x];
     let n = nearest[task.out_first + at.y];
     var m = NO_INDEX;
-    if (passes_ratio(n) && (params.mutual == 0u || mutual(task, n.index, task.a_start + at.y))) {
+    if (passes_ratio(n) && is_mutual(task, n.index, task.a_start + at.y)) {
         m = n.index;
     }
     matched[task.out_first + at.y] = m;
 }
 
-// Is A row `a` (within its pair) the best of B row `b` on the way back?
-fn mutual(task: Task, b: u32, a: u32) -> bool {
-    let slot = atomicLoad(&picked[task.b_slot_first + b]);
-    return slot != 0u && back_nearest[slot - 1u].index == a;
-}
-
-// The mutual check where the forward kernel wrote reverse keys (the
-// subgroup kernel, match_subgroup.wgsl): one word per A row, as
-// keep_matches, without a way back. Dispatched over the forward tasks.
-@compute @workgroup_size(ROW_GROUP)
-fn keep_matches_by_keys(
-    @builtin(workgroup_id) wg: vec3<u32>,
-    @builtin(num_workgroups) groups: vec3<u32>,
-    @builtin(local_invocation_index) lane: u32,
-) {
-    let at = row_of(wg, groups, lane);
-    if (!is_row(at)) {
-        return;
+// Is A row `a` (within its pair) the best of B row `b`, by the check
+// that params.mutual names (any A row is, without one)?
+fn is_mutual(task: Task, b: u32, a: u32) -> bool {
+    switch params.mutual {
+        case MUTUAL_WAY_BACK: {
+            let slot = atomicLoad(&picked[task.b_slot_first + b]);
+            return slot != 0u && back_nearest[slot - 1u].index == a;
+        }
+        case MUTUAL_BY_KEYS: {
+            return best_of_b_row(task, b) == a;
+        }
+        default: {
+            return true;
+        }
     }
-    let task = tasks[at.x];
-    let n = nearest[task.out_first + at.y];
-    var m = NO_INDEX;
-    if (passes_ratio(n) && best_of_b_row(task, n.index) == task.a_start + at.y) {
-        m = n.index;
-    }
-    matched[task.out_first + at.y] = m;
 }
 
 // The best A row (within the pair) of B row `b`: the highest score over

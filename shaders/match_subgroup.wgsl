@@ -175,7 +175,7 @@ fn nearest_two_subgroup(
             //#end
         }
         //#end
-        if (params.mutual != 0u && start + lane < task.b_rows) {
+        if (params.mutual == MUTUAL_BY_KEYS && start + lane < task.b_rows) {
             reverse_keys[task.key_first + start + lane] = reverse_key;
         }
     }

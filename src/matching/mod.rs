@@ -157,6 +157,9 @@ pub fn shader_source(subgroup_tile: Option<SubgroupTile>) -> String {
         ("MAX_WORKGROUPS_PER_DIM", crate::gpu::MAX_WORKGROUPS_PER_DIM),
         ("REVERSE_ROW_BITS", REVERSE_ROW_BITS),
         ("REVERSE_ROW_MASK", (1 << REVERSE_ROW_BITS) - 1),
+        ("MUTUAL_OFF", MutualCheck::Off as u32),
+        ("MUTUAL_WAY_BACK", MutualCheck::WayBack as u32),
+        ("MUTUAL_BY_KEYS", MutualCheck::ReverseKeys as u32),
     ];
     let tiled = include_str!("../../shaders/match.wgsl");
     let mutual = include_str!("../../shaders/match_mutual.wgsl");
@@ -288,18 +291,20 @@ pub fn select_matches(forward: &[NearestTwo], backward: &[NearestTwo], options: 
 
 /// How a submission checks that its matches are mutual, which decides
 /// what it holds beside the sets.
+/// The discriminant is `Params::mutual`, as the WGSL names it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
 enum MutualCheck {
     /// No check ([`MatchOptions::mutual`] off).
-    Off,
+    Off = 0,
     /// The way back (the tiled kernel): the B rows that the ratio test
     /// picked, each copied to a slot after the sets in the descriptor
     /// buffer, scored against A again.
-    WayBack,
+    WayBack = 1,
     /// The subgroup kernel's reverse keys (shaders/match.wgsl), written by
     /// its forward pass: a word per task and B row, in a buffer of their
     /// own. Measured against the way back on llvmpipe: docs/performance.md.
-    ReverseKeys,
+    ReverseKeys = 2,
 }
 
 /// Reverse keys of a batch's tasks: one per task and B row.
@@ -319,7 +324,6 @@ pub struct Matcher {
     pick_rows: wgpu::ComputePipeline,
     plan_back: wgpu::ComputePipeline,
     keep_matches: wgpu::ComputePipeline,
-    keep_matches_by_keys: wgpu::ComputePipeline,
 }
 
 /// A batch's descriptors on the device and its forward tasks.
@@ -348,9 +352,8 @@ impl Matcher {
         let pick_rows = gpu.pipeline(&module, "pick_rows");
         let plan_back = gpu.pipeline(&module, "plan_back");
         let keep_matches = gpu.pipeline(&module, "keep_matches");
-        let keep_matches_by_keys = gpu.pipeline(&module, "keep_matches_by_keys");
         let tile = tile.unwrap_or(SubgroupTile::WIDE);
-        Matcher { gpu, tiled, subgroup, use_subgroup: true, tile, pick_rows, plan_back, keep_matches, keep_matches_by_keys }
+        Matcher { gpu, tiled, subgroup, use_subgroup: true, tile, pick_rows, plan_back, keep_matches }
     }
 
     /// Whether the subgroup kernel runs where the adapter has it (default
@@ -660,10 +663,11 @@ impl Matcher {
         let matched = gpu.storage("match matched", out_bytes)?;
         // The way back's tasks at most: every row of every pair's B picked.
         let back_capacity: usize = table.iter().map(|p| (p.b_rows as usize).div_ceil(task_rows)).sum();
+        let check = self.mutual_check(options);
         let params = Params {
             tasks: batch.tasks.len() as u32,
             ratio_sq: options.ratio * options.ratio,
-            mutual: options.mutual as u32,
+            mutual: check as u32,
             slot_row_first: batch.set_rows as u32,
             task_rows: task_rows as u32,
             pairs: table.len() as u32,
@@ -674,15 +678,10 @@ impl Matcher {
             let (y, z) = split_blocks((batch.tasks.len() * task_rows).div_ceil(ROW_GROUP) as u32);
             Launch::Direct(Dispatch { bind_group: bind_numbered(gpu, pipeline, buffers), pipeline: pipeline.clone(), workgroups: [1, y, z] })
         };
-        let check = self.mutual_check(options);
         let key_count = if check == MutualCheck::ReverseKeys { reverse_key_count(&batch.tasks) } else { 1 };
         let reverse_keys = gpu.storage("match reverse keys", (key_count * 4) as u64)?;
         let mut launches = vec![Launch::Direct(self.forward(batch, batch.tasks.len(), &tasks, &nearest, &forward_params, &reverse_keys))];
-        if check == MutualCheck::ReverseKeys {
-            launches.push(per_row(&self.keep_matches_by_keys, &[(1, &tasks), (2, &nearest), (3, &forward_params), (9, &matched), (13, &reverse_keys)]));
-            return self.read_matched(&launches, &matched, batch.outputs).await;
-        }
-        // Created zeroed: nothing picked yet. Bound, if unused, where !mutual.
+        // Created zeroed: nothing picked yet. Bound, if unused, without a way back.
         let picked = gpu.storage("match picked", (batch.slots * 4) as u64)?;
         let back_nearest = gpu.storage("match back nearest", (batch.slots * 16) as u64)?;
         if check == MutualCheck::WayBack && back_capacity > 0 {
@@ -702,17 +701,10 @@ impl Matcher {
             let back = self.forward(batch, back_capacity, &back_tasks, &back_nearest, &back_params, &reverse_keys);
             launches.push(Launch::Indirect { pipeline: back.pipeline, bind_group: back.bind_group, grid: back_grid, offset: 0 });
         }
-        launches.push(per_row(&self.keep_matches, &[(1, &tasks), (2, &nearest), (3, &forward_params), (4, &picked), (8, &back_nearest), (9, &matched)]));
-        self.read_matched(&launches, &matched, batch.outputs).await
-    }
-
-    /// Runs `launches` in one submission and reads back `matched`'s `rows` words.
-    async fn read_matched(&self, launches: &[Launch], matched: &wgpu::Buffer, rows: usize) -> Result<Vec<u32>> {
-        let gpu = &self.gpu;
-        let bytes = (rows * 4) as u64;
-        let staging = gpu.readback_buffer(bytes);
-        submit_launches(gpu, launches, |encoder| encoder.copy_buffer_to_buffer(matched, 0, &staging, 0, bytes.next_multiple_of(16).min(matched.size())));
-        let raw = gpu.read_f32_async(&staging, rows).await?;
+        launches.push(per_row(&self.keep_matches, &[(1, &tasks), (2, &nearest), (3, &forward_params), (4, &picked), (8, &back_nearest), (9, &matched), (13, &reverse_keys)]));
+        let staging = gpu.readback_buffer(out_bytes);
+        submit_launches(gpu, &launches, |encoder| encoder.copy_buffer_to_buffer(&matched, 0, &staging, 0, out_bytes.next_multiple_of(16).min(matched.size())));
+        let raw = gpu.read_f32_async(&staging, batch.outputs).await?;
         Ok(raw.iter().map(|w| w.to_bits()).collect())
     }
 
