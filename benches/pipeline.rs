@@ -222,6 +222,20 @@ fn random_features(n: usize, seed: u64) -> pairloc::features::Features {
     pairloc::features::Features { width: 640, height: 480, keypoints: vec![[0.0, 0.0]; n], descriptors }
 }
 
+/// A neighbouring image's features: noisy copies (each byte +-3) of the
+/// first 60 % of `query`'s rows, as a frame next to it shares them (most
+/// of its rows pass the ratio test, so the mutual check has work), the
+/// rest random.
+fn neighbour_features(query: &pairloc::features::Features, seed: u64) -> pairloc::features::Features {
+    let n = query.len();
+    let mut out = random_features(n, seed);
+    let mut rng = SplitMix64(seed ^ 0x5eed);
+    for (byte, &q) in out.descriptors.iter_mut().zip(&query.descriptors).take(n * 6 / 10 * 128) {
+        *byte = (q as i32 + (rng.next_u64() % 7) as i32 - 3).clamp(0, 255) as u8;
+    }
+    out
+}
+
 /// The matching kernel as a title names it: the subgroup kernel with its tile.
 fn kernel_label(matcher: &pairloc::matching::Matcher) -> String {
     match matcher.kernel() {
@@ -254,6 +268,18 @@ fn matching(c: &mut Criterion) {
                 group.throughput(Throughput::Elements(pairs as u64));
                 group.bench_function(name.title(format!("GPU {}, {keypoints} kp, {pairs} {}", kernel_label(&matcher), if pairs == 1 { "pair" } else { "pairs" })), |b| {
                     b.iter(|| matcher.match_pairs(&sets, &list, &MatchOptions::default()).unwrap())
+                });
+            }
+            // 5 neighbouring images, where the mutual check has most rows
+            // to check (the way back's or the reverse keys' cost shows).
+            if keypoints == 1024 {
+                let neighbours: Vec<_> = (0..5).map(|i| neighbour_features(&query, 20 + i)).collect();
+                let mut near = vec![&query];
+                near.extend(neighbours.iter());
+                let list: Vec<(usize, usize)> = (1..=5).map(|m| (0, m)).collect();
+                group.throughput(Throughput::Elements(5));
+                group.bench_function(name.title(format!("GPU {}, {keypoints} kp, 5 near pairs", kernel_label(&matcher))), |b| {
+                    b.iter(|| matcher.match_pairs(&near, &list, &MatchOptions::default()).unwrap())
                 });
             }
             // The 5 pairs with the map's sets kept on the device
