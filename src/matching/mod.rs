@@ -290,8 +290,8 @@ pub fn select_matches(forward: &[NearestTwo], backward: &[NearestTwo], options: 
 }
 
 /// How a submission checks that its matches are mutual, which decides
-/// what it holds beside the sets.
-/// The discriminant is `Params::mutual`, as the WGSL names it.
+/// what it holds beside the sets. The discriminant is `Params::mutual`,
+/// which the WGSL reads as MUTUAL_OFF, MUTUAL_WAY_BACK and MUTUAL_BY_KEYS.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u32)]
 enum MutualCheck {
