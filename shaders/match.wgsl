@@ -30,7 +30,8 @@ struct Task {
     pair: u32,         // the task's pair
     b_slot_first: u32, // the pair's first slot in the per-B-row lists
     a_start: u32,      // the task's first A row within its pair
-    // Read by the subgroup kernel's mutual check only (match_subgroup.wgsl):
+    // For the reverse keys (the subgroup kernel writes them, keep_matches
+    // reads them) and the way back's pair table (built from it on the host):
     key_first: u32,    // where the task's reverse keys start (one per B row)
     pair_a_rows: u32,  // A rows of the task's pair (its tasks: these / task_rows)
     _pad0: u32,

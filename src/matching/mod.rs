@@ -481,7 +481,7 @@ impl Matcher {
         if batch.tasks.is_empty() {
             return Ok(vec![Matches::new(); pairs.len()]);
         }
-        let matched = self.run_matching(batch, sets, pairs, options).await?;
+        let matched = self.run_matching(batch, pairs, options).await?;
         let mut rows = matched.into_iter();
         Ok(pairs
             .iter()
@@ -653,10 +653,10 @@ impl Matcher {
     /// Forward, ratio test, way back (or reverse keys) and the mutual
     /// check in one submission: per row of A (pairs in order), its match
     /// in B or [`NO_MATCH`].
-    async fn run_matching(&self, batch: &Batch, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<u32>> {
+    async fn run_matching(&self, batch: &Batch, pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<u32>> {
         let gpu = &self.gpu;
         let task_rows = self.rows_per_task();
-        let table = pair_table(&batch.tasks, |pair| sets[pairs[pair as usize].0].len());
+        let table = pair_table(&batch.tasks);
         let tasks = task_buffer(gpu, "match tasks", &batch.tasks)?;
         let nearest = gpu.storage("match nearest", (batch.outputs * 16) as u64)?;
         let out_bytes = (batch.outputs * 4) as u64;
@@ -830,12 +830,12 @@ fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32], r
 /// One entry per pair with tasks, for the device's planning of the way
 /// back (shaders/match_mutual.wgsl, `plan_back`): its A (first
 /// descriptor, rows), its B rows, the pair and its slots.
-fn pair_table(tasks: &[Task], rows_a_of_pair: impl Fn(u32) -> usize) -> Vec<Task> {
+fn pair_table(tasks: &[Task]) -> Vec<Task> {
     // A pair's first forward task (a_start 0) stands for the pair.
     tasks
         .iter()
         .filter(|t| t.a_start == 0)
-        .map(|t| Task { a_rows: rows_a_of_pair(t.pair) as u32, out_first: 0, ..*t })
+        .map(|t| Task { a_rows: t.pair_a_rows, out_first: 0, ..*t })
         .collect()
 }
 
