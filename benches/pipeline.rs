@@ -271,7 +271,7 @@ fn matching(c: &mut Criterion) {
                 });
             }
             // 5 neighbouring images, where the mutual check has most rows
-            // to check (the way back's or the reverse keys' cost shows).
+            // to check (the reverse keys' cost shows).
             if keypoints == 1024 {
                 let neighbours: Vec<_> = (0..5).map(|i| neighbour_features(&query, 20 + i)).collect();
                 let mut near = vec![&query];

@@ -41,13 +41,13 @@
 // order (ties to the lower index).
 // Rows past B's end are loaded clamped and never offered.
 
-// The sets' descriptors again (not the mutual check's slots), as texels of
+// The sets' descriptors again, as texels of
 // four packed words, TEXTURE_ROW_DESCRIPTORS descriptors to a texture row,
 // DESCRIPTOR_TEXELS texels each: where B rows are gathered, a different
 // row per lane. llvmpipe gathers a storage word lane by lane, a scalar
 // load each, and a texel fetch of four words costs about as much (measured
 // on the SIFT blurs: docs/performance.md), so a B row takes 8 fetches
-// where it took 32 loads. A rows (slots among them) stay in the buffer:
+// where it took 32 loads. A rows stay in the buffer:
 // they are loaded once per task.
 @group(0) @binding(12) var set_texels: texture_2d<u32>;
 
@@ -161,8 +161,8 @@ fn nearest_two_subgroup(
             //#end
             // The mutual check's direction back in the same pass: the
             // subgroup's best row for each B row scored, one reduction a
-            // B row where the way back (match_mutual.wgsl) scored the
-            // picked B rows against all of A again.
+            // B row (a register shuffle each, where the tiled kernel
+            // goes through workgroup memory).
             //#unroll k PASS_ROWS
             {
                 var top = 0u;

@@ -137,10 +137,12 @@ fn bad_kept_set_calls_are_errors() {
     assert!(foreign.contains("another device"), "{foreign}");
 }
 
-/// `match_pairs` scores only the picked rows of b on the way back, listed
-/// on the device in any order; its matches must equal those of both full
-/// directions on the CPU, over related and unrelated pairs, empty and
-/// one-row sets, and a crowd (many rows of a picking one row of b at
+/// `match_pairs` checks that a match is mutual against each row of b's
+/// best row of a, which every task of the forward pass forms for its own
+/// rows of a (the reverse keys: subgroup shuffles in one kernel,
+/// workgroup memory in the other); its matches must equal those of both
+/// full directions on the CPU, over related and unrelated pairs, empty
+/// and one-row sets, and a crowd (many rows of a picking one row of b at
 /// once), in one call.
 #[test]
 fn match_pairs_equal_both_full_directions() {
@@ -159,7 +161,7 @@ fn match_pairs_equal_both_full_directions() {
     });
     // Exact copies of query row 9 at rows 5, 50 and 100, in different
     // tasks of every kernel: query row 9's best is a three-way tie, which
-    // goes to row 5 (the way back's order, and the reverse keys' across tasks).
+    // goes to row 5 (the CPU's order, and the reverse keys' across tasks).
     let mut copies = random_features(&mut rng, 130);
     for row in [5, 50, 100] {
         copies.descriptors[row * DESCRIPTOR_LEN..(row + 1) * DESCRIPTOR_LEN].copy_from_slice(query.descriptor(9));
@@ -183,9 +185,9 @@ fn match_pairs_equal_both_full_directions() {
     }
 }
 
-/// More pairs in one call than the device's planner of the way back takes
-/// at a time (256, shaders/match_mutual.wgsl), so that its tasks are
-/// packed over several chunks of pairs: the same matches as the CPU.
+/// Many pairs in one call (300, of 30 to 69 rows and 40), each pair's
+/// tasks and reverse keys at their own offsets: the same matches as the
+/// CPU.
 #[test]
 fn many_pairs_in_one_call_equal_the_cpu() {
     let mut rng = SplitMix64(7);

@@ -80,19 +80,10 @@ pub fn split_blocks(blocks: u32) -> (u32, u32) {
 
 /// Records the dispatches into one compute pass and submits them.
 pub fn submit<'a>(gpu: &Gpu, dispatches: impl IntoIterator<Item = &'a Dispatch>, after: impl FnOnce(&mut wgpu::CommandEncoder)) {
-    submit_with(gpu, |pass| dispatches.into_iter().for_each(|d| d.record(pass)), after);
-}
-
-/// [`submit`] for launches, some of them indirect.
-pub fn submit_launches<'a>(gpu: &Gpu, launches: impl IntoIterator<Item = &'a Launch>, after: impl FnOnce(&mut wgpu::CommandEncoder)) {
-    submit_with(gpu, |pass| launches.into_iter().for_each(|l| l.record(pass)), after);
-}
-
-fn submit_with(gpu: &Gpu, record: impl FnOnce(&mut wgpu::ComputePass<'_>), after: impl FnOnce(&mut wgpu::CommandEncoder)) {
     let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("pairloc") });
     {
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("forward"), timestamp_writes: None });
-        record(&mut pass);
+        dispatches.into_iter().for_each(|d| d.record(&mut pass));
     }
     after(&mut encoder);
     gpu.queue.submit([encoder.finish()]);

@@ -1,12 +1,11 @@
 //! Feature matching on the GPU (`shaders/match.wgsl`, and
 //! `shaders/match_subgroup.wgsl` on adapters with 8-wide subgroups): for every keypoint
 //! of one image, its two nearest descriptors in another; then Lowe's ratio
-//! test and the mutual check (`shaders/match_mutual.wgsl`): the subgroup
-//! kernel forms each B row's best A row in its forward pass (reverse
-//! keys), the tiled kernel's way back scores only the rows the forward
-//! pass picked. Every pair of a batch in
+//! test and the mutual check (`shaders/match_mutual.wgsl`) against each B
+//! row's best A row, which both kernels form in their forward pass
+//! (reverse keys). Every pair of a batch in
 //! one submission, one word per keypoint read back; where the batch's
-//! descriptors and the check's slots pass one storage binding (128 MiB on
+//! descriptors or reverse keys pass one storage binding (128 MiB on
 //! lavapipe and WebGPU's default: about 500 pairs of 1024-keypoint
 //! images, 50 queries' rounds), a submission per run of pairs that fits.
 //!
@@ -19,7 +18,7 @@
 use crate::error::{Error, Result};
 use crate::features::{Features, DESCRIPTOR_LEN};
 use crate::gpu::conv::SUBGROUP_WIDTH;
-use crate::gpu::{bind_numbered, bind_resources, split_blocks, submit, submit_launches, Dispatch, Gpu, Launch};
+use crate::gpu::{bind_numbered, bind_resources, split_blocks, submit, Dispatch, Gpu};
 use std::sync::Arc;
 
 pub mod store;
@@ -29,9 +28,16 @@ const D4: usize = DESCRIPTOR_LEN / 4;
 const _: () = assert!(D4 == 32, "shaders/match.wgsl unrolls a descriptor as 8 x vec4<u32>");
 /// Rows of A per workgroup (one invocation each).
 const WORKGROUP: usize = 64;
-/// B rows staged in workgroup memory at a time: 64 x 128 bytes = 8 KiB,
-/// a quarter of the 32 KiB a workgroup may hold on every adapter wgpu targets.
-const TILE_ROWS: usize = 64;
+/// B rows staged in workgroup memory at a time: 32 x 128 bytes = 4 KiB,
+/// and their reverse keys, 32 x KEY_STRIDE words = 8.3 KiB: together
+/// within the 16 KiB a workgroup may hold on every WebGPU adapter.
+const TILE_ROWS: usize = 32;
+/// Words between the tiled kernel's keys of two B rows in workgroup
+/// memory: one per lane and one more, so that the lanes that reduce
+/// different B rows read different banks (shaders/match.wgsl).
+const KEY_STRIDE: usize = WORKGROUP + 1;
+const _: () = assert!(WORKGROUP.is_multiple_of(TILE_ROWS), "the tiled kernel's lanes reduce a tile's keys in whole parts of a B row each");
+const _: () = assert!((TILE_ROWS * DESCRIPTOR_LEN + (TILE_ROWS * KEY_STRIDE + WORKGROUP) * 4) <= 16 * 1024, "the tiled kernel's workgroup memory within WebGPU's default limit");
 /// Invocations per workgroup of the per-row kernels (ratio test and mutual
 /// check: a few dozen instructions each): llvmpipe pays per workgroup, so
 /// many rows to one.
@@ -146,6 +152,7 @@ pub fn shader_source(subgroup_tile: Option<SubgroupTile>) -> String {
         ("D4", D4 as u32),
         ("TILE_ROWS", TILE_ROWS as u32),
         ("WORKGROUP", WORKGROUP as u32),
+        ("KEY_STRIDE", KEY_STRIDE as u32),
         ("SUBGROUP_WIDTH", SUBGROUP_WIDTH),
         ("FULL_SCORE", FULL_SCORE_U32),
         ("ROW_GROUP", ROW_GROUP as u32),
@@ -158,7 +165,6 @@ pub fn shader_source(subgroup_tile: Option<SubgroupTile>) -> String {
         ("REVERSE_ROW_BITS", REVERSE_ROW_BITS),
         ("REVERSE_ROW_MASK", (1 << REVERSE_ROW_BITS) - 1),
         ("MUTUAL_OFF", MutualCheck::Off as u32),
-        ("MUTUAL_WAY_BACK", MutualCheck::WayBack as u32),
         ("MUTUAL_BY_KEYS", MutualCheck::ReverseKeys as u32),
     ];
     let tiled = include_str!("../../shaders/match.wgsl");
@@ -203,12 +209,9 @@ struct Task {
     b_first: u32,
     b_rows: u32,
     out_first: u32,
-    pair: u32,
-    b_slot_first: u32,
     a_start: u32,
     key_first: u32,
     pair_a_rows: u32,
-    _pad: [u32; 2],
 }
 
 #[repr(C)]
@@ -217,10 +220,7 @@ struct Params {
     tasks: u32,
     ratio_sq: f32,
     mutual: u32,
-    slot_row_first: u32,
     task_rows: u32,
-    pairs: u32,
-    _pad: [u32; 2],
 }
 
 /// Matching rules.
@@ -289,22 +289,19 @@ pub fn select_matches(forward: &[NearestTwo], backward: &[NearestTwo], options: 
         .collect()
 }
 
-/// How a submission checks that its matches are mutual, which decides
-/// what it holds beside the sets. The discriminant is `Params::mutual`,
-/// which the WGSL reads as MUTUAL_OFF, MUTUAL_WAY_BACK and MUTUAL_BY_KEYS.
+/// Whether a submission checks that its matches are mutual, and so
+/// whether its forward pass writes reverse keys. The discriminant is
+/// `Params::mutual`, which the WGSL reads as MUTUAL_OFF and MUTUAL_BY_KEYS.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u32)]
 enum MutualCheck {
     /// No check ([`MatchOptions::mutual`] off).
     Off = 0,
-    /// The way back (the tiled kernel): the B rows that the ratio test
-    /// picked, each copied to a slot after the sets in the descriptor
-    /// buffer, scored against A again.
-    WayBack = 1,
-    /// The subgroup kernel's reverse keys (shaders/match.wgsl), written by
-    /// its forward pass: a word per task and B row, in a buffer of their
-    /// own. Measured against the way back on llvmpipe: docs/performance.md.
-    ReverseKeys = 2,
+    /// Against the reverse keys (shaders/match.wgsl), written by the
+    /// forward pass: a word per task and B row, in a buffer of their own.
+    /// Measured against the way back they replaced (the picked B rows
+    /// scored against A again) on llvmpipe: docs/performance.md.
+    ReverseKeys = 1,
 }
 
 /// Reverse keys of a batch's tasks: one per task and B row.
@@ -321,8 +318,6 @@ pub struct Matcher {
     use_subgroup: bool,
     /// The subgroup kernel's tile ([`SubgroupTile::for_adapter`] unless set).
     tile: SubgroupTile,
-    pick_rows: wgpu::ComputePipeline,
-    plan_back: wgpu::ComputePipeline,
     keep_matches: wgpu::ComputePipeline,
 }
 
@@ -332,13 +327,9 @@ struct Batch {
     /// The sets' descriptors as the subgroup kernel gathers B rows (see
     /// shaders/match_subgroup.wgsl); None for the tiled kernel.
     set_texels: Option<wgpu::TextureView>,
-    /// Descriptor rows of the sets; the mutual check's slots follow.
-    set_rows: usize,
     tasks: Vec<Task>,
     /// Rows of A over all pairs (results of the forward pass).
     outputs: usize,
-    /// Per-B-row slots of all pairs (see [`plan_tasks`]).
-    slots: usize,
 }
 
 impl Matcher {
@@ -349,11 +340,9 @@ impl Matcher {
         let module = gpu.shader("match", &shader_source(tile));
         let tiled = gpu.pipeline(&module, "nearest_two");
         let subgroup = tile.map(|_| gpu.pipeline(&module, "nearest_two_subgroup"));
-        let pick_rows = gpu.pipeline(&module, "pick_rows");
-        let plan_back = gpu.pipeline(&module, "plan_back");
         let keep_matches = gpu.pipeline(&module, "keep_matches");
         let tile = tile.unwrap_or(SubgroupTile::WIDE);
-        Matcher { gpu, tiled, subgroup, use_subgroup: true, tile, pick_rows, plan_back, keep_matches }
+        Matcher { gpu, tiled, subgroup, use_subgroup: true, tile, keep_matches }
     }
 
     /// Whether the subgroup kernel runs where the adapter has it (default
@@ -385,12 +374,12 @@ impl Matcher {
         }
     }
 
-    /// How the active kernel checks that matches are mutual under `options`.
-    fn mutual_check(&self, options: &MatchOptions) -> MutualCheck {
-        match (options.mutual, self.kernel()) {
-            (false, _) => MutualCheck::Off,
-            (true, MatchKernel::Tiled) => MutualCheck::WayBack,
-            (true, MatchKernel::Subgroup) => MutualCheck::ReverseKeys,
+    /// The mutual check that `options` ask for.
+    fn mutual_check(options: &MatchOptions) -> MutualCheck {
+        if options.mutual {
+            MutualCheck::ReverseKeys
+        } else {
+            MutualCheck::Off
         }
     }
 
@@ -402,7 +391,7 @@ impl Matcher {
 
     /// Whether the reverse keys of `tasks` (where `options` need them) fit one binding.
     fn reverse_keys_fit(&self, tasks: &[Task], options: &MatchOptions) -> bool {
-        self.mutual_check(options) != MutualCheck::ReverseKeys || 4 * reverse_key_count(tasks) as u64 <= self.binding_bytes()
+        Matcher::mutual_check(options) != MutualCheck::ReverseKeys || 4 * reverse_key_count(tasks) as u64 <= self.binding_bytes()
     }
 
     /// The kernel that scores the pairs now.
@@ -427,21 +416,18 @@ impl Matcher {
     /// [`Matcher::match_pairs`], awaiting the device (a browser's readback).
     ///
     /// One submission: every row of `a` against `b`; the ratio test; for
-    /// the mutual check, the subgroup kernel's reverse keys (each row of
-    /// `b`'s best in `a`, formed while the forward pass scores it), or
-    /// with the tiled kernel a way back: only the rows of `b` that some
-    /// row of `a` picked and kept through the ratio test, against `a`;
-    /// then one word per row of `a` read back. Either way the matches
-    /// equal those of both full directions (tests/matching.rs).
+    /// the mutual check, the reverse keys (each row of `b`'s best in `a`,
+    /// formed while the forward pass scores it); then one word per row of
+    /// `a` read back. The matches equal those of both full directions
+    /// (tests/matching.rs).
     pub async fn match_pairs_async(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
         check_pairs(sets.len(), pairs)?;
         self.match_pairs_within(sets, pairs, options, u64::MAX).await
     }
 
-    /// Bytes of descriptors (sets and the mutual check's slots) one
-    /// submission holds: one storage binding, and for the subgroup kernel
-    /// as many sets' rows as its texture's rows hold (counting the slots
-    /// too, which only errs on the safe side).
+    /// Bytes of descriptors one submission holds: one storage binding,
+    /// and for the subgroup kernel as many sets' rows as its texture's
+    /// rows hold.
     fn submission_bytes(&self) -> u64 {
         let binding = self.binding_bytes();
         match self.kernel() {
@@ -455,7 +441,7 @@ impl Matcher {
     /// and never more than the adapter holds ([`Matcher::submission_bytes`]).
     async fn match_pairs_within(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions, limit: u64) -> Result<Vec<Matches>> {
         let limit = limit.min(self.submission_bytes());
-        let chunks = fitting_chunks(sets, pairs, self.mutual_check(options), self.rows_per_task(), limit);
+        let chunks = fitting_chunks(sets, pairs, Matcher::mutual_check(options), self.rows_per_task(), limit);
         if chunks.len() == 1 {
             return self.match_in_one_submission(sets, pairs, options).await;
         }
@@ -469,10 +455,10 @@ impl Matcher {
         Ok(out)
     }
 
-    /// [`Matcher::match_pairs_async`] for pairs whose descriptors (and the
-    /// mutual check's slots) fit one storage binding.
+    /// [`Matcher::match_pairs_async`] for pairs whose descriptors and
+    /// reverse keys fit one storage binding each.
     async fn match_in_one_submission(&self, sets: &[&Features], pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<Matches>> {
-        let batch = self.upload(sets, pairs, self.mutual_check(options) == MutualCheck::WayBack)?;
+        let batch = self.upload(sets, pairs)?;
         self.matches_of(&batch, sets, pairs, options).await
     }
 
@@ -481,7 +467,7 @@ impl Matcher {
         if batch.tasks.is_empty() {
             return Ok(vec![Matches::new(); pairs.len()]);
         }
-        let matched = self.run_matching(batch, pairs, options).await?;
+        let matched = self.run_matching(batch, options).await?;
         let mut rows = matched.into_iter();
         Ok(pairs
             .iter()
@@ -508,7 +494,7 @@ impl Matcher {
     /// [`Matcher::nearest_two`], awaiting the device.
     pub async fn nearest_two_async(&self, sets: &[&Features], pairs: &[(usize, usize)]) -> Result<Vec<Vec<NearestTwo>>> {
         check_pairs(sets.len(), pairs)?;
-        let batch = self.upload(sets, pairs, false)?;
+        let batch = self.upload(sets, pairs)?;
         if batch.tasks.is_empty() {
             return Ok(pairs.iter().map(|&(a, _)| vec![empty_nearest(); sets[a].len()]).collect());
         }
@@ -529,25 +515,19 @@ impl Matcher {
     }
 
     /// The sets' descriptors on the device (packed four bytes to a word),
-    /// with room for the mutual check's picked rows where `slots`, and the
-    /// forward tasks of `pairs` (checked by the caller: [`check_pairs`]).
-    fn upload(&self, sets: &[&Features], pairs: &[(usize, usize)], slots: bool) -> Result<Batch> {
+    /// and the forward tasks of `pairs` (checked by the caller: [`check_pairs`]).
+    fn upload(&self, sets: &[&Features], pairs: &[(usize, usize)]) -> Result<Batch> {
         let mut first_row = Vec::with_capacity(sets.len());
         let mut words: Vec<u32> = Vec::new();
         for s in sets {
             first_row.push((words.len() / D4) as u32);
             words.extend(s.descriptors.chunks_exact(4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])));
         }
-        let (tasks, outputs, slot_count) = plan_tasks(sets, pairs, &first_row, self.rows_per_task());
-        let set_rows = words.len() / D4;
-        let slots = if slots { slot_count } else { 0 };
-        // The slots are written on the device before they are read: only
-        // the sets cross from the host (a zeroed tail uploaded with them
-        // cost llvmpipe 3-4 ms a round of 10 pairs).
-        let descriptors = self.gpu.storage("match descriptors", ((set_rows + slots) * D4 * 4) as u64)?;
+        let (tasks, outputs) = plan_tasks(sets, pairs, &first_row, self.rows_per_task());
+        let descriptors = self.gpu.storage("match descriptors", (words.len() * 4) as u64)?;
         self.gpu.queue.write_buffer(&descriptors, 0, bytemuck::cast_slice(&words));
         let set_texels = (self.kernel() == MatchKernel::Subgroup).then(|| self.set_texture(&words)).transpose()?;
-        Ok(Batch { descriptors, set_texels, set_rows, tasks, outputs, slots })
+        Ok(Batch { descriptors, set_texels, tasks, outputs })
     }
 
     /// The sets' descriptor words (`upload`'s) as the subgroup kernel's
@@ -622,8 +602,8 @@ impl Matcher {
         ];
         if let Some(texels) = &batch.set_texels {
             resources.push((12, wgpu::BindingResource::TextureView(texels)));
-            resources.push((13, reverse_keys.as_entire_binding()));
         }
+        resources.push((13, reverse_keys.as_entire_binding()));
         Dispatch {
             bind_group: bind_resources(&self.gpu, pipeline, resources),
             pipeline: pipeline.clone(),
@@ -650,64 +630,31 @@ impl Matcher {
             .collect())
     }
 
-    /// Forward, ratio test, way back (or reverse keys) and the mutual
-    /// check in one submission: per row of A (pairs in order), its match
-    /// in B or [`NO_MATCH`].
-    async fn run_matching(&self, batch: &Batch, pairs: &[(usize, usize)], options: &MatchOptions) -> Result<Vec<u32>> {
+    /// Forward (with the reverse keys where `options` ask for mutual
+    /// matches), then the ratio test and the mutual check, in one
+    /// submission: per row of A (pairs in order), its match in B or
+    /// [`NO_MATCH`].
+    async fn run_matching(&self, batch: &Batch, options: &MatchOptions) -> Result<Vec<u32>> {
         let gpu = &self.gpu;
         let task_rows = self.rows_per_task();
-        let table = pair_table(&batch.tasks);
         let tasks = task_buffer(gpu, "match tasks", &batch.tasks)?;
         let nearest = gpu.storage("match nearest", (batch.outputs * 16) as u64)?;
         let out_bytes = (batch.outputs * 4) as u64;
         let matched = gpu.storage("match matched", out_bytes)?;
-        // The way back's tasks at most: every row of every pair's B picked.
-        let back_capacity: usize = table.iter().map(|p| (p.b_rows as usize).div_ceil(task_rows)).sum();
-        let check = self.mutual_check(options);
-        let params = Params {
-            tasks: batch.tasks.len() as u32,
-            ratio_sq: options.ratio * options.ratio,
-            mutual: check as u32,
-            slot_row_first: batch.set_rows as u32,
-            task_rows: task_rows as u32,
-            pairs: table.len() as u32,
-            _pad: [0; 2],
-        };
-        let forward_params = gpu.uniform("match params", &params);
-        let per_row = |pipeline: &wgpu::ComputePipeline, buffers: &[(u32, &wgpu::Buffer)]| {
-            let (y, z) = split_blocks((batch.tasks.len() * task_rows).div_ceil(ROW_GROUP) as u32);
-            Launch::Direct(Dispatch { bind_group: bind_numbered(gpu, pipeline, buffers), pipeline: pipeline.clone(), workgroups: [1, y, z] })
-        };
+        let check = Matcher::mutual_check(options);
+        let params = Params { tasks: batch.tasks.len() as u32, ratio_sq: options.ratio * options.ratio, mutual: check as u32, task_rows: task_rows as u32 };
+        let params = gpu.uniform("match params", &params);
         let key_count = if check == MutualCheck::ReverseKeys { reverse_key_count(&batch.tasks) } else { 1 };
         let reverse_keys = gpu.storage("match reverse keys", (key_count * 4) as u64)?;
-        let mut launches = vec![Launch::Direct(self.forward(batch, batch.tasks.len(), &tasks, &nearest, &forward_params, &reverse_keys))];
-        // Created zeroed: nothing picked yet. Bound, if unused, without a way back.
-        let picked = gpu.storage("match picked", (batch.slots * 4) as u64)?;
-        let back_nearest = gpu.storage("match back nearest", (batch.slots * 16) as u64)?;
-        if check == MutualCheck::WayBack && back_capacity > 0 {
-            let counts = gpu.storage("match picked counts", (pairs.len() * 4) as u64)?;
-            let table = task_buffer(gpu, "match pair table", &table)?;
-            let back_tasks = gpu.storage("match back tasks", (back_capacity * std::mem::size_of::<Task>()) as u64)?;
-            let back_grid = gpu.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("match back grid"),
-                size: 16,
-                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::INDIRECT,
-                mapped_at_creation: false,
-            });
-            let back_params = gpu.uniform("match back params", &Params { tasks: back_capacity as u32, ..params });
-            launches.push(per_row(&self.pick_rows, &[(1, &tasks), (2, &nearest), (3, &forward_params), (4, &picked), (5, &counts), (6, &batch.descriptors)]));
-            let plan = [(3, &forward_params), (5, &counts), (7, &back_tasks), (10, &back_grid), (11, &table)];
-            launches.push(Launch::Direct(Dispatch { bind_group: bind_numbered(gpu, &self.plan_back, &plan), pipeline: self.plan_back.clone(), workgroups: [1, 1, 1] }));
-            let back = self.forward(batch, back_capacity, &back_tasks, &back_nearest, &back_params, &reverse_keys);
-            launches.push(Launch::Indirect { pipeline: back.pipeline, bind_group: back.bind_group, grid: back_grid, offset: 0 });
-        }
-        launches.push(per_row(&self.keep_matches, &[(1, &tasks), (2, &nearest), (3, &forward_params), (4, &picked), (8, &back_nearest), (9, &matched), (13, &reverse_keys)]));
+        let forward = self.forward(batch, batch.tasks.len(), &tasks, &nearest, &params, &reverse_keys);
+        let (y, z) = split_blocks((batch.tasks.len() * task_rows).div_ceil(ROW_GROUP) as u32);
+        let keep = [(1, &tasks), (2, &nearest), (3, &params), (9, &matched), (13, &reverse_keys)];
+        let keep = Dispatch { bind_group: bind_numbered(gpu, &self.keep_matches, &keep), pipeline: self.keep_matches.clone(), workgroups: [1, y, z] };
         let staging = gpu.readback_buffer(out_bytes);
-        submit_launches(gpu, &launches, |encoder| encoder.copy_buffer_to_buffer(&matched, 0, &staging, 0, out_bytes.next_multiple_of(16).min(matched.size())));
+        submit(gpu, &[forward, keep], |encoder| encoder.copy_buffer_to_buffer(&matched, 0, &staging, 0, out_bytes.next_multiple_of(16).min(matched.size())));
         let raw = gpu.read_f32_async(&staging, batch.outputs).await?;
         Ok(raw.iter().map(|w| w.to_bits()).collect())
     }
-
 }
 
 /// A task list on the device (`Gpu::storage_init`: padded, never empty,
@@ -724,14 +671,13 @@ fn check_pairs(sets: usize, pairs: &[(usize, usize)]) -> Result<()> {
     }
 }
 
-/// Consecutive runs of `pairs` whose sets' descriptors and slots, and
-/// apart from them their reverse keys (see [`plan_tasks`]; what `check`
-/// needs, tasks of `task_rows`), fit `limit` bytes, as many pairs to a
-/// run as fit (one run where all do: the usual case; a pair too large
-/// alone is a run of its own, which the upload then refuses with the sizes).
+/// Consecutive runs of `pairs` whose sets' descriptors, and apart from
+/// them their reverse keys (see [`plan_tasks`]; where `check` needs them,
+/// tasks of `task_rows`), fit `limit` bytes, as many pairs to a run as
+/// fit (one run where all do: the usual case; a pair too large alone is a
+/// run of its own, which the upload then refuses with the sizes).
 fn fitting_chunks(sets: &[&Features], pairs: &[(usize, usize)], check: MutualCheck, task_rows: usize, limit: u64) -> Vec<std::ops::Range<usize>> {
     let row_bytes = DESCRIPTOR_LEN as u64;
-    let slots = check == MutualCheck::WayBack;
     let key_bytes = |a: usize, b: usize| match check {
         MutualCheck::ReverseKeys if !sets[b].is_empty() => (sets[a].len().div_ceil(task_rows) * sets[b].len() * 4) as u64,
         _ => 0,
@@ -741,13 +687,10 @@ fn fitting_chunks(sets: &[&Features], pairs: &[(usize, usize)], check: MutualChe
     let mut uploaded = vec![false; sets.len()];
     for (i, &(a, b)) in pairs.iter().enumerate() {
         // Rows this pair adds: its sets not uploaded yet (a set paired
-        // with itself once), and its slots.
+        // with itself once).
         let cost = |uploaded: &[bool]| {
             let mut rows = if uploaded[a] { 0 } else { sets[a].len() };
             if b != a && !uploaded[b] {
-                rows += sets[b].len();
-            }
-            if slots && !sets[a].is_empty() {
                 rows += sets[b].len();
             }
             rows as u64 * row_bytes
@@ -791,14 +734,13 @@ fn empty_nearest() -> NearestTwo {
 }
 
 /// One task per `rows_per_task` rows of A, for every directed pair with
-/// both sets non-empty; results laid out pair after pair, and each such
-/// pair's B rows given slots (for the way back) after the last's, and
-/// each task a reverse key per B row (for the subgroup kernel's check)
-/// after the last task's. Returns the tasks, the results and the slots.
-fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32], rows_per_task: usize) -> (Vec<Task>, usize, usize) {
+/// both sets non-empty; results laid out pair after pair, and each task
+/// a reverse key per B row (for the mutual check) after the last task's.
+/// Returns the tasks and the results.
+fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32], rows_per_task: usize) -> (Vec<Task>, usize) {
     let mut tasks = Vec::new();
-    let (mut out_first, mut b_slot_first, mut key_first) = (0usize, 0usize, 0usize);
-    for (p, &(a, b)) in pairs.iter().enumerate() {
+    let (mut out_first, mut key_first) = (0usize, 0usize);
+    for &(a, b) in pairs {
         let (rows_a, rows_b) = (sets[a].len(), sets[b].len());
         if rows_b == 0 {
             continue;
@@ -810,33 +752,15 @@ fn plan_tasks(sets: &[&Features], pairs: &[(usize, usize)], first_row: &[u32], r
                 b_first: first_row[b],
                 b_rows: rows_b as u32,
                 out_first: (out_first + start) as u32,
-                pair: p as u32,
-                b_slot_first: b_slot_first as u32,
                 a_start: start as u32,
                 key_first: key_first as u32,
                 pair_a_rows: rows_a as u32,
-                _pad: [0; 2],
             });
             key_first += rows_b;
         }
         out_first += rows_a;
-        if rows_a > 0 {
-            b_slot_first += rows_b;
-        }
     }
-    (tasks, out_first, b_slot_first)
-}
-
-/// One entry per pair with tasks, for the device's planning of the way
-/// back (shaders/match_mutual.wgsl, `plan_back`): its A (first
-/// descriptor, rows), its B rows, the pair and its slots.
-fn pair_table(tasks: &[Task]) -> Vec<Task> {
-    // A pair's first forward task (a_start 0) stands for the pair.
-    tasks
-        .iter()
-        .filter(|t| t.a_start == 0)
-        .map(|t| Task { a_rows: t.pair_a_rows, out_first: 0, ..*t })
-        .collect()
+    (tasks, out_first)
 }
 
 #[cfg(test)]
@@ -860,16 +784,15 @@ mod tests {
         let refs: Vec<&Features> = sets.iter().collect();
         let pairs = [(1, 0), (3, 0), (0, 1), (2, 0), (1, 3)];
         let row = DESCRIPTOR_LEN as u64;
-        // All at once: 35 rows of sets, slots 10 + 10 + 20 + 5 (the empty set's pair has none).
-        assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::WayBack, 64, 80 * row), vec![0..5]);
-        assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::WayBack, 64, 79 * row), vec![0..4, 4..5]);
-        // (1, 0): 30 rows and 10 slots; (3, 0): 15 and 10, then (0, 1) would
-        // add 20 and 20; alone it is 50, over; (2, 0) (10, no slots: an empty
-        // A) and (1, 3) (25 and 5) fit together.
-        assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::WayBack, 64, 40 * row), vec![0..1, 1..2, 2..3, 3..5]);
+        // All at once: 35 rows of sets.
+        assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::Off, 64, 35 * row), vec![0..5]);
+        // One row fewer: (1, 0) takes 30 rows, (3, 0) would add 5; alone
+        // it takes 15, and (0, 1) would add 20; then (0, 1) takes 30 and
+        // (2, 0) adds none (an empty set), and (1, 3) 5 over: 25 alone.
+        assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::Off, 64, 34 * row), vec![0..1, 1..2, 2..4, 4..5]);
         assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::Off, 64, 10 * row), vec![0..1, 1..2, 2..3, 3..4, 4..5]);
-        // No slots for the reverse keys; theirs (20 and 5 rows of A in
-        // tasks of 4: 5 x 10 + 2 x 10 + 3 x 20 + 0 + 5 x 5 keys) fit too.
+        // The reverse keys (20 and 5 rows of A in tasks of 4: 5 x 10 +
+        // 2 x 10 + 3 x 20 + 0 + 5 x 5 = 155 keys, 620 bytes) fit too.
         assert_eq!(fitting_chunks(&refs, &pairs, MutualCheck::ReverseKeys, 4, 35 * row), vec![0..5]);
         let (named, renumbered_pairs) = renumbered(&refs, &pairs[3..5]);
         assert_eq!(renumbered_pairs, vec![(0, 1), (2, 3)]);
@@ -909,7 +832,7 @@ mod tests {
         let whole = crate::gpu::block_on(matcher.match_pairs_within(&refs, &pairs, &options, u64::MAX)).unwrap();
         assert!(whole.iter().all(|m| m.len() >= 40), "{:?}", whole.iter().map(Vec::len).collect::<Vec<_>>());
         let limit = 200 * DESCRIPTOR_LEN as u64;
-        assert!(fitting_chunks(&refs, &pairs, matcher.mutual_check(&options), matcher.rows_per_task(), limit).len() > 2);
+        assert!(fitting_chunks(&refs, &pairs, Matcher::mutual_check(&options), matcher.rows_per_task(), limit).len() > 2);
         assert_eq!(crate::gpu::block_on(matcher.match_pairs_within(&refs, &pairs, &options, limit)).unwrap(), whole);
     }
 }

@@ -6,15 +6,15 @@
 //!
 //! ```text
 //! one storage buffer, and for the subgroup kernel a texture of the same rows:
-//!   [ slot 0 | slot 1 | ... | slot S-1 | the call's fresh sets | the mutual check's slots ]
-//!     slot_rows rows each, one map image    uploaded every call    written on the device
-//!     in each, least recently used out      (queries, overflow)    (buffer only)
+//!   [ slot 0 | slot 1 | ... | slot S-1 | the call's fresh sets ]
+//!     slot_rows rows each, one map image    uploaded every call
+//!     in each, least recently used out      (queries, overflow)
 //! ```
 //!
 //! The kernels are the ones of [`Matcher::match_pairs`], on the same rows
 //! at other offsets: the matches are the same (tests/matching.rs).
 
-use super::{plan_tasks, Batch, MatchKernel, MatchOptions, Matcher, Matches, MutualCheck, TEXTURE_ROW_DESCRIPTORS};
+use super::{plan_tasks, Batch, MatchKernel, MatchOptions, Matcher, Matches, TEXTURE_ROW_DESCRIPTORS};
 use crate::error::{Error, Result};
 use crate::gpu::Gpu;
 use crate::features::{Features, DESCRIPTOR_LEN};
@@ -23,7 +23,7 @@ use std::hash::Hash;
 use std::sync::Arc;
 
 /// The kept sets take at most 1 / this of the adapter's storage binding:
-/// the rest is the calls' fresh rows and the mutual check's slots.
+/// the rest is the calls' fresh rows.
 const KEPT_SHARE_OF_BINDING: u64 = 2;
 /// And at most this many bytes (each copy), whatever the binding: 2 048
 /// images of 1 024 keypoints. A frame's candidates are a few dozen and a
@@ -262,8 +262,8 @@ impl Matcher {
 
     /// [`Matcher::match_pairs_async`] over `sets`, kept ones read where
     /// they lie and fresh ones uploaded after the slots: one submission,
-    /// the same matches. Where the fresh rows and the mutual check's slots
-    /// do not fit beside the kept ones in one binding, every set is
+    /// the same matches. Where the fresh rows do not fit beside the kept
+    /// ones in one binding, or the reverse keys in one, every set is
     /// uploaded as `match_pairs_async` does.
     pub async fn match_kept_async<K: Eq + Hash + Clone, T: AsRef<Features>>(
         &self,
@@ -274,16 +274,14 @@ impl Matcher {
     ) -> Result<Vec<Matches>> {
         store.check_matcher(self)?;
         super::check_pairs(sets.len(), pairs)?;
-        // The call's tasks on its layout; the tail holds its fresh rows,
-        // then the mutual check's slots (written on the device).
-        let (fresh, (tasks, outputs, slot_count)) = {
+        // The call's tasks on its layout; the tail holds its fresh rows.
+        let (fresh, (tasks, outputs)) = {
             let features = store.features_of(sets)?;
             let (first_row, fresh) = store.layout(sets);
             (fresh, plan_tasks(&features, pairs, &first_row, self.rows_per_task()))
         };
         let fresh_rows = fresh.len() / DESCRIPTOR_LEN;
-        let slots = if self.mutual_check(options) == MutualCheck::WayBack { slot_count } else { 0 };
-        let fits = self.reverse_keys_fit(&tasks, options) && store.reserve_tail(self, fresh_rows + slots)?;
+        let fits = self.reverse_keys_fit(&tasks, options) && store.reserve_tail(self, fresh_rows)?;
         let store = &*store;
         let features = store.features_of(sets)?;
         if !fits {
@@ -295,10 +293,8 @@ impl Matcher {
         let batch = Batch {
             descriptors: store.descriptors.clone(),
             set_texels: (self.kernel() == MatchKernel::Subgroup).then(|| store.texels.as_ref().map(|t| t.create_view(&Default::default()))).flatten(),
-            set_rows: store.tail_start() + fresh_rows,
             tasks,
             outputs,
-            slots,
         };
         self.matches_of(&batch, &features, pairs, options).await
     }
