@@ -589,10 +589,10 @@ impl Matcher {
         }
     }
 
-    /// The forward kernel over `tasks` of a batch, writing `nearest` (and
-    /// the subgroup kernel `reverse_keys`, where `params` ask for mutual matches).
-    fn forward(&self, batch: &Batch, tasks: usize, task_buffer: &wgpu::Buffer, nearest: &wgpu::Buffer, params: &wgpu::Buffer, reverse_keys: &wgpu::Buffer) -> Dispatch {
-        let (y, z) = split_blocks(tasks as u32);
+    /// The forward kernel over a batch's tasks (in `task_buffer`), writing
+    /// `nearest`, and `reverse_keys` where `params` ask for mutual matches.
+    fn forward(&self, batch: &Batch, task_buffer: &wgpu::Buffer, nearest: &wgpu::Buffer, params: &wgpu::Buffer, reverse_keys: &wgpu::Buffer) -> Dispatch {
+        let (y, z) = split_blocks(batch.tasks.len() as u32);
         let (_, pipeline) = self.active();
         let mut resources = vec![
             (0, batch.descriptors.as_entire_binding()),
@@ -616,11 +616,11 @@ impl Matcher {
         let task_buffer = task_buffer(gpu, "match tasks", &batch.tasks)?;
         let out_bytes = (batch.outputs * 16) as u64;
         let out = gpu.storage("match nearest", out_bytes)?;
-        // Not mutual: the subgroup kernel writes no reverse keys.
+        // Not mutual: the forward kernels write no reverse keys.
         let params = gpu.uniform("match params", &Params { tasks: batch.tasks.len() as u32, ..Params::default() });
         let no_keys = gpu.storage("match reverse keys (none)", 4)?;
         let staging = gpu.readback_buffer(out_bytes);
-        submit(gpu, &[self.forward(batch, batch.tasks.len(), &task_buffer, &out, &params, &no_keys)], |encoder| {
+        submit(gpu, &[self.forward(batch, &task_buffer, &out, &params, &no_keys)], |encoder| {
             encoder.copy_buffer_to_buffer(&out, 0, &staging, 0, out_bytes.next_multiple_of(16).min(out.size()))
         });
         let raw = gpu.read_f32_async(&staging, batch.outputs * 4).await?;
@@ -646,7 +646,7 @@ impl Matcher {
         let params = gpu.uniform("match params", &params);
         let key_count = if check == MutualCheck::ReverseKeys { reverse_key_count(&batch.tasks) } else { 1 };
         let reverse_keys = gpu.storage("match reverse keys", (key_count * 4) as u64)?;
-        let forward = self.forward(batch, batch.tasks.len(), &tasks, &nearest, &params, &reverse_keys);
+        let forward = self.forward(batch, &tasks, &nearest, &params, &reverse_keys);
         let (y, z) = split_blocks((batch.tasks.len() * task_rows).div_ceil(ROW_GROUP) as u32);
         let keep = [(1, &tasks), (2, &nearest), (3, &params), (9, &matched), (13, &reverse_keys)];
         let keep = Dispatch { bind_group: bind_numbered(gpu, &self.keep_matches, &keep), pipeline: self.keep_matches.clone(), workgroups: [1, y, z] };
