@@ -29,8 +29,9 @@ const _: () = assert!(D4 == 32, "shaders/match.wgsl unrolls a descriptor as 8 x 
 /// Rows of A per workgroup (one invocation each).
 const WORKGROUP: usize = 64;
 /// B rows staged in workgroup memory at a time: 32 x 128 bytes = 4 KiB,
-/// and their reverse keys, 32 x KEY_STRIDE words = 8.3 KiB: together
-/// within the 16 KiB a workgroup may hold on every WebGPU adapter.
+/// and their reverse keys, 32 x KEY_STRIDE words, with the reduction's
+/// WORKGROUP partial keys 8.4 KiB: together within the 16 KiB a
+/// workgroup may hold on every WebGPU adapter.
 const TILE_ROWS: usize = 32;
 /// Words between the tiled kernel's keys of two B rows in workgroup
 /// memory: one per lane and one more, so that the lanes that reduce
@@ -307,6 +308,13 @@ enum MutualCheck {
 /// Reverse keys of a batch's tasks: one per task and B row.
 fn reverse_key_count(tasks: &[Task]) -> usize {
     tasks.last().map_or(0, |t| (t.key_first + t.b_rows) as usize)
+}
+
+/// The buffer the forward kernels write the reverse keys of `tasks` to
+/// under `check`; one word, bound and never written, without a check.
+fn reverse_keys_buffer(gpu: &Gpu, tasks: &[Task], check: MutualCheck) -> Result<wgpu::Buffer> {
+    let keys = if check == MutualCheck::ReverseKeys { reverse_key_count(tasks) } else { 1 };
+    gpu.storage("match reverse keys", (keys * 4) as u64)
 }
 
 /// The GPU matcher: its pipelines, built once.
@@ -617,8 +625,8 @@ impl Matcher {
         let out_bytes = (batch.outputs * 16) as u64;
         let out = gpu.storage("match nearest", out_bytes)?;
         // Not mutual: the forward kernels write no reverse keys.
-        let params = gpu.uniform("match params", &Params { tasks: batch.tasks.len() as u32, ..Params::default() });
-        let no_keys = gpu.storage("match reverse keys (none)", 4)?;
+        let params = gpu.uniform("match params", &Params { tasks: batch.tasks.len() as u32, mutual: MutualCheck::Off as u32, ..Params::default() });
+        let no_keys = reverse_keys_buffer(gpu, &batch.tasks, MutualCheck::Off)?;
         let staging = gpu.readback_buffer(out_bytes);
         submit(gpu, &[self.forward(batch, &task_buffer, &out, &params, &no_keys)], |encoder| {
             encoder.copy_buffer_to_buffer(&out, 0, &staging, 0, out_bytes.next_multiple_of(16).min(out.size()))
@@ -644,8 +652,7 @@ impl Matcher {
         let check = Matcher::mutual_check(options);
         let params = Params { tasks: batch.tasks.len() as u32, ratio_sq: options.ratio * options.ratio, mutual: check as u32, task_rows: task_rows as u32 };
         let params = gpu.uniform("match params", &params);
-        let key_count = if check == MutualCheck::ReverseKeys { reverse_key_count(&batch.tasks) } else { 1 };
-        let reverse_keys = gpu.storage("match reverse keys", (key_count * 4) as u64)?;
+        let reverse_keys = reverse_keys_buffer(gpu, &batch.tasks, check)?;
         let forward = self.forward(batch, &tasks, &nearest, &params, &reverse_keys);
         let (y, z) = split_blocks((batch.tasks.len() * task_rows).div_ceil(ROW_GROUP) as u32);
         let keep = [(1, &tasks), (2, &nearest), (3, &params), (9, &matched), (13, &reverse_keys)];
