@@ -404,7 +404,7 @@ impl Localizer {
     /// (and hybrid the default where there is a head). A file whose records
     /// were made for another map's images of the same paths is an error
     /// ([`FeatureFile::check_made_for`]).
-    pub fn with_features(mut self, file: FeatureFile) -> Result<Self> {
+    pub fn with_features(mut self, mut file: FeatureFile) -> Result<Self> {
         file.check_made_for(self.map_paths.iter().map(PathBuf::as_path).zip(&self.map_poses))?;
         let gpu = self.engine.gpu().clone();
         self.verifier = Some(Verifier::new(gpu, file, self.options.geometry)?);

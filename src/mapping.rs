@@ -270,8 +270,8 @@ pub fn add_map_features(
         return Ok(MapFeatures::NoIntrinsics);
     }
     let path = feature_file::path_for_map(map_path);
-    let existing = if keep && path.is_file() { Some(FeatureFile::open(&path)?) } else { None };
-    if let Some(file) = &existing {
+    let mut existing = if keep && path.is_file() { Some(FeatureFile::open(&path)?) } else { None };
+    if let Some(file) = &mut existing {
         // Appending to another map's file would make it half theirs.
         file.check_made_for(map.entries.iter().map(|e| (e.path.as_path(), &e.pose)))?;
     }

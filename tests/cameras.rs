@@ -246,7 +246,8 @@ fn version_1_record(path: &str, keypoints: &[[f32; 2]], descriptors: &[u8]) -> V
 /// Records carry the map's pose of their image, so that a feature file
 /// beside another map whose images share its paths (two datasets of one
 /// layout) is refused, naming the file and the image, where it would have
-/// given every candidate another image's keypoints. A file of version 1
+/// given every candidate another image's keypoints; a pose damaged on disk
+/// is said as damage. A file of version 1
 /// (no poses) is still read, and `map add`'s append rewrites it in the
 /// current version, its records' poses unknown.
 #[test]
@@ -289,5 +290,17 @@ fn feature_records_bind_to_their_map_poses_and_version_1_files_still_read() {
     }
     // Images the file has no record of are not its to check.
     file.check_made_for([(Path::new("seq-02/c.png"), &anywhere)]).unwrap();
+
+    // A flipped byte in a record's pose (the centre's x, after the path,
+    // the size and the intrinsics) is damage, said as such: the record's
+    // checksum no longer holds, and it is not another map's image.
+    let damaged = dir.join("damaged.features");
+    let mut bytes = upgraded.clone();
+    let path_at = bytes.windows(12).position(|w| w == b"seq-01/b.png").expect("b.png's record");
+    bytes[path_at + 12 + 8 + 32 + 4 * 8 + 7] ^= 0x40;
+    std::fs::write(&damaged, &bytes).unwrap();
+    let mut file = FeatureFile::open(&damaged).unwrap();
+    let e = file.check_made_for([(Path::new("seq-01/b.png"), &own)]).unwrap_err().to_string();
+    assert!(e.contains("damaged.features") && e.contains("seq-01/b.png") && e.contains("checksum") && !e.contains("another map"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }

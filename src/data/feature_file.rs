@@ -356,11 +356,15 @@ impl FeatureFile {
     /// for them: a record whose pose is another is another map's image of
     /// the same name (see the module's comment), an error naming the file
     /// and the image. Records of no pose (version 1) pass; images without
-    /// a record are not checked.
-    pub fn check_made_for<'a>(&self, images: impl IntoIterator<Item = (&'a Path, &'a Pose)>) -> Result<()> {
+    /// a record are not checked. Opening reads the poses without the
+    /// records' checksums, so a pose that disagrees is first read whole:
+    /// damage in it (a flipped bit, a bad copy) is said as damage, not as
+    /// another map's image.
+    pub fn check_made_for<'a>(&mut self, images: impl IntoIterator<Item = (&'a Path, &'a Pose)>) -> Result<()> {
         for (image, pose) in images {
-            let Some(made_for) = self.index.get(image).and_then(|i| i.pose.as_ref()) else { continue };
+            let Some(made_for) = self.index.get(image).and_then(|i| i.pose) else { continue };
             if !made_for.is_stored_copy_of(pose) {
+                self.read(image)?;
                 return Err(Error::Invalid(format!(
                     "feature file {}: {}: its features were made for an image of that name {}: the feature file belongs to another map. Rebuild it with `pairloc map build`, or remove it and run `pairloc map add` with this map's dataset",
                     self.path.display(),
