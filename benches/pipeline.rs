@@ -26,6 +26,19 @@ use pairloc::retrieval::{MapIndex, Precision, Query};
 use std::sync::Arc;
 use std::time::Duration;
 
+/// A file of the repository: in the checkout this binary was built from,
+/// else in one at the current folder (the benches run away from their
+/// build: scripts/gpu-bundle.sh's, on a GPU machine with a copy of the
+/// repository).
+fn checkout_file(path: &str) -> String {
+    let built_from = format!("{}/{path}", env!("CARGO_MANIFEST_DIR"));
+    if std::path::Path::new(&built_from).exists() {
+        built_from
+    } else {
+        path.to_string()
+    }
+}
+
 fn random(len: usize, seed: u64) -> Vec<f32> {
     let mut rng = SplitMix64(seed);
     (0..len).map(|_| rng.next_signed_unit()).collect()
@@ -166,7 +179,7 @@ fn localizer(c: &mut Criterion) {
     use pairloc::localizer::{LocalizerOptions, RelPoseMode};
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     // The bundled model, as an app would ship it.
-    let model = pairloc::nn::model::Model::load(concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors")).unwrap();
+    let model = pairloc::nn::model::Model::load(&checkout_file("models/pairloc-synth-r18.safetensors")).unwrap();
     let mut map = Map::new(512, &model.fingerprint, model.preprocess_or(None, None));
     let mut rng = SplitMix64(9);
     for i in 0..LOCALIZER_MAP_IMAGES {
@@ -174,7 +187,7 @@ fn localizer(c: &mut Criterion) {
         let pose = Pose::new(Rot::from_euler_angles(f(), f(), f()), Vec3::new(f(), f(), f()) * 5.0);
         map.entries.push(MapEntry { path: format!("{i}.png").into(), scene: "s".into(), pose, descriptor: random(512, i as u64) });
     }
-    let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/images/coffee.png")).unwrap();
+    let bytes = std::fs::read(&checkout_file("tests/fixtures/images/coffee.png")).unwrap();
     let name = Group::new(&format!("learned frame, {LOCALIZER_MAP_IMAGES}-image map"), &gpu);
     let mut group = c.benchmark_group(&name.name);
     group.sample_size(10).measurement_time(Duration::from_secs(10));
@@ -314,7 +327,7 @@ fn sift_and_ransac(c: &mut Criterion) {
     use pairloc::geometry::camera::Intrinsics;
     use pairloc::geometry::twoview::{Solver, TwoView, TwoViewOptions};
     // A photo at 640x480 (the fixture resized), the size of 7-Scenes frames.
-    let photo = image::open(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/images/coffee.png")).unwrap().to_rgb8();
+    let photo = image::open(&checkout_file("tests/fixtures/images/coffee.png")).unwrap().to_rgb8();
     let photo = image::imageops::resize(&photo, 640, 480, image::imageops::FilterType::Triangle);
     let gray = Gray::from_rgb(&pairloc::nn::preprocess::Rgb8 { width: 640, height: 480, pixels: photo.into_raw() });
     // SIFT on the engine's device beside kornia-imgproc's on the CPU, in one run.
@@ -399,12 +412,12 @@ fn geometric_localizer(c: &mut Criterion) {
     use pairloc::data::seven_scenes::{self, Split};
     use pairloc::features::{Backend, FeatureOptions};
     use pairloc::localizer::LocalizerOptions;
-    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors");
+    let model = checkout_file("models/pairloc-synth-r18.safetensors");
     let gpu = Arc::new(Gpu::new(None).expect("Vulkan adapter"));
     let dir = std::env::temp_dir().join(format!("pairloc-bench-geometric-{}", std::process::id()));
     let synth = pairloc::synth::SynthOptions { rooms: 1, frames: 102, width: 640, height: 480, train_sequences: 16, test_sequences: 1, ..Default::default() };
     pairloc::synth::generate(&gpu, &dir, &synth, |_, _| {}).unwrap();
-    let model = pairloc::nn::model::Model::load(model).unwrap();
+    let model = pairloc::nn::model::Model::load(&model).unwrap();
     let train = seven_scenes::read(&dir, Split::Train).unwrap();
     let t = std::time::Instant::now();
     let map = pairloc::mapping::build_map(gpu.clone(), &model, model.preprocess_or(None, None), &train, &dir, 8, pairloc::batch::OnBadImage::Fail, &mut |_, _| {}).unwrap();

@@ -21,8 +21,15 @@ use pairloc::{Error, Result};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// The model trained on `pairloc synth` data (see docs/model-card.md).
-pub const BUNDLED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/pairloc-synth-r18.safetensors");
+/// The bundled model's path in a checkout of the repository.
+macro_rules! bundled_in_checkout {
+    () => {
+        "models/pairloc-synth-r18.safetensors"
+    };
+}
+/// The model trained on `pairloc synth` data (see docs/model-card.md), in
+/// the checkout this binary was built from.
+pub const BUNDLED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/", bundled_in_checkout!());
 
 /// Every this many frames of a mapping walk go into the demo's map: 400
 /// images per room (frames ~0.1 m apart), so that SIFT on the map (about
@@ -92,14 +99,18 @@ fn weights_of(args: &DemoArgs) -> Result<String> {
     }
 }
 
-/// The bundled model's path, or an error saying what to pass instead.
+/// The bundled model's path, or an error saying what to pass instead: in
+/// the checkout this binary was built from, else in one at the current
+/// folder (a binary run away from its build: scripts/gpu-bundle.sh's, on
+/// a GPU machine with a copy of the repository).
 pub fn bundled_model() -> Result<String> {
-    if Path::new(BUNDLED_MODEL).is_file() {
-        return Ok(BUNDLED_MODEL.to_string());
+    if let Some(path) = [BUNDLED_MODEL, bundled_in_checkout!()].into_iter().find(|p| Path::new(p).is_file()) {
+        return Ok(path.to_string());
     }
     Err(Error::Invalid(format!(
-        "no bundled model in this build ({BUNDLED_MODEL}); pass --weights: a model from weights-tools/train.py, \
-         or synthetic:resnet18 to see the pipeline run (its poses are meaningless)"
+        "no bundled model at {BUNDLED_MODEL} (this build's checkout) or ./{}; pass --weights: a model from weights-tools/train.py, \
+         or synthetic:resnet18 to see the pipeline run (its poses are meaningless)",
+        bundled_in_checkout!()
     )))
 }
 
