@@ -34,10 +34,18 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 all_sections=adapter,backbone,frames,map,criterion,peers
 prebuilt="" sections=$all_sections results="" quick=""
+# The value of option $1, or an error naming it.
+value_of() {
+    if [ $# -lt 2 ] || [ -z "$2" ]; then
+        echo "gpu-bench.sh: $1 needs a value" >&2
+        exit 2
+    fi
+    printf '%s' "$2"
+}
 while [ $# -gt 0 ]; do
     case "$1" in
-        --prebuilt) prebuilt="$(realpath "$2")"; shift 2 ;;
-        --sections) sections="$2"; shift 2 ;;
+        --prebuilt) prebuilt="$(value_of "$@")"; shift 2 ;;
+        --sections) sections="$(value_of "$@")"; shift 2 ;;
         --quick) quick=--quick; shift ;;
         -*) echo "gpu-bench.sh: unknown option $1" >&2; exit 2 ;;
         *) results="$1"; shift ;;
@@ -50,6 +58,15 @@ for name in ${sections//,/ }; do
     esac
 done
 wanted() { case ",$sections," in *",$1,"*) return 0 ;; *) return 1 ;; esac; }
+if [ -n "$prebuilt" ]; then
+    for binary in pairloc pipeline-bench; do
+        if [ ! -f "$prebuilt/$binary.gz" ]; then
+            echo "gpu-bench.sh: no $binary.gz in $prebuilt: pack it with 'bash scripts/gpu-bundle.sh $prebuilt' on a machine with Rust" >&2
+            exit 2
+        fi
+    done
+    prebuilt="$(realpath "$prebuilt")"
+fi
 results="$(realpath -m "${results:-gpu-bench-results.txt}")"
 python="${PYTHON:-python3}"
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
