@@ -11,7 +11,7 @@ pub mod winograd;
 pub mod wgsl;
 
 pub use device::{ConvVariant, Gpu, ADAPTER_ENV};
-pub use readback::block_on;
+pub use readback::{block_on, readbacks};
 
 use crate::error::{Error, Result};
 use wgpu::util::DeviceExt;

@@ -8,8 +8,20 @@
 use crate::error::{Error, Result};
 use std::future::Future;
 use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll, Waker};
+
+/// Readbacks awaited so far by every device of the process: each is a
+/// host round trip (a submission's results mapped before the host goes
+/// on), which a frame recorded in fewer submissions would save.
+static READBACKS: AtomicU64 = AtomicU64::new(0);
+
+/// [`READBACKS`]' count so far (benchmarks take the difference over a
+/// frame).
+pub fn readbacks() -> u64 {
+    READBACKS.load(Ordering::Relaxed)
+}
 
 /// Runs `future` to completion on the calling thread (native builds). In a
 /// browser (wasm32) blocking would stall the page and every WebGPU callback
@@ -89,6 +101,7 @@ impl super::Gpu {
     /// returns its first `len` floats, awaiting the device: on native the
     /// wait is a device poll, in a browser the page's event loop.
     pub async fn read_f32_async(&self, buffer: &wgpu::Buffer, len: usize) -> Result<Vec<f32>> {
+        READBACKS.fetch_add(1, Ordering::Relaxed);
         let slice = buffer.slice(..);
         let (tx, rx) = oneshot();
         slice.map_async(wgpu::MapMode::Read, move |r| tx.send(r));
@@ -108,5 +121,16 @@ impl super::Gpu {
     /// [`Self::read_f32_async`], blocking (native builds; see [`block_on`]).
     pub fn read_f32(&self, buffer: &wgpu::Buffer, len: usize) -> Result<Vec<f32>> {
         block_on(self.read_f32_async(buffer, len))
+    }
+
+    /// The time of one host round trip with no work in it: a 16-byte
+    /// copy submitted, then its readback mapped (native builds). What each
+    /// readback of a frame costs beyond its submission's work, at least.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn empty_round_trip(&self) -> Result<std::time::Duration> {
+        let buffer = self.storage("round trip", 16)?;
+        let t = std::time::Instant::now();
+        self.download(&buffer, 4)?;
+        Ok(t.elapsed())
     }
 }

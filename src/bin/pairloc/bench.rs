@@ -120,13 +120,14 @@ fn localize_weights(args: &BenchArgs) -> Result<String> {
 /// One frame through `localizer`, its decode timed as a camera's would be.
 fn timed_frame(localizer: &mut Localizer, path: &std::path::Path) -> Result<(TimedFrame, pairloc::localizer::Localization)> {
     let cpu = process_cpu_time();
+    let readbacks = pairloc::gpu::readbacks();
     let t = Instant::now();
     let image = pairloc::nn::preprocess::load(path)?;
     let decode = t.elapsed();
     let found = localizer.localize(&image)?;
     let wall = t.elapsed();
     let cpu = cpu.zip(process_cpu_time()).map(|(before, after)| CpuUse { cpu: after.saturating_sub(before), wall });
-    Ok(((decode, found.times, cpu), found))
+    Ok(((decode, found.times, cpu, pairloc::gpu::readbacks() - readbacks), found))
 }
 
 /// The CPU time of a frame (every thread of the process: ours, rayon's
@@ -184,6 +185,7 @@ fn localize(args: &BenchArgs) -> Result<()> {
     let [(_, resident), (_, staged)] = &paths;
     println!("GPU-resident path (backbone, normalisation, retrieval and head in one submission):");
     print_stages(resident, &[("decode", |f| f.0), ("preprocess", |f| f.1.preprocess), ("gpu submission", |f| f.1.resident), ("fuse", |f| f.1.fuse)]);
+    print_round_trips(&gpu, resident)?;
     println!("staged path (one submission per stage), the same frames in turn:");
     print_stages(
         staged,
@@ -196,8 +198,12 @@ fn localize(args: &BenchArgs) -> Result<()> {
             ("fuse", |f| f.1.fuse),
         ],
     );
+    print_round_trips(&gpu, staged)?;
     Ok(())
 }
+
+/// Empty round trips timed for [`print_round_trips`] (after one untimed).
+const EMPTY_ROUND_TRIPS: usize = 50;
 
 /// The rendered room `--relpose geometric|hybrid` maps and localizes in:
 /// four mapping walks of 100 frames (every 4th rendered, as `pairloc demo`
@@ -288,6 +294,25 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
         ],
     );
     println!("  (features run on their own thread and device during the gpu submission; \"beside gpu\" is the time they overlapped, which the frame counts once)");
+    print_round_trips(gpu, &per_frame)?;
+    Ok(())
+}
+
+/// The frames' host round trips (readbacks, both devices'), and what one
+/// costs with no work in it on this adapter: the least a frame in fewer
+/// submissions would save per readback it removes.
+fn print_round_trips(gpu: &pairloc::gpu::Gpu, per_frame: &[TimedFrame]) -> Result<()> {
+    let mut counts: Vec<u64> = per_frame.iter().map(|f| f.3).collect();
+    counts.sort_unstable();
+    gpu.empty_round_trip()?;
+    let mut empty = (0..EMPTY_ROUND_TRIPS).map(|_| gpu.empty_round_trip()).collect::<Result<Vec<_>>>()?;
+    empty.sort_unstable();
+    println!(
+        "  round trips:    p50 {} a frame, max {} (readbacks, every device's, each awaited before the host goes on); an empty one (a 16-byte copy submitted, then mapped) takes {:.3} ms p50 on this adapter",
+        nearest_rank(&counts, 0.50),
+        counts.last().copied().unwrap_or(0),
+        nearest_rank(&empty, 0.50).as_secs_f64() * 1e3
+    );
     Ok(())
 }
 
@@ -326,7 +351,7 @@ fn print_stages(per_frame: &[TimedFrame], rows: &[(&str, StageOf)]) {
         let (p50, p95) = percentiles(per_frame.iter().map(stage).collect());
         println!("  {name:<15} p50 {p50:8.2} ms   p95 {p95:8.2} ms");
     }
-    let (p50, p95) = percentiles(per_frame.iter().map(|(decode, times, _)| *decode + times.total()).collect());
+    let (p50, p95) = percentiles(per_frame.iter().map(|(decode, times, _, _)| *decode + times.total()).collect());
     println!("  {:<15} p50 {p50:8.2} ms   p95 {p95:8.2} ms", "frame");
     println!("  frames/s:       {:.2} (1 / p50)", 1e3 / p50);
     print_cpu_use(per_frame);
@@ -348,7 +373,9 @@ fn print_cpu_use(per_frame: &[TimedFrame]) {
 
 /// A timed frame: its decode, then the Localizer's stages, and its CPU
 /// use where the OS measures it.
-type TimedFrame = (Duration, StageTimes, Option<CpuUse>);
+/// A frame's decode time, stages, CPU use and readbacks (host round trips,
+/// every device's).
+type TimedFrame = (Duration, StageTimes, Option<CpuUse>, u64);
 
 /// One stage's time of a timed frame.
 type StageOf = fn(&TimedFrame) -> Duration;
