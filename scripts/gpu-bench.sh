@@ -101,6 +101,13 @@ if [ -n "$prebuilt" ]; then
     pairloc="$unpacked/pairloc"
     bench="$unpacked/pipeline-bench"
     built="prebuilt in $prebuilt, commit $(cat "$prebuilt/commit" 2>/dev/null || echo unknown)"
+    # Binaries of another commit than the tree's scripts and fixtures: said
+    # in the results, where a reader of the figures sees it.
+    tree=$(git rev-parse --short HEAD 2>/dev/null || true)
+    packed=$(cut -d' ' -f1 "$prebuilt/commit" 2>/dev/null || true)
+    if [ -n "$tree" ] && [ -n "$packed" ] && [ "$tree" != "$packed" ]; then
+        echo "# warning: the binaries are of commit $packed, this tree is at $tree: run scripts/gpu-bundle.sh again for this tree's" | tee -a "$results"
+    fi
 else
     echo "building (release)..."
     cargo build --release --bin pairloc --benches
