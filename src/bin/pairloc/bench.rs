@@ -298,7 +298,7 @@ fn time_room(args: &BenchArgs, mode: RelPoseMode, spec: &str, model: &Model, hea
     Ok(())
 }
 
-/// The frames' host round trips (readbacks, both devices'), and what one
+/// The frames' host round trips (readbacks, every device's), and what one
 /// costs with no work in it on this adapter: the least a frame in fewer
 /// submissions would save per readback it removes.
 fn print_round_trips(gpu: &pairloc::gpu::Gpu, per_frame: &[TimedFrame]) -> Result<()> {
@@ -371,10 +371,9 @@ fn print_cpu_use(per_frame: &[TimedFrame]) {
     println!("  cpu:            p50 {cpu:.1} ms a frame, {:.2} of {cores} cores busy (p50 of CPU time / wall time, every thread of the process)", nearest_rank(&busy, 0.50));
 }
 
-/// A timed frame: its decode, then the Localizer's stages, and its CPU
-/// use where the OS measures it.
-/// A frame's decode time, stages, CPU use and readbacks (host round trips,
-/// every device's).
+/// A timed frame: its decode, then the Localizer's stages, its CPU use
+/// where the OS measures it, and its readbacks (host round trips, every
+/// device's).
 type TimedFrame = (Duration, StageTimes, Option<CpuUse>, u64);
 
 /// One stage's time of a timed frame.
