@@ -17,10 +17,7 @@ use std::process::Command;
 const WEIGHTS: &str = "synthetic:resnet18";
 
 fn fixture_map() -> Map {
-    let root = fixture("datasets/seven_scenes");
-    let train = dataset::load(&root, Split::Train, None, None).unwrap();
-    let model = Model::load(WEIGHTS).unwrap();
-    pairloc::mapping::build_map(gpu(), &model, Default::default(), &train, &root, 4, pairloc::batch::OnBadImage::Fail, &mut |_, _| {}).unwrap()
+    seven_scenes_fixture_map(WEIGHTS)
 }
 
 #[test]

@@ -15,11 +15,9 @@ const WEIGHTS: &str = "synthetic:resnet18";
 
 #[test]
 fn the_resident_path_reads_back_once_a_batch_and_the_staged_one_once_a_stage() {
-    let root = fixture("datasets/seven_scenes");
-    let train = dataset::load(&root, Split::Train, None, None).unwrap();
-    let test = dataset::load(&root, Split::Test, None, None).unwrap();
+    let test = dataset::load(&fixture("datasets/seven_scenes"), Split::Test, None, None).unwrap();
     let model = Model::load(WEIGHTS).unwrap();
-    let map = pairloc::mapping::build_map(gpu(), &model, Default::default(), &train, &root, 4, pairloc::batch::OnBadImage::Fail, &mut |_, _| {}).unwrap();
+    let map = seven_scenes_fixture_map(WEIGHTS);
     let tensors: Vec<f32> = test.iter().take(2).flat_map(|t| map.preprocess.tensor(&pairloc::nn::preprocess::load(&t.path).unwrap()).unwrap()).collect();
     let per_frame = tensors.len() / 2;
     let readbacks_of = |resident: bool, frames: usize| {

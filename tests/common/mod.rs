@@ -19,6 +19,16 @@ pub fn gpu() -> Arc<Gpu> {
     Arc::new(Gpu::new(None).expect("a Vulkan adapter (install mesa-vulkan-drivers)"))
 }
 
+/// The map of the committed 7-Scenes-layout dataset's train split
+/// (`fixtures/datasets/seven_scenes`, six images), encoded with `weights`.
+pub fn seven_scenes_fixture_map(weights: &str) -> pairloc::data::map_file::Map {
+    use pairloc::data::{dataset, seven_scenes::Split};
+    let root = fixture("datasets/seven_scenes");
+    let train = dataset::load(&root, Split::Train, None, None).unwrap();
+    let model = pairloc::nn::model::Model::load(weights).unwrap();
+    pairloc::mapping::build_map(gpu(), &model, Default::default(), &train, &root, 4, pairloc::batch::OnBadImage::Fail, &mut |_, _| {}).unwrap()
+}
+
 /// Set by `scripts/test.sh` (so in CI, on lavapipe, which runs them all):
 /// a kernel variant the adapter cannot run then fails the test instead of
 /// being skipped.
